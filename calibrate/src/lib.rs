@@ -1,0 +1,1 @@
+//! Calibration solvers: checkerboard detection, camera and projector calibration, radiometric response

@@ -1,0 +1,27 @@
+//! Camera and projector models of a structured-light rig, and the geometry between them.
+//!
+//! This crate is pure: no I/O, no clock. It holds
+//! - [`model`]: the pinhole + skew + Brown–Conrady lens model shared by camera and projector
+//!   (projection, distortion, undistortion, pixel rays),
+//! - [`Calibration`]: a calibrated camera–projector pair with `projector_from_camera`.
+//!
+//! Conventions (DESIGN.md §7): millimetres; camera frame x right, y down, z forward; pixel
+//! centres at integer coordinates, (0, 0) the centre of the top-left pixel (OpenCV's
+//! convention); `X_projector = R · X_camera + t`.
+
+pub mod model;
+
+pub use model::{Distortion, Intrinsics, RigidTransform};
+
+use serde::{Deserialize, Serialize};
+
+/// A calibrated camera–projector pair.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// The camera's lens model.
+    pub camera: Intrinsics,
+    /// The projector's lens model (an inverse camera; its "image" is the slide).
+    pub projector: Intrinsics,
+    /// Maps points from camera coordinates to projector coordinates (mm).
+    pub projector_from_camera: RigidTransform,
+}

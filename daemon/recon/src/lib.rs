@@ -1,0 +1,1 @@
+//! Reconstruction pipeline: decode, triangulate, fill holes, build meshes, write capture outputs

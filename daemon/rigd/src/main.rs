@@ -1,0 +1,3 @@
+//! rigd: the structured-light face-capture daemon and its command-line tools
+
+fn main() {}
