@@ -1,0 +1,12 @@
+//! Shared helpers for the end-to-end tests in `tests/tests/`: locating `../shared/data`.
+
+use std::path::PathBuf;
+
+/// The shared data folder (`../shared/data` from the repository root), if present.
+///
+/// Tests that need it print that they were skipped when it is absent, and must pass when it
+/// is present.
+pub fn shared_data() -> Option<PathBuf> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    root.is_dir().then_some(root)
+}
