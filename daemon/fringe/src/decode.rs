@@ -22,6 +22,10 @@ pub struct DecodeOptions {
     /// Pixels whose fringe modulation (amplitude, in normalised grey levels) is below this are
     /// masked out.
     pub min_modulation: f32,
+    /// Phase-shift codec: largest disagreement between a frequency level and the prediction
+    /// from the next coarser one, in fine periods (in `(0, 0.5]`); pixels beyond it are masked
+    /// and counted as unwrap failures.
+    pub max_unwrap_disagreement: f32,
 }
 
 impl Default for DecodeOptions {
@@ -29,6 +33,7 @@ impl Default for DecodeOptions {
         Self {
             unwrap_order: UnwrapOrder::default(),
             min_modulation: 0.02,
+            max_unwrap_disagreement: 0.25,
         }
     }
 }
@@ -142,6 +147,14 @@ pub enum DecodeError {
     /// The marker band could not be located with confidence.
     #[error("marker band not found: {0}")]
     MarkerNotFound(String),
+    /// A decode option is out of range.
+    #[error("invalid decode option {option}: {reason}")]
+    InvalidOption {
+        /// Which option.
+        option: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// The pattern description is invalid.
     #[error(transparent)]
     Pattern(#[from] crate::PatternError),

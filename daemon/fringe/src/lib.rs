@@ -24,9 +24,12 @@ pub use decode::{
 };
 pub use pattern::{
     Axis, Codec, MarkerBand, MarkerMode, PatternDescription, PatternError, PhaseShiftAxis,
-    PhaseShiftPattern, ProjectorSize, SeedPattern, TextureSlide,
+    PhaseShiftPattern, PhaseStepSign, ProjectorSize, SeedPattern, SlideQuantization, TextureSlide,
 };
-pub use slides::{Slide, SlideRole, slides};
+pub use slides::{
+    Slide, SlideInfo, SlideRole, phase_shift_intensity, seed_intensity, slide_infos, slide_roles,
+    slides,
+};
 
 /// A grey image with `f32` samples normalised to `[0, 1]`.
 pub type GrayF32 = image::ImageBuffer<image::Luma<f32>, Vec<f32>>;

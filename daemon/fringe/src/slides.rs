@@ -1,10 +1,16 @@
 //! Slide generation: the images the projector shows, in capture order, with their roles.
+//!
+//! [`slide_roles`] lists what each frame of a capture is without rendering anything (for
+//! `slides.json` and for decoders); [`slides`] renders the projector images.
 
-use crate::{Axis, Codec, GrayF32, MarkerMode, PatternDescription, TextureSlide};
+use crate::{
+    Axis, Codec, GrayF32, MarkerMode, PatternDescription, PhaseShiftPattern, TextureSlide,
+};
 use serde::Serialize;
 use std::f64::consts::TAU;
 
-/// What a slide is for.
+/// What a slide is for. Serialises as an object tagged by `"role"`, e.g.
+/// `{"role": "phase-shift", "axis": "columns", "frequency": 0, ...}`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 #[serde(tag = "role", rename_all = "kebab-case")]
 pub enum SlideRole {
@@ -12,6 +18,9 @@ pub enum SlideRole {
     Texture,
     /// Seed codec: the fringe slide with its marker band.
     Structure,
+    /// Phase-shift codec: the optional full-white slide captured first (board detection,
+    /// texture).
+    White,
     /// Phase-shift codec: step `step` of frequency `frequency` (index into `periods_across`) on
     /// `axis`.
     PhaseShift {
@@ -21,9 +30,43 @@ pub enum SlideRole {
         frequency: usize,
         /// Number of periods across the axis at this frequency.
         periods_across: f64,
+        /// Grating pitch along the axis, in projector pixels.
+        pitch_px: f64,
         /// Step index k in 0..N.
         step: u32,
+        /// Steps N of this frequency.
+        steps: u32,
+        /// Phase shift of this step, `s · 2π k / N`, in radians.
+        shift_rad: f64,
     },
+}
+
+impl SlideRole {
+    /// A one-line human description, e.g. `"columns, 16 periods (pitch 114 px), step 2/3"`.
+    pub fn describe(&self) -> String {
+        match self {
+            SlideRole::Texture => "texture (projector black or white)".to_owned(),
+            SlideRole::Structure => "fringe with marker band".to_owned(),
+            SlideRole::White => "white".to_owned(),
+            SlideRole::PhaseShift {
+                axis,
+                periods_across,
+                pitch_px,
+                step,
+                steps,
+                ..
+            } => {
+                let axis = match axis {
+                    Axis::Columns => "columns",
+                    Axis::Rows => "rows",
+                };
+                format!(
+                    "{axis}, {periods_across} periods (pitch {pitch_px} px), step {}/{steps}",
+                    step + 1
+                )
+            }
+        }
+    }
 }
 
 /// One slide: its role and the projector image (`[0, 1]`).
@@ -35,9 +78,66 @@ pub struct Slide {
     pub image: GrayF32,
 }
 
+/// One entry of a `slides.json` listing: frame index, role and a description.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SlideInfo {
+    /// Index of the frame in the capture (0-based, capture order).
+    pub index: usize,
+    /// The role, flattened into this object (`"role": "phase-shift", "axis": ...`).
+    #[serde(flatten)]
+    pub role: SlideRole,
+    /// [`SlideRole::describe`].
+    pub description: String,
+}
+
+/// The role of every frame of a capture, in capture order, without rendering the slides.
+/// Its length is [`PatternDescription::frame_count`].
+pub fn slide_roles(pattern: &PatternDescription) -> Vec<SlideRole> {
+    match &pattern.codec {
+        Codec::Seed(_) => vec![SlideRole::Texture, SlideRole::Structure],
+        Codec::PhaseShift(ps) => {
+            let mut roles = Vec::with_capacity(ps.frame_count());
+            if ps.white_frame {
+                roles.push(SlideRole::White);
+            }
+            for a in &ps.axes {
+                let extent = a.extent_px(pattern.projector);
+                for (frequency, &periods_across) in a.periods_across.iter().enumerate() {
+                    for step in 0..a.steps {
+                        roles.push(SlideRole::PhaseShift {
+                            axis: a.axis,
+                            frequency,
+                            periods_across,
+                            pitch_px: extent / periods_across,
+                            step,
+                            steps: a.steps,
+                            shift_rad: ps.step_shift_rad(step, a.steps),
+                        });
+                    }
+                }
+            }
+            roles
+        }
+    }
+}
+
+/// The `slides.json` listing of a pattern: one [`SlideInfo`] per frame.
+pub fn slide_infos(pattern: &PatternDescription) -> Vec<SlideInfo> {
+    slide_roles(pattern)
+        .into_iter()
+        .enumerate()
+        .map(|(index, role)| SlideInfo {
+            index,
+            role,
+            description: role.describe(),
+        })
+        .collect()
+}
+
 /// Renders every slide of a pattern in capture order.
 pub fn slides(pattern: &PatternDescription) -> Vec<Slide> {
     let (w, h) = (pattern.projector.width, pattern.projector.height);
+    let roles = slide_roles(pattern);
     match &pattern.codec {
         Codec::Seed(seed) => {
             let texture_level = match seed.texture_slide {
@@ -59,37 +159,54 @@ pub fn slides(pattern: &PatternDescription) -> Vec<Slide> {
                 },
             ]
         }
-        Codec::PhaseShift(ps) => {
-            let mut out = Vec::new();
-            for a in &ps.axes {
-                let extent = f64::from(match a.axis {
-                    Axis::Columns => w,
-                    Axis::Rows => h,
-                });
-                for (frequency, &periods_across) in a.periods_across.iter().enumerate() {
-                    let pitch = extent / periods_across;
-                    for step in 0..a.steps {
-                        let shift = TAU * f64::from(step) / f64::from(a.steps);
-                        let image = GrayF32::from_fn(w, h, |x, y| {
-                            let coord = f64::from(match a.axis {
-                                Axis::Columns => x,
-                                Axis::Rows => y,
-                            });
-                            image::Luma([(0.5 + 0.5 * (TAU * coord / pitch - shift).cos()) as f32])
-                        });
-                        let role = SlideRole::PhaseShift {
-                            axis: a.axis,
-                            frequency,
-                            periods_across,
-                            step,
-                        };
-                        out.push(Slide { role, image });
-                    }
-                }
-            }
-            out
-        }
+        Codec::PhaseShift(ps) => roles
+            .into_iter()
+            .map(|role| Slide {
+                role,
+                image: render_phase_shift(ps, role, w, h),
+            })
+            .collect(),
     }
+}
+
+/// Renders one phase-shift slide (or the white slide).
+fn render_phase_shift(ps: &PhaseShiftPattern, role: SlideRole, w: u32, h: u32) -> GrayF32 {
+    let SlideRole::PhaseShift {
+        axis,
+        pitch_px,
+        shift_rad,
+        ..
+    } = role
+    else {
+        return GrayF32::from_pixel(w, h, image::Luma([1.0]));
+    };
+    // The slide is constant across the coded axis's other direction: render one profile.
+    let extent = match axis {
+        Axis::Columns => w,
+        Axis::Rows => h,
+    };
+    let profile: Vec<f32> = (0..extent)
+        .map(|c| phase_shift_intensity(ps, f64::from(c), pitch_px, shift_rad) as f32)
+        .collect();
+    GrayF32::from_fn(w, h, |x, y| {
+        let c = match axis {
+            Axis::Columns => x,
+            Axis::Rows => y,
+        };
+        image::Luma([profile[c as usize]])
+    })
+}
+
+/// Intensity in `[0, 1]` of a phase-shift slide at coordinate `coord` along its axis
+/// (projector px), pitch `pitch_px` and step shift `shift_rad`, quantised as the pattern says.
+pub fn phase_shift_intensity(
+    ps: &PhaseShiftPattern,
+    coord: f64,
+    pitch_px: f64,
+    shift_rad: f64,
+) -> f64 {
+    ps.quantization
+        .apply(ps.intensity(coord, pitch_px, shift_rad))
 }
 
 /// Intensity of the seed structure slide at projector pixel (x, y): the main grating
@@ -105,5 +222,171 @@ pub fn seed_intensity(seed: &crate::SeedPattern, x: f64, y: f64) -> f64 {
     match m.mode {
         MarkerMode::Replaced => marker,
         MarkerMode::Added => 0.5 * main + 0.5 * marker,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{PhaseShiftAxis, PhaseStepSign, ProjectorSize, SlideQuantization};
+
+    fn phase_shift(ps: PhaseShiftPattern, width: u32, height: u32) -> PatternDescription {
+        PatternDescription::new(ProjectorSize { width, height }, Codec::PhaseShift(ps))
+    }
+
+    fn axis(axis: Axis, steps: u32, periods_across: &[f64]) -> PhaseShiftAxis {
+        PhaseShiftAxis {
+            axis,
+            steps,
+            periods_across: periods_across.to_vec(),
+        }
+    }
+
+    #[test]
+    fn three_step_slides_follow_the_documented_formula() {
+        let p = phase_shift(
+            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+            1824,
+            8,
+        );
+        let s = slides(&p);
+        assert_eq!(s.len(), 6);
+        for (i, slide) in s.iter().enumerate() {
+            let (frequency, k) = (i / 3, (i % 3) as f64);
+            let pitch = if frequency == 0 { 114.0 } else { 1824.0 };
+            for x in [0u32, 1, 57, 113, 500, 1823] {
+                let expected = 0.5 + 0.5 * (TAU * f64::from(x) / pitch - TAU * k / 3.0).cos();
+                for y in [0, 7] {
+                    let got = f64::from(slide.image.get_pixel(x, y)[0]);
+                    // Tolerance: f32 rounding of a value in [0, 1].
+                    assert!(
+                        (got - expected).abs() < 1e-6,
+                        "slide {i} x {x}: {got} vs {expected}"
+                    );
+                }
+            }
+        }
+        assert_eq!(
+            s[4].role,
+            SlideRole::PhaseShift {
+                axis: Axis::Columns,
+                frequency: 1,
+                periods_across: 1.0,
+                pitch_px: 1824.0,
+                step: 1,
+                steps: 3,
+                shift_rad: -TAU / 3.0,
+            }
+        );
+    }
+
+    #[test]
+    fn row_slides_positive_sign_offset_and_quantization() {
+        let ps = PhaseShiftPattern {
+            white_frame: true,
+            step_sign: PhaseStepSign::Positive,
+            phase_offset_rad: 0.3,
+            quantization: SlideQuantization::EightBit,
+            ..PhaseShiftPattern::new(vec![axis(Axis::Rows, 4, &[1.0, 10.0])])
+        };
+        let p = phase_shift(ps, 32, 200);
+        let s = slides(&p);
+        assert_eq!(s[0].role, SlideRole::White);
+        assert!(s[0].image.pixels().all(|v| v[0] == 1.0));
+        // Slide of frequency 1 (10 periods, pitch 20 rows), step 3.
+        let slide = &s[1 + 4 + 3];
+        for y in 0..200u32 {
+            let exact = 0.5 + 0.5 * (TAU * f64::from(y) / 20.0 + 0.3 + TAU * 3.0 / 4.0).cos();
+            let got = f64::from(slide.image.get_pixel(5, y)[0]);
+            // 8-bit quantisation: within half a level, and on a level.
+            assert!(
+                (got - exact).abs() <= 0.5 / 255.0 + 1e-6,
+                "row {y}: {got} vs {exact}"
+            );
+            assert!(((got * 255.0) - (got * 255.0).round()).abs() < 1e-4);
+            assert_eq!(slide.image.get_pixel(0, y), slide.image.get_pixel(31, y));
+        }
+    }
+
+    #[test]
+    fn frame_count_matches_slides_and_roles() {
+        let patterns = [
+            PatternDescription::default_seed(ProjectorSize {
+                width: 640,
+                height: 240,
+            }),
+            phase_shift(
+                PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+                320,
+                240,
+            ),
+            phase_shift(
+                PhaseShiftPattern {
+                    white_frame: true,
+                    ..PhaseShiftPattern::new(vec![
+                        axis(Axis::Columns, 5, &[1.0, 8.0, 40.0]),
+                        axis(Axis::Rows, 4, &[6.0, 1.0]),
+                    ])
+                },
+                320,
+                240,
+            ),
+        ];
+        for p in &patterns {
+            p.validate().unwrap();
+            assert_eq!(slides(p).len(), p.frame_count());
+            assert_eq!(slide_roles(p).len(), p.frame_count());
+            let roles: Vec<SlideRole> = slides(p).iter().map(|s| s.role).collect();
+            assert_eq!(roles, slide_roles(p));
+        }
+        assert_eq!(patterns[2].frame_count(), 1 + 15 + 8);
+    }
+
+    #[test]
+    fn slide_infos_serialise_for_slides_json() {
+        let p = phase_shift(
+            PhaseShiftPattern {
+                white_frame: true,
+                ..PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])])
+            },
+            1824,
+            1140,
+        );
+        let infos = slide_infos(&p);
+        let json = serde_json::to_value(&infos).unwrap();
+        assert_eq!(json[0]["role"], "white");
+        assert_eq!(json[0]["index"], 0);
+        assert_eq!(json[3]["role"], "phase-shift");
+        assert_eq!(json[3]["axis"], "columns");
+        assert_eq!(json[3]["frequency"], 0);
+        assert_eq!(json[3]["step"], 2);
+        assert_eq!(json[3]["pitch_px"], 114.0);
+        assert_eq!(
+            json[3]["description"],
+            "columns, 16 periods (pitch 114 px), step 3/3"
+        );
+        let seed = slide_infos(&PatternDescription::default_seed(ProjectorSize {
+            width: 64,
+            height: 64,
+        }));
+        assert_eq!(serde_json::to_value(&seed).unwrap()[1]["role"], "structure");
+    }
+
+    #[test]
+    fn seed_slide_has_marker_band_added_at_half_amplitude() {
+        let p = PatternDescription::default_seed(ProjectorSize {
+            width: 1280,
+            height: 1024,
+        });
+        let Codec::Seed(seed) = &p.codec else {
+            unreachable!()
+        };
+        // Outside the band: main grating only.
+        assert!((seed_intensity(seed, 100.0, 3.0) - 1.0).abs() < 1e-12);
+        // Band centre (x = 480 is a main-grating maximum), y = 20 is a marker minimum.
+        assert!((seed_intensity(seed, 480.0, 20.0) - 0.5).abs() < 1e-12);
+        let s = slides(&p);
+        assert_eq!(s[0].role, SlideRole::Texture);
+        assert!(s[0].image.pixels().all(|v| v[0] == 0.0));
     }
 }
