@@ -3,15 +3,21 @@
 //! This crate is pure: no I/O, no clock. It holds
 //! - [`model`]: the pinhole + skew + Brown–Conrady lens model shared by camera and projector
 //!   (projection, distortion, undistortion, pixel rays),
-//! - [`Calibration`]: a calibrated camera–projector pair with `projector_from_camera`.
+//! - [`Calibration`]: a calibrated camera–projector pair with `projector_from_camera`,
+//! - [`validate`]: checks of a calibration with typed errors naming the field,
+//! - [`triangulate`]: depth, points and normals from decoded projector coordinates.
 //!
 //! Conventions (DESIGN.md §7): millimetres; camera frame x right, y down, z forward; pixel
 //! centres at integer coordinates, (0, 0) the centre of the top-left pixel (OpenCV's
 //! convention); `X_projector = R · X_camera + t`.
 
 pub mod model;
+pub mod triangulate;
+pub mod validate;
 
 pub use model::{Distortion, Intrinsics, RigidTransform};
+pub use triangulate::{TriangulationError, Triangulator, normals_from_points};
+pub use validate::CalibrationError;
 
 use serde::{Deserialize, Serialize};
 

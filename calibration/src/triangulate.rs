@@ -1,0 +1,888 @@
+//! Triangulation: depth per camera pixel from the decoded projector column (or row), points and
+//! normals. This is the reconstruction's hot path.
+//!
+//! The camera ray through a pixel (camera distortion removed, precomputed once per calibration)
+//! meets the projector's *column surface*: the set of projector rays whose distorted projection
+//! lands on column `x'`. Without projector distortion that surface is a plane through the
+//! projector centre and the depth has a closed form (DESIGN.md §2 step 7, with skew):
+//!
+//! With `d = (a, b, 1)` the undistorted camera ray, `q = R d`, `X_p = z q + t`, and the projector
+//! pixel `x' = f'_x X_p/Z_p + s' Y_p/Z_p + c'_x`, the column plane is `m · X_p = 0` with
+//! `m = (f'_x, s', c'_x − x')`, so `z = −(m · t) / (m · q)`, i.e.
+//! `z = (f'_x t_x + s' t_y + c'_x t_z − x' t_z) / ((x' − c'_x) q_z − f'_x q_x − s' q_y)`.
+//! Rows use `m = (0, f'_y, c'_y − y')`.
+//!
+//! With projector distortion the surface is curved: the plane solution is the start of a Newton
+//! iteration on `z` along the camera ray until the distorted projection of the point lands on
+//! `x'` (to 1e-6 px). Intersections behind either device, at a grazing angle (camera ray almost
+//! inside the column plane), or outside the projector lens's valid field are rejected (NaN).
+
+use nalgebra::{Matrix3, Point2, Vector2, Vector3};
+use rayon::prelude::*;
+use thiserror::Error;
+
+use crate::Calibration;
+use crate::model::Intrinsics;
+use crate::validate::CalibrationError;
+
+/// Default smallest angle between a camera ray and the projector's column (row) plane, in rad
+/// (1°). Below it the intersection is too ill-conditioned to trust.
+pub const DEFAULT_MIN_INTERSECTION_ANGLE_RAD: f64 = std::f64::consts::PI / 180.0;
+
+/// Newton iterations allowed when refining against projector distortion.
+const MAX_NEWTON_ITERATIONS: u32 = 12;
+
+/// Newton stops once the projector residual is below this (px); the step just taken then leaves
+/// a residual of order its square.
+const NEWTON_RESIDUAL_PX: f64 = 1e-6;
+
+/// How far beyond the projector image's corners (as a factor on the undistorted normalized
+/// radius) a solution may lie before the lens model is no longer trusted.
+const PROJECTOR_FIELD_MARGIN: f64 = 1.25;
+
+/// Why triangulation could not run.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum TriangulationError {
+    /// The calibration does not pass [`Calibration::validate`].
+    #[error("invalid calibration: {0}")]
+    InvalidCalibration(#[from] CalibrationError),
+    /// The input map does not have one value per camera pixel.
+    #[error("input has {actual} values, the camera image has {expected} pixels ({width}×{height})")]
+    LengthMismatch {
+        /// `width · height` of the camera.
+        expected: usize,
+        /// Length of the input.
+        actual: usize,
+        /// Camera width (px).
+        width: u32,
+        /// Camera height (px).
+        height: u32,
+    },
+    /// The requested minimum intersection angle is outside `(0, π/2)` rad.
+    #[error("minimum intersection angle must lie in (0, π/2) rad, got {0}")]
+    BadAngle(f64),
+}
+
+/// A projector image coordinate as a linear function of distorted normalized projector
+/// coordinates: `coordinate = c0 · x_d + c1 · y_d + offset`.
+#[derive(Debug, Clone, Copy)]
+struct ProjectorAxis {
+    c0: f64,
+    c1: f64,
+    offset: f64,
+}
+
+impl ProjectorAxis {
+    fn column(projector: &Intrinsics) -> Self {
+        Self {
+            c0: projector.fx,
+            c1: projector.skew,
+            offset: projector.cx,
+        }
+    }
+
+    fn row(projector: &Intrinsics) -> Self {
+        Self {
+            c0: 0.0,
+            c1: projector.fy,
+            offset: projector.cy,
+        }
+    }
+}
+
+/// Depth from projector coordinates for one calibration: the camera's undistorted rays per pixel
+/// are computed once in [`Triangulator::new`], then every depth map costs a few flops per pixel.
+#[derive(Debug, Clone)]
+pub struct Triangulator {
+    width: u32,
+    height: u32,
+    /// Undistorted normalized camera coordinates `(a, b)` per pixel, row-major; NaN where the
+    /// camera's undistortion does not converge.
+    rays: Vec<[f64; 2]>,
+    camera: Intrinsics,
+    projector: Intrinsics,
+    projector_from_camera_rotation: Matrix3<f64>,
+    projector_from_camera_translation_mm: Vector3<f64>,
+    column_axis: ProjectorAxis,
+    row_axis: ProjectorAxis,
+    /// Largest squared undistorted normalized radius trusted in the projector (∞ without
+    /// distortion: a pinhole is valid everywhere).
+    projector_field_radius2: f64,
+    min_sin_angle2: f64,
+}
+
+impl Triangulator {
+    /// Validates the calibration and precomputes the camera's undistorted ray for every pixel.
+    pub fn new(calibration: &Calibration) -> Result<Self, TriangulationError> {
+        calibration.validate()?;
+        let camera = calibration.camera;
+        let projector = calibration.projector;
+        let (width, height) = (camera.width, camera.height);
+        let row_len = width as usize;
+        let mut rays = vec![[f64::NAN; 2]; row_len * height as usize];
+        rays.par_chunks_mut(row_len)
+            .enumerate()
+            .for_each(|(y, row)| {
+                for (x, ray) in row.iter_mut().enumerate() {
+                    let px = Point2::new(x as f64, y as f64);
+                    if let Some(n) = camera.normalized_from_pixel(px) {
+                        *ray = [n.x, n.y];
+                    }
+                }
+            });
+        let projector_field_radius2 = if projector.distortion.is_none() {
+            f64::INFINITY
+        } else {
+            let w = f64::from(projector.width) - 0.5;
+            let h = f64::from(projector.height) - 0.5;
+            let mut r2 = 0.0_f64;
+            for (x, y) in [(-0.5, -0.5), (w, -0.5), (-0.5, h), (w, h)] {
+                // Validation has checked that undistortion converges at these corners.
+                if let Some(n) = projector.normalized_from_pixel(Point2::new(x, y)) {
+                    r2 = r2.max(n.norm_squared());
+                }
+            }
+            r2 * PROJECTOR_FIELD_MARGIN * PROJECTOR_FIELD_MARGIN
+        };
+        let min_sin = DEFAULT_MIN_INTERSECTION_ANGLE_RAD.sin();
+        Ok(Self {
+            width,
+            height,
+            rays,
+            camera,
+            projector,
+            projector_from_camera_rotation: *calibration.projector_from_camera.rotation.matrix(),
+            projector_from_camera_translation_mm: calibration.projector_from_camera.translation_mm,
+            column_axis: ProjectorAxis::column(&projector),
+            row_axis: ProjectorAxis::row(&projector),
+            projector_field_radius2,
+            min_sin_angle2: min_sin * min_sin,
+        })
+    }
+
+    /// The same triangulator with another minimum angle (rad) between a camera ray and the
+    /// projector plane it meets; intersections at a smaller angle give NaN.
+    pub fn with_min_intersection_angle(
+        mut self,
+        angle_rad: f64,
+    ) -> Result<Self, TriangulationError> {
+        if !(angle_rad > 0.0 && angle_rad < std::f64::consts::FRAC_PI_2) {
+            return Err(TriangulationError::BadAngle(angle_rad));
+        }
+        let s = angle_rad.sin();
+        self.min_sin_angle2 = s * s;
+        Ok(self)
+    }
+
+    /// Camera image size `(width, height)` in pixels.
+    pub fn camera_size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    /// The camera's undistorted ray direction `(a, b, 1)` at pixel `(x, y)`; `None` outside the
+    /// image or where undistortion does not converge.
+    pub fn camera_ray(&self, x: u32, y: u32) -> Option<Vector3<f64>> {
+        if x >= self.width || y >= self.height {
+            return None;
+        }
+        let [a, b] = self.rays[y as usize * self.width as usize + x as usize];
+        (a.is_finite() && b.is_finite()).then(|| Vector3::new(a, b, 1.0))
+    }
+
+    /// z (mm) per camera pixel (row-major) from the projector column per camera pixel; NaN in →
+    /// NaN out; NaN where no valid intersection in front of both devices.
+    pub fn depth_from_columns(&self, projector_x: &[f32]) -> Result<Vec<f32>, TriangulationError> {
+        self.depth_map(projector_x, self.column_axis)
+    }
+
+    /// z (mm) per camera pixel (row-major) from the projector row per camera pixel; NaN in → NaN
+    /// out; NaN where no valid intersection in front of both devices.
+    pub fn depth_from_rows(&self, projector_y: &[f32]) -> Result<Vec<f32>, TriangulationError> {
+        self.depth_map(projector_y, self.row_axis)
+    }
+
+    /// Depth at one camera pixel position (sub-pixel allowed) given the projector column — used by
+    /// tests and real-data comparisons. The ray is computed exactly (in f64) for this position.
+    pub fn depth_at(&self, px_in_camera: Point2<f64>, projector_x: f64) -> Option<f64> {
+        let ray = self.camera.ray(px_in_camera)?;
+        self.intersect(ray, projector_x, self.column_axis)
+    }
+
+    /// Like [`Triangulator::depth_at`], for a projector row.
+    pub fn depth_at_row(&self, px_in_camera: Point2<f64>, projector_y: f64) -> Option<f64> {
+        let ray = self.camera.ray(px_in_camera)?;
+        self.intersect(ray, projector_y, self.row_axis)
+    }
+
+    /// The 3-D point (camera frame, mm) at camera pixel `(x, y)` with depth `z_mm`; NaN outside the
+    /// image, where the ray is undefined or `z_mm` is NaN.
+    pub fn point(&self, x: u32, y: u32, z_mm: f32) -> [f32; 3] {
+        match self.camera_ray(x, y) {
+            Some(ray) => {
+                let z = f64::from(z_mm);
+                [(ray.x * z) as f32, (ray.y * z) as f32, z_mm]
+            }
+            None => [f32::NAN; 3],
+        }
+    }
+
+    /// 3-D points (camera frame, mm) for a depth map, row-major; NaN where no depth. Entries past
+    /// the camera's pixel count (a too-long input) are NaN.
+    pub fn points(&self, depth_mm: &[f32]) -> Vec<[f32; 3]> {
+        let mut out = vec![[f32::NAN; 3]; depth_mm.len()];
+        let row_len = self.width as usize;
+        out.par_chunks_mut(row_len)
+            .zip(depth_mm.par_chunks(row_len))
+            .enumerate()
+            .for_each(|(y, (out_row, depth_row))| {
+                let start = y * row_len;
+                let Some(rays) = self.rays.get(start..start + depth_row.len()) else {
+                    return;
+                };
+                for ((p, &z_mm), &[a, b]) in out_row.iter_mut().zip(depth_row).zip(rays) {
+                    if z_mm.is_finite() && a.is_finite() && b.is_finite() {
+                        let z = f64::from(z_mm);
+                        *p = [(a * z) as f32, (b * z) as f32, z_mm];
+                    }
+                }
+            });
+        out
+    }
+
+    fn depth_map(
+        &self,
+        coordinates: &[f32],
+        axis: ProjectorAxis,
+    ) -> Result<Vec<f32>, TriangulationError> {
+        let expected = self.rays.len();
+        if coordinates.len() != expected {
+            return Err(TriangulationError::LengthMismatch {
+                expected,
+                actual: coordinates.len(),
+                width: self.width,
+                height: self.height,
+            });
+        }
+        let mut depth = vec![f32::NAN; expected];
+        let row_len = self.width as usize;
+        depth
+            .par_chunks_mut(row_len)
+            .zip(coordinates.par_chunks(row_len))
+            .zip(self.rays.par_chunks(row_len))
+            .for_each(|((depth_row, coordinate_row), ray_row)| {
+                for ((z_out, &coordinate), &[a, b]) in
+                    depth_row.iter_mut().zip(coordinate_row).zip(ray_row)
+                {
+                    if coordinate.is_finite() {
+                        let ray = Vector3::new(a, b, 1.0);
+                        if let Some(z) = self.intersect(ray, f64::from(coordinate), axis) {
+                            *z_out = z as f32;
+                        }
+                    }
+                }
+            });
+        Ok(depth)
+    }
+
+    /// Depth along the camera ray `ray = (a, b, 1)` where it meets projector coordinate
+    /// `coordinate` on `axis`.
+    #[inline]
+    fn intersect(&self, ray: Vector3<f64>, coordinate: f64, axis: ProjectorAxis) -> Option<f64> {
+        let q = self.projector_from_camera_rotation * ray;
+        let t = self.projector_from_camera_translation_mm;
+        // Normal of the plane through the projector centre holding undistorted coordinate
+        // `coordinate`: c0·X + c1·Y + (offset − coordinate)·Z = 0.
+        let m = Vector3::new(axis.c0, axis.c1, axis.offset - coordinate);
+        let den = m.dot(&q);
+        // sin²(angle between ray and plane) = (m·q)² / (|m|² |q|²); NaN fails the test.
+        let grazing_ok = den * den >= self.min_sin_angle2 * m.norm_squared() * q.norm_squared();
+        if !grazing_ok {
+            return None;
+        }
+        let mut z = -m.dot(&t) / den;
+        if self.projector_field_radius2.is_finite() {
+            z = self.refine_distorted(q, z, coordinate, axis)?;
+        }
+        let z_in_projector = z * q.z + t.z;
+        (z > 0.0 && z_in_projector > 0.0).then_some(z)
+    }
+
+    /// Newton on depth `z` along the camera ray (direction `q` in the projector frame) so that the
+    /// distorted projection of `z q + t` lands on `coordinate`.
+    #[inline]
+    fn refine_distorted(
+        &self,
+        q: Vector3<f64>,
+        z0: f64,
+        coordinate: f64,
+        axis: ProjectorAxis,
+    ) -> Option<f64> {
+        let t = self.projector_from_camera_translation_mm;
+        let distortion = &self.projector.distortion;
+        let mut z = z0;
+        for _ in 0..MAX_NEWTON_ITERATIONS {
+            let p = q * z + t;
+            if p.z.is_nan() || p.z <= 0.0 {
+                return None;
+            }
+            let inv_z = 1.0 / p.z;
+            let n = Vector2::new(p.x * inv_z, p.y * inv_z);
+            let inside_field = n.norm_squared() <= self.projector_field_radius2;
+            if !inside_field {
+                return None;
+            }
+            let d = distortion.distort(n);
+            let residual = axis.c0 * d.x + axis.c1 * d.y + axis.offset - coordinate;
+            let dn_dz = Vector2::new((q.x - n.x * q.z) * inv_z, (q.y - n.y * q.z) * inv_z);
+            let dd_dz = distortion.jacobian(n) * dn_dz;
+            let slope = axis.c0 * dd_dz.x + axis.c1 * dd_dz.y;
+            if slope == 0.0 || !slope.is_finite() {
+                return None;
+            }
+            z -= residual / slope;
+            if residual.abs() < NEWTON_RESIDUAL_PX {
+                return z.is_finite().then_some(z);
+            }
+        }
+        None
+    }
+}
+
+/// Unit normals (camera frame) facing the camera, one per point of an organized `width × height`
+/// point grid; NaN where undefined (the point or both neighbours along an axis missing).
+///
+/// Tangents are central differences; where the two one-sided differences along an axis differ by
+/// more than a factor of 2 in length (a depth jump) the shorter one is used, so normals at the
+/// edge of a surface are not bent towards the background.
+pub fn normals_from_points(width: u32, height: u32, points: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    let (w, h) = (width as usize, height as usize);
+    let mut normals = vec![[f32::NAN; 3]; points.len()];
+    if w == 0 || points.len() < w * h {
+        return normals;
+    }
+    let at = |x: usize, y: usize| -> Option<Vector3<f64>> {
+        let p = points[y * w + x];
+        let v = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        (v.x.is_finite() && v.y.is_finite() && v.z.is_finite()).then_some(v)
+    };
+    normals[..w * h]
+        .par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, normal) in row.iter_mut().enumerate() {
+                let Some(centre) = at(x, y) else { continue };
+                let previous_x = if x > 0 { at(x - 1, y) } else { None };
+                let next_x = if x + 1 < w { at(x + 1, y) } else { None };
+                let previous_y = if y > 0 { at(x, y - 1) } else { None };
+                let next_y = if y + 1 < h { at(x, y + 1) } else { None };
+                let (Some(tx), Some(ty)) = (
+                    tangent(previous_x, centre, next_x),
+                    tangent(previous_y, centre, next_y),
+                ) else {
+                    continue;
+                };
+                let n = tx.cross(&ty);
+                let length = n.norm();
+                if length.is_nan() || length <= 0.0 {
+                    continue;
+                }
+                // Face the camera: the normal points against the viewing ray.
+                let n = if n.dot(&centre) > 0.0 { -n } else { n } / length;
+                *normal = [n.x as f32, n.y as f32, n.z as f32];
+            }
+        });
+    normals
+}
+
+/// Tangent along one grid axis from the neighbours before and after `centre`.
+fn tangent(
+    previous: Option<Vector3<f64>>,
+    centre: Vector3<f64>,
+    next: Option<Vector3<f64>>,
+) -> Option<Vector3<f64>> {
+    match (previous, next) {
+        (Some(p), Some(n)) => {
+            let backward = centre - p;
+            let forward = n - centre;
+            let (lb, lf) = (backward.norm(), forward.norm());
+            if lb.max(lf) <= 2.0 * lb.min(lf) {
+                Some((n - p) * 0.5)
+            } else if lb < lf {
+                Some(backward)
+            } else {
+                Some(forward)
+            }
+        }
+        (Some(p), None) => Some(centre - p),
+        (None, Some(n)) => Some(n - centre),
+        (None, None) => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Distortion, RigidTransform};
+    use nalgebra::{Point3, Rotation3};
+
+    const CAMERA_DISTORTION: Distortion = Distortion {
+        k1: -0.12,
+        k2: 0.08,
+        p1: 0.001,
+        p2: -0.0007,
+        k3: -0.01,
+    };
+    const PROJECTOR_DISTORTION: Distortion = Distortion {
+        k1: -0.04,
+        k2: 0.02,
+        p1: 0.0004,
+        p2: -0.0006,
+        k3: 0.0,
+    };
+
+    /// A small camera (so tests run fast) with skew on both devices and an off-centre projector
+    /// principal point, like a real projector's.
+    fn calibration(camera: Distortion, projector: Distortion) -> Calibration {
+        Calibration {
+            camera: Intrinsics {
+                width: 160,
+                height: 128,
+                fx: 190.0,
+                fy: 188.0,
+                cx: 80.3,
+                cy: 63.1,
+                skew: 0.4,
+                distortion: camera,
+            },
+            projector: Intrinsics {
+                width: 228,
+                height: 143,
+                fx: 250.0,
+                fy: 251.0,
+                cx: 110.2,
+                cy: 120.6,
+                skew: -0.3,
+                distortion: projector,
+            },
+            projector_from_camera: RigidTransform {
+                // A diagonal baseline, so that both projector columns and rows triangulate.
+                rotation: Rotation3::from_euler_angles(-0.18, 0.19, 0.02),
+                translation_mm: Vector3::new(-120.0, -110.0, 45.0),
+            },
+        }
+    }
+
+    /// Exact camera-frame surface point of a scene along the camera ray through `px` (f64 ray).
+    trait Scene {
+        fn hit(&self, ray: Vector3<f64>) -> Option<f64>;
+    }
+
+    struct Plane {
+        normal: Vector3<f64>,
+        through: Point3<f64>,
+    }
+
+    impl Scene for Plane {
+        fn hit(&self, ray: Vector3<f64>) -> Option<f64> {
+            let z = self.normal.dot(&self.through.coords) / self.normal.dot(&ray);
+            (z > 0.0).then_some(z)
+        }
+    }
+
+    struct Sphere {
+        centre: Point3<f64>,
+        radius_mm: f64,
+    }
+
+    impl Scene for Sphere {
+        fn hit(&self, ray: Vector3<f64>) -> Option<f64> {
+            // |s d − c|² = r², s along d = (a, b, 1), so s is z.
+            let a = ray.norm_squared();
+            let b = -2.0 * ray.dot(&self.centre.coords);
+            let c = self.centre.coords.norm_squared() - self.radius_mm * self.radius_mm;
+            let disc = b * b - 4.0 * a * c;
+            (disc >= 0.0).then(|| (-b - disc.sqrt()) / (2.0 * a))
+        }
+    }
+
+    fn tilted_plane() -> Plane {
+        Plane {
+            normal: Vector3::new(0.15, -0.1, -1.0).normalize(),
+            through: Point3::new(10.0, -5.0, 620.0),
+        }
+    }
+
+    /// For each camera pixel: the exact depth and projector (column, row) of the scene point, or
+    /// NaN where the scene misses the pixel or the point is outside the projector image.
+    fn ground_truth(
+        calibration: &Calibration,
+        scene: &dyn Scene,
+    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let cam = &calibration.camera;
+        let n = (cam.width * cam.height) as usize;
+        let (mut depth, mut columns, mut rows) =
+            (vec![f64::NAN; n], vec![f64::NAN; n], vec![f64::NAN; n]);
+        for y in 0..cam.height {
+            for x in 0..cam.width {
+                let i = (y * cam.width + x) as usize;
+                let ray = cam
+                    .ray(Point2::new(f64::from(x), f64::from(y)))
+                    .expect("camera ray");
+                let Some(z) = scene.hit(ray) else { continue };
+                let in_projector = calibration
+                    .projector_from_camera
+                    .apply(&Point3::from(ray * z));
+                let Some(px) = calibration.projector.project(&in_projector) else {
+                    continue;
+                };
+                if calibration.projector.contains(px) {
+                    depth[i] = z;
+                    columns[i] = px.x;
+                    rows[i] = px.y;
+                }
+            }
+        }
+        (depth, columns, rows)
+    }
+
+    /// Largest |depth error| (mm) of `depth_at` / `depth_at_row` against ground truth, and the
+    /// number of pixels compared.
+    fn max_error_exact(
+        calibration: &Calibration,
+        scene: &dyn Scene,
+        rows_axis: bool,
+    ) -> (f64, usize) {
+        let tri = Triangulator::new(calibration).expect("valid");
+        let (depth, columns, rows) = ground_truth(calibration, scene);
+        let (mut worst, mut count) = (0.0_f64, 0);
+        for (i, &z_true) in depth.iter().enumerate() {
+            if z_true.is_nan() {
+                continue;
+            }
+            let px = Point2::new((i % 160) as f64, (i / 160) as f64);
+            let z = if rows_axis {
+                tri.depth_at_row(px, rows[i])
+            } else {
+                tri.depth_at(px, columns[i])
+            }
+            .unwrap_or_else(|| panic!("no depth at {px}"));
+            worst = worst.max((z - z_true).abs());
+            count += 1;
+        }
+        (worst, count)
+    }
+
+    #[test]
+    fn pinhole_plane_and_sphere_depth_exact_to_1e_6_mm() {
+        let cal = calibration(Distortion::NONE, Distortion::NONE);
+        let sphere = Sphere {
+            centre: Point3::new(-20.0, 10.0, 650.0),
+            radius_mm: 150.0,
+        };
+        for scene in [&tilted_plane() as &dyn Scene, &sphere] {
+            let (worst, count) = max_error_exact(&cal, scene, false);
+            assert!(count > 4_000, "only {count} pixels compared");
+            assert!(worst <= 1e-6, "max |dz| = {worst} mm");
+        }
+    }
+
+    #[test]
+    fn distorted_camera_and_projector_depth_within_1e_4_mm() {
+        let cal = calibration(CAMERA_DISTORTION, PROJECTOR_DISTORTION);
+        let sphere = Sphere {
+            centre: Point3::new(-20.0, 10.0, 650.0),
+            radius_mm: 150.0,
+        };
+        for scene in [&tilted_plane() as &dyn Scene, &sphere] {
+            for rows_axis in [false, true] {
+                let (worst, count) = max_error_exact(&cal, scene, rows_axis);
+                assert!(count > 4_000, "only {count} pixels compared");
+                assert!(worst <= 1e-4, "rows {rows_axis}: max |dz| = {worst} mm");
+            }
+        }
+    }
+
+    #[test]
+    fn ignoring_projector_distortion_would_be_wrong_by_more_than_0_1_mm() {
+        // Guards the refinement test above against a distortion too weak to matter.
+        let distorted = calibration(CAMERA_DISTORTION, PROJECTOR_DISTORTION);
+        let pinhole = calibration(CAMERA_DISTORTION, Distortion::NONE);
+        let tri = Triangulator::new(&pinhole).expect("valid");
+        let (depth, columns, _) = ground_truth(&distorted, &tilted_plane());
+        let worst = depth
+            .iter()
+            .zip(&columns)
+            .enumerate()
+            .filter(|(_, (z, _))| z.is_finite())
+            .filter_map(|(i, (z, c))| {
+                let px = Point2::new((i % 160) as f64, (i / 160) as f64);
+                tri.depth_at(px, *c).map(|d| (d - z).abs())
+            })
+            .fold(0.0, f64::max);
+        assert!(
+            worst > 0.1,
+            "max |dz| without projector distortion = {worst} mm"
+        );
+    }
+
+    #[test]
+    fn closed_form_matches_design_formula_without_skew() {
+        let mut cal = calibration(Distortion::NONE, Distortion::NONE);
+        cal.projector.skew = 0.0;
+        cal.camera.skew = 0.0;
+        let tri = Triangulator::new(&cal).expect("valid");
+        let (r, t) = (
+            cal.projector_from_camera.rotation.matrix(),
+            cal.projector_from_camera.translation_mm,
+        );
+        let (p, c) = (&cal.projector, &cal.camera);
+        for (x, y, xp) in [
+            (10.0, 20.0, 50.0),
+            (80.0, 64.0, 120.5),
+            (150.0, 120.0, 200.0),
+        ] {
+            let a = (x - c.cx) / c.fx;
+            let b = (y - c.cy) / c.fy;
+            let design = (p.fx * t.x + t.z * p.cx - t.z * xp)
+                / ((xp - p.cx) * (r[(2, 0)] * a + r[(2, 1)] * b + r[(2, 2)])
+                    - p.fx * (r[(0, 0)] * a + r[(0, 1)] * b + r[(0, 2)]));
+            let z = tri.depth_at(Point2::new(x, y), xp).expect("depth");
+            assert!(
+                (z - design).abs() < 1e-9 * design.abs(),
+                "{z} vs {design} mm"
+            );
+        }
+    }
+
+    #[test]
+    fn depth_maps_match_ground_truth_within_f32_rounding() {
+        // f32 input columns (half an ulp ≈ 3e-5 px) and f32 depth (half an ulp ≈ 3e-5 mm at
+        // 600 mm) bound the map's accuracy: 2e-4 mm.
+        let cal = calibration(CAMERA_DISTORTION, PROJECTOR_DISTORTION);
+        let tri = Triangulator::new(&cal).expect("valid");
+        let (depth, columns, rows) = ground_truth(&cal, &tilted_plane());
+        let to_f32 = |v: &[f64]| v.iter().map(|&c| c as f32).collect::<Vec<_>>();
+        for (coords, from_rows) in [(to_f32(&columns), false), (to_f32(&rows), true)] {
+            let map = if from_rows {
+                tri.depth_from_rows(&coords)
+            } else {
+                tri.depth_from_columns(&coords)
+            }
+            .expect("lengths match");
+            let mut compared = 0;
+            for (z, z_true) in map.iter().zip(&depth) {
+                if z_true.is_nan() {
+                    assert!(z.is_nan());
+                    continue;
+                }
+                assert!((f64::from(*z) - z_true).abs() <= 2e-4, "{z} vs {z_true} mm");
+                compared += 1;
+            }
+            assert!(compared > 10_000);
+        }
+    }
+
+    #[test]
+    fn nan_in_nan_out_and_length_mismatch_is_an_error() {
+        let cal = calibration(CAMERA_DISTORTION, PROJECTOR_DISTORTION);
+        let tri = Triangulator::new(&cal).expect("valid");
+        let (depth, columns, _) = ground_truth(&cal, &tilted_plane());
+        let mut input: Vec<f32> = columns.iter().map(|&c| c as f32).collect();
+        let centre = 64 * 160 + 80;
+        assert!(depth[centre].is_finite());
+        input[centre] = f32::NAN;
+        input[centre + 1] = f32::INFINITY;
+        let map = tri.depth_from_columns(&input).expect("lengths match");
+        assert!(map[centre].is_nan());
+        assert!(map[centre + 1].is_nan());
+        assert!(map[centre + 2].is_finite());
+        assert_eq!(
+            tri.depth_from_columns(&input[1..]),
+            Err(TriangulationError::LengthMismatch {
+                expected: 160 * 128,
+                actual: 160 * 128 - 1,
+                width: 160,
+                height: 128
+            })
+        );
+        assert!(matches!(
+            tri.depth_from_rows(&[]),
+            Err(TriangulationError::LengthMismatch { actual: 0, .. })
+        ));
+        let points = tri.points(&map);
+        assert!(points[centre].iter().all(|v| v.is_nan()));
+        assert!(points[centre + 2].iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn rejects_intersections_behind_a_device() {
+        // Sweep the column for a few camera pixels: where the closed-form intersection lies
+        // behind the camera or the projector there must be no depth, elsewhere the closed form.
+        let cal = calibration(Distortion::NONE, Distortion::NONE);
+        let tri = Triangulator::new(&cal).expect("valid");
+        let t = cal.projector_from_camera.translation_mm;
+        let r = cal.projector_from_camera.rotation;
+        let (mut rejected, mut accepted) = (0, 0);
+        for px in [
+            Point2::new(3.0, 5.0),
+            Point2::new(80.0, 64.0),
+            Point2::new(150.0, 120.0),
+        ] {
+            let q = r * cal.camera.ray(px).expect("ray");
+            for k in -400..400 {
+                let column = f64::from(k) * 10.0 + 0.25;
+                let m = Vector3::new(
+                    cal.projector.fx,
+                    cal.projector.skew,
+                    cal.projector.cx - column,
+                );
+                let z = -m.dot(&t) / m.dot(&q);
+                let z_in_projector = z * q.z + t.z;
+                let sin_angle = m.dot(&q).abs() / (m.norm() * q.norm());
+                match tri.depth_at(px, column) {
+                    Some(d) => {
+                        assert!(z > 0.0 && z_in_projector > 0.0, "accepted z = {z} mm");
+                        assert!((d - z).abs() < 1e-9 * z);
+                        accepted += 1;
+                    }
+                    None => {
+                        assert!(
+                            z <= 0.0 || z_in_projector <= 0.0 || sin_angle < 0.0175,
+                            "rejected z = {z} mm, z' = {z_in_projector} mm"
+                        );
+                        rejected += 1;
+                    }
+                }
+            }
+        }
+        assert!(
+            rejected > 100 && accepted > 100,
+            "{rejected} rejected, {accepted} accepted"
+        );
+    }
+
+    #[test]
+    fn rows_with_a_horizontal_baseline_are_grazing_and_rejected() {
+        // With a purely horizontal baseline every camera ray lies inside a projector row plane:
+        // rows cannot triangulate, columns can.
+        let mut cal = calibration(Distortion::NONE, Distortion::NONE);
+        cal.projector_from_camera = RigidTransform {
+            rotation: Rotation3::identity(),
+            translation_mm: Vector3::new(-150.0, 0.0, 0.0),
+        };
+        let tri = Triangulator::new(&cal).expect("valid");
+        let (_, columns, rows) = ground_truth(&cal, &tilted_plane());
+        let rows: Vec<f32> = rows.iter().map(|&v| v as f32).collect();
+        let columns: Vec<f32> = columns.iter().map(|&v| v as f32).collect();
+        let from_rows = tri.depth_from_rows(&rows).expect("lengths match");
+        assert!(from_rows.iter().all(|z| z.is_nan()));
+        let from_columns = tri.depth_from_columns(&columns).expect("lengths match");
+        assert!(from_columns.iter().filter(|z| z.is_finite()).count() > 5_000);
+        assert!(matches!(
+            tri.clone().with_min_intersection_angle(0.0),
+            Err(TriangulationError::BadAngle(_))
+        ));
+    }
+
+    #[test]
+    fn invalid_calibration_is_refused() {
+        let mut cal = calibration(Distortion::NONE, Distortion::NONE);
+        cal.projector_from_camera.translation_mm = Vector3::zeros();
+        assert!(matches!(
+            Triangulator::new(&cal),
+            Err(TriangulationError::InvalidCalibration(
+                CalibrationError::ZeroBaseline { .. }
+            ))
+        ));
+    }
+
+    fn angle_deg(a: [f32; 3], b: Vector3<f64>) -> f64 {
+        let a = Vector3::new(f64::from(a[0]), f64::from(a[1]), f64::from(a[2]));
+        (a.dot(&b) / (a.norm() * b.norm()))
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees()
+    }
+
+    #[test]
+    fn plane_normals_within_0_01_degrees_and_facing_the_camera() {
+        let cal = calibration(CAMERA_DISTORTION, PROJECTOR_DISTORTION);
+        let tri = Triangulator::new(&cal).expect("valid");
+        let plane = tilted_plane();
+        let (depth, _, _) = ground_truth(&cal, &plane);
+        let depth: Vec<f32> = depth.iter().map(|&z| z as f32).collect();
+        let points = tri.points(&depth);
+        let normals = normals_from_points(160, 128, &points);
+        // The plane's normal (0.15, −0.1, −1) has negative z: it faces the camera.
+        let mut compared = 0;
+        for (n, z) in normals.iter().zip(&depth) {
+            if z.is_nan() {
+                assert!(n[0].is_nan());
+                continue;
+            }
+            if n[0].is_nan() {
+                continue; // isolated point with no neighbour along an axis
+            }
+            let unit =
+                (f64::from(n[0]).powi(2) + f64::from(n[1]).powi(2) + f64::from(n[2]).powi(2))
+                    .sqrt();
+            assert!((unit - 1.0).abs() < 1e-6);
+            assert!(
+                angle_deg(*n, plane.normal) < 0.01,
+                "{n:?}: {}°",
+                angle_deg(*n, plane.normal)
+            );
+            compared += 1;
+        }
+        assert!(compared > 10_000);
+    }
+
+    #[test]
+    fn normals_at_a_depth_jump_follow_the_near_surface() {
+        // Left half a plane at 500 mm, right half one at 800 mm, both tilted differently.
+        let cal = calibration(Distortion::NONE, Distortion::NONE);
+        let tri = Triangulator::new(&cal).expect("valid");
+        let near = Plane {
+            normal: Vector3::new(0.2, 0.0, -1.0).normalize(),
+            through: Point3::new(0.0, 0.0, 500.0),
+        };
+        let far = Plane {
+            normal: Vector3::new(-0.3, 0.1, -1.0).normalize(),
+            through: Point3::new(0.0, 0.0, 800.0),
+        };
+        let mut depth = vec![f32::NAN; 160 * 128];
+        for y in 0..128 {
+            for x in 0..160 {
+                let ray = tri.camera_ray(x, y).expect("ray");
+                let plane = if x < 80 { &near } else { &far };
+                depth[(y * 160 + x) as usize] = plane.hit(ray).expect("hit") as f32;
+            }
+        }
+        let normals = normals_from_points(160, 128, &tri.points(&depth));
+        for y in 1..127 {
+            let left = normals[y * 160 + 79];
+            let right = normals[y * 160 + 80];
+            assert!(angle_deg(left, near.normal) < 0.01, "near side {left:?}");
+            assert!(angle_deg(right, far.normal) < 0.01, "far side {right:?}");
+        }
+        // Corners have one-sided neighbours only and still get a normal.
+        assert!(normals[0][0].is_finite());
+    }
+
+    #[test]
+    fn point_is_depth_times_ray_and_nan_outside() {
+        let cal = calibration(CAMERA_DISTORTION, Distortion::NONE);
+        let tri = Triangulator::new(&cal).expect("valid");
+        let p = tri.point(17, 99, 640.0);
+        let exact = cal.camera.ray(Point2::new(17.0, 99.0)).expect("ray") * 640.0;
+        for k in 0..3 {
+            assert!(
+                (f64::from(p[k]) - exact[k]).abs() < 1e-4,
+                "{p:?} vs {exact} mm"
+            );
+        }
+        assert!(tri.point(160, 0, 640.0)[0].is_nan());
+        assert!(tri.point(0, 0, f32::NAN)[0].is_nan());
+        assert_eq!(tri.camera_size(), (160, 128));
+    }
+}
