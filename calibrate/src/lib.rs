@@ -1,1 +1,42 @@
-//! Calibration solvers: checkerboard detection, camera and projector calibration, radiometric response
+//! Calibration solvers for the rig: checkerboard detection, camera calibration (Zhang's
+//! closed form + Levenberg–Marquardt), projector calibration from decoded phase, joint
+//! camera–projector refinement, and the radiometric response.
+//!
+//! Pure: images in (`image::GrayImage`, [`rig_fringe::GrayF32`]), results and serialisable
+//! reports out; no file I/O, no clock.
+//!
+//! Entry points:
+//! - [`detect_board`] / [`detect_board_u8`]: one image → row-major sub-pixel corners.
+//! - [`calibrate_camera`] / [`calibrate_camera_f32`] / [`calibrate_camera_from_corners`]:
+//!   photos of a board → [`CameraCalibration`] (lens, poses, [`CameraReport`], coverage map).
+//! - [`calibrate_rig`]: per view the frames of a phase-shift pattern coding both projector
+//!   axes → [`RigCalibration`] (a [`rig_calibration::Calibration`], [`RigReport`], coverage
+//!   maps of camera and projector); [`calibrate_rig_decoded`] for views decoded elsewhere.
+
+pub mod board;
+pub mod camera;
+mod coverage;
+pub mod detect;
+mod device;
+mod geometry;
+pub mod lens;
+mod lm;
+mod projector;
+mod raster;
+pub mod report;
+pub mod rig;
+
+pub use board::{BoardSpec, BoardSpecError};
+pub use camera::{
+    CameraCalibration, CameraOptions, CameraReport, calibrate_camera, calibrate_camera_f32,
+    calibrate_camera_from_corners,
+};
+pub use detect::{BoardDetection, DetectFailure, DetectOptions, detect_board, detect_board_u8};
+pub use lens::{LensConstraints, PrincipalPoint};
+pub use report::{
+    CalibrateError, CoverageSummary, DeviceReport, ParameterEstimate, RejectReason, RejectedView,
+    ViewError,
+};
+pub use rig::{
+    DecodedView, RigCalibration, RigOptions, RigReport, calibrate_rig, calibrate_rig_decoded,
+};
