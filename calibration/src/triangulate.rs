@@ -29,12 +29,15 @@ use crate::validate::CalibrationError;
 /// (1°). Below it the intersection is too ill-conditioned to trust.
 pub const DEFAULT_MIN_INTERSECTION_ANGLE_RAD: f64 = std::f64::consts::PI / 180.0;
 
-/// Newton iterations allowed when refining against projector distortion.
-const MAX_NEWTON_ITERATIONS: u32 = 12;
+/// Secant iterations allowed when refining against projector distortion.
+const MAX_REFINE_ITERATIONS: u32 = 16;
 
-/// Newton stops once the projector residual is below this (px); the step just taken then leaves
-/// a residual of order its square.
-const NEWTON_RESIDUAL_PX: f64 = 1e-6;
+/// Residual (px) at which [`Triangulator::depth_at`] stops refining: far below any measurement.
+const EXACT_RESIDUAL_PX: f64 = 1e-9;
+
+/// Residual (px) at which depth maps stop refining: below the f32 input's own rounding
+/// (half an ulp is 3e-5 px at column 1000), so depth maps lose nothing to it.
+const MAP_RESIDUAL_PX: f64 = 1e-6;
 
 /// How far beyond the projector image's corners (as a factor on the undistorted normalized
 /// radius) a solution may lie before the lens model is no longer trusted.
@@ -205,13 +208,27 @@ impl Triangulator {
     /// tests and real-data comparisons. The ray is computed exactly (in f64) for this position.
     pub fn depth_at(&self, px_in_camera: Point2<f64>, projector_x: f64) -> Option<f64> {
         let ray = self.camera.ray(px_in_camera)?;
-        self.intersect(ray, projector_x, self.column_axis)
+        let mut hint = RefineHint::START;
+        self.intersect(
+            ray,
+            projector_x,
+            self.column_axis,
+            EXACT_RESIDUAL_PX,
+            &mut hint,
+        )
     }
 
     /// Like [`Triangulator::depth_at`], for a projector row.
     pub fn depth_at_row(&self, px_in_camera: Point2<f64>, projector_y: f64) -> Option<f64> {
         let ray = self.camera.ray(px_in_camera)?;
-        self.intersect(ray, projector_y, self.row_axis)
+        let mut hint = RefineHint::START;
+        self.intersect(
+            ray,
+            projector_y,
+            self.row_axis,
+            EXACT_RESIDUAL_PX,
+            &mut hint,
+        )
     }
 
     /// The 3-D point (camera frame, mm) at camera pixel `(x, y)` with depth `z_mm`; NaN outside the
@@ -270,14 +287,27 @@ impl Triangulator {
             .zip(coordinates.par_chunks(row_len))
             .zip(self.rays.par_chunks(row_len))
             .for_each(|((depth_row, coordinate_row), ray_row)| {
-                for ((z_out, &coordinate), &[a, b]) in
-                    depth_row.iter_mut().zip(coordinate_row).zip(ray_row)
-                {
-                    if coordinate.is_finite() {
-                        let ray = Vector3::new(a, b, 1.0);
-                        if let Some(z) = self.intersect(ray, f64::from(coordinate), axis) {
-                            *z_out = z as f32;
+                let pixels = depth_row.iter_mut().zip(coordinate_row).zip(ray_row);
+                if self.projector_field_radius2.is_finite() {
+                    let mut hint = RefineHint::START;
+                    for ((z_out, &coordinate), &[a, b]) in pixels {
+                        if coordinate.is_finite() {
+                            let ray = Vector3::new(a, b, 1.0);
+                            if let Some(z) = self.intersect(
+                                ray,
+                                f64::from(coordinate),
+                                axis,
+                                MAP_RESIDUAL_PX,
+                                &mut hint,
+                            ) {
+                                *z_out = z as f32;
+                            }
                         }
+                    }
+                } else {
+                    let plane = PinholePlanes::new(self, axis);
+                    for ((z_out, &coordinate), &[a, b]) in pixels {
+                        *z_out = plane.depth(a, b, f64::from(coordinate)) as f32;
                     }
                 }
             });
@@ -287,7 +317,14 @@ impl Triangulator {
     /// Depth along the camera ray `ray = (a, b, 1)` where it meets projector coordinate
     /// `coordinate` on `axis`.
     #[inline]
-    fn intersect(&self, ray: Vector3<f64>, coordinate: f64, axis: ProjectorAxis) -> Option<f64> {
+    fn intersect(
+        &self,
+        ray: Vector3<f64>,
+        coordinate: f64,
+        axis: ProjectorAxis,
+        tolerance_px: f64,
+        hint: &mut RefineHint,
+    ) -> Option<f64> {
         let q = self.projector_from_camera_rotation * ray;
         let t = self.projector_from_camera_translation_mm;
         // Normal of the plane through the projector centre holding undistorted coordinate
@@ -299,28 +336,61 @@ impl Triangulator {
         if !grazing_ok {
             return None;
         }
-        let mut z = -m.dot(&t) / den;
-        if self.projector_field_radius2.is_finite() {
-            z = self.refine_distorted(q, z, coordinate, axis)?;
-        }
+        let z = if self.projector_field_radius2.is_finite() {
+            self.refine_distorted(q, coordinate, axis, tolerance_px, hint)?
+        } else {
+            -m.dot(&t) / den
+        };
         let z_in_projector = z * q.z + t.z;
         (z > 0.0 && z_in_projector > 0.0).then_some(z)
     }
 
-    /// Newton on depth `z` along the camera ray (direction `q` in the projector frame) so that the
-    /// distorted projection of `z q + t` lands on `coordinate`.
+    /// Refines the depth against projector distortion: finds the undistorted (pinhole) projector
+    /// coordinate `w` whose plane the camera ray meets at a point whose *distorted* projection is
+    /// `coordinate`, by the secant method on `g(w) = distorted(point(w)) − coordinate`.
+    ///
+    /// `g` is the identity plus the lens's small, smooth distortion. The start is
+    /// `w = coordinate + hint.offset_px` with slope `hint.slope`; along a row of a depth map the
+    /// hint is the previous pixel's solution, which usually leaves 2 evaluations. A failure from
+    /// a neighbour's hint is retried from the plain start.
     #[inline]
     fn refine_distorted(
         &self,
         q: Vector3<f64>,
-        z0: f64,
         coordinate: f64,
         axis: ProjectorAxis,
+        tolerance_px: f64,
+        hint: &mut RefineHint,
     ) -> Option<f64> {
+        if let Some((z, solved)) = self.secant(q, coordinate, axis, tolerance_px, *hint) {
+            *hint = solved;
+            return Some(z);
+        }
+        if *hint == RefineHint::START {
+            return None;
+        }
+        let (z, solved) = self.secant(q, coordinate, axis, tolerance_px, RefineHint::START)?;
+        *hint = solved;
+        Some(z)
+    }
+
+    #[inline]
+    fn secant(
+        &self,
+        q: Vector3<f64>,
+        coordinate: f64,
+        axis: ProjectorAxis,
+        tolerance_px: f64,
+        start: RefineHint,
+    ) -> Option<(f64, RefineHint)> {
         let t = self.projector_from_camera_translation_mm;
         let distortion = &self.projector.distortion;
-        let mut z = z0;
-        for _ in 0..MAX_NEWTON_ITERATIONS {
+        let c_dot_q = axis.c0 * q.x + axis.c1 * q.y;
+        let c_dot_t = axis.c0 * t.x + axis.c1 * t.y;
+        // Depth on the plane of undistorted coordinate `w` and the residual there.
+        let evaluate = |w: f64| -> Option<(f64, f64)> {
+            let m_z = axis.offset - w;
+            let z = -(c_dot_t + m_z * t.z) / (c_dot_q + m_z * q.z);
             let p = q * z + t;
             if p.z.is_nan() || p.z <= 0.0 {
                 return None;
@@ -332,19 +402,98 @@ impl Triangulator {
                 return None;
             }
             let d = distortion.distort(n);
-            let residual = axis.c0 * d.x + axis.c1 * d.y + axis.offset - coordinate;
-            let dn_dz = Vector2::new((q.x - n.x * q.z) * inv_z, (q.y - n.y * q.z) * inv_z);
-            let dd_dz = distortion.jacobian(n) * dn_dz;
-            let slope = axis.c0 * dd_dz.x + axis.c1 * dd_dz.y;
+            Some((z, axis.c0 * d.x + axis.c1 * d.y + axis.offset - coordinate))
+        };
+        let mut w_previous = coordinate + start.offset_px;
+        let (z, mut g_previous) = evaluate(w_previous)?;
+        if g_previous.abs() < tolerance_px {
+            return Some((z, start));
+        }
+        let mut slope = start.slope;
+        let mut w = w_previous - g_previous / slope;
+        for _ in 0..MAX_REFINE_ITERATIONS {
+            let (z, g) = evaluate(w)?;
+            if g.abs() < tolerance_px {
+                let solved = RefineHint {
+                    offset_px: w - coordinate,
+                    slope,
+                };
+                return z.is_finite().then_some((z, solved));
+            }
+            slope = (g - g_previous) / (w - w_previous);
             if slope == 0.0 || !slope.is_finite() {
                 return None;
             }
-            z -= residual / slope;
-            if residual.abs() < NEWTON_RESIDUAL_PX {
-                return z.is_finite().then_some(z);
-            }
+            (w_previous, g_previous) = (w, g);
+            w -= g / slope;
         }
         None
+    }
+}
+
+/// Where the secant refinement starts: `w = coordinate + offset_px`, first step with `slope`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RefineHint {
+    offset_px: f64,
+    slope: f64,
+}
+
+impl RefineHint {
+    /// The plain start: the pinhole plane of the coordinate itself, slope 1.
+    const START: RefineHint = RefineHint {
+        offset_px: 0.0,
+        slope: 1.0,
+    };
+}
+
+/// The closed-form intersection of [`Triangulator::intersect`] without projector distortion,
+/// with its per-axis constants hoisted out of the pixel loop: the hot path of depth maps.
+struct PinholePlanes {
+    /// Columns of `R`: `q = R (a, b, 1) = a r0 + b r1 + r2`.
+    r0: Vector3<f64>,
+    r1: Vector3<f64>,
+    r2: Vector3<f64>,
+    t: Vector3<f64>,
+    axis: ProjectorAxis,
+    /// `c0² + c1²` of the plane normal `m = (c0, c1, offset − coordinate)`.
+    c_norm2: f64,
+    /// `c0 t_x + c1 t_y + offset t_z`.
+    c_dot_t: f64,
+    min_sin_angle2: f64,
+}
+
+impl PinholePlanes {
+    fn new(triangulator: &Triangulator, axis: ProjectorAxis) -> Self {
+        let r = &triangulator.projector_from_camera_rotation;
+        let t = triangulator.projector_from_camera_translation_mm;
+        Self {
+            r0: r.column(0).into_owned(),
+            r1: r.column(1).into_owned(),
+            r2: r.column(2).into_owned(),
+            t,
+            axis,
+            c_norm2: axis.c0 * axis.c0 + axis.c1 * axis.c1,
+            c_dot_t: axis.c0 * t.x + axis.c1 * t.y + axis.offset * t.z,
+            min_sin_angle2: triangulator.min_sin_angle2,
+        }
+    }
+
+    /// Depth (mm) along ray `(a, b, 1)` to the plane of `coordinate`; NaN when invalid. Same
+    /// tests as [`Triangulator::intersect`].
+    #[inline(always)]
+    fn depth(&self, a: f64, b: f64, coordinate: f64) -> f64 {
+        let q = self.r0 * a + self.r1 * b + self.r2;
+        let m_z = self.axis.offset - coordinate;
+        let den = self.axis.c0 * q.x + self.axis.c1 * q.y + m_z * q.z;
+        let num = coordinate * self.t.z - self.c_dot_t;
+        let m_norm2 = self.c_norm2 + m_z * m_z;
+        let ray_norm2 = a * a + b * b + 1.0;
+        let z = num / den;
+        let z_in_projector = z * q.z + self.t.z;
+        let valid = den * den >= self.min_sin_angle2 * m_norm2 * ray_norm2
+            && z > 0.0
+            && z_in_projector > 0.0;
+        if valid { z } else { f64::NAN }
     }
 }
 
@@ -656,29 +805,45 @@ mod tests {
 
     #[test]
     fn depth_maps_match_ground_truth_within_f32_rounding() {
-        // f32 input columns (half an ulp ≈ 3e-5 px) and f32 depth (half an ulp ≈ 3e-5 mm at
-        // 600 mm) bound the map's accuracy: 2e-4 mm.
+        // The f32 maps are bounded by rounding the input coordinate to f32 (half an ulp, in px,
+        // times ∂z/∂coordinate in mm/px: large on this low-resolution test rig) plus rounding z
+        // to f32 (half an ulp in mm); allow twice that sum plus 1e-6 mm.
         let cal = calibration(CAMERA_DISTORTION, PROJECTOR_DISTORTION);
         let tri = Triangulator::new(&cal).expect("valid");
         let (depth, columns, rows) = ground_truth(&cal, &tilted_plane());
-        let to_f32 = |v: &[f64]| v.iter().map(|&c| c as f32).collect::<Vec<_>>();
-        for (coords, from_rows) in [(to_f32(&columns), false), (to_f32(&rows), true)] {
+        let half_ulp = |v: f64| f64::from((v as f32).abs()) * f64::from(f32::EPSILON) * 0.5;
+        for (exact, from_rows) in [(&columns, false), (&rows, true)] {
+            let coords: Vec<f32> = exact.iter().map(|&c| c as f32).collect();
             let map = if from_rows {
                 tri.depth_from_rows(&coords)
             } else {
                 tri.depth_from_columns(&coords)
             }
             .expect("lengths match");
-            let mut compared = 0;
-            for (z, z_true) in map.iter().zip(&depth) {
+            let (mut compared, mut worst) = (0, 0.0_f64);
+            for (i, (z, z_true)) in map.iter().zip(&depth).enumerate() {
                 if z_true.is_nan() {
                     assert!(z.is_nan());
                     continue;
                 }
-                assert!((f64::from(*z) - z_true).abs() <= 2e-4, "{z} vs {z_true} mm");
+                let px = Point2::new((i % 160) as f64, (i / 160) as f64);
+                let at = |c: f64| {
+                    if from_rows {
+                        tri.depth_at_row(px, c)
+                    } else {
+                        tri.depth_at(px, c)
+                    }
+                    .expect("depth")
+                };
+                let dz_per_px = (at(exact[i] + 1e-3) - at(exact[i] - 1e-3)).abs() / 2e-3;
+                let bound = 2.0 * (dz_per_px * half_ulp(exact[i]) + half_ulp(*z_true)) + 1e-6;
+                let error = (f64::from(*z) - z_true).abs();
+                assert!(error <= bound, "{z} vs {z_true} mm, bound {bound} mm");
+                worst = worst.max(error);
                 compared += 1;
             }
             assert!(compared > 10_000);
+            eprintln!("rows {from_rows}: max |dz| = {worst:.2e} mm over {compared} pixels");
         }
     }
 
