@@ -38,5 +38,5 @@ pub use report::{
     ViewError,
 };
 pub use rig::{
-    DecodedView, RigCalibration, RigOptions, RigReport, calibrate_rig, calibrate_rig_decoded,
+    DecodedView, JointRefinement, RigCalibration, RigOptions, RigReport, calibrate_rig, calibrate_rig_decoded,
 };

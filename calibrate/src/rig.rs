@@ -53,6 +53,21 @@ pub struct RigOptions {
     /// A view is used for the projector only if at least this fraction of its corners got
     /// projector coordinates.
     pub min_projector_corner_fraction: f64,
+    /// What the final joint refinement moves.
+    pub joint_refinement: JointRefinement,
+}
+
+/// What the final joint (stereo) refinement estimates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum JointRefinement {
+    /// Camera and projector lenses, `projector_from_camera` and all board poses together
+    /// (stereo bundle adjustment over both devices' reprojection errors).
+    #[default]
+    Full,
+    /// Lenses kept from the separate calibrations; only `projector_from_camera` and the board
+    /// poses move (OpenCV `stereoCalibrate` with `CALIB_FIX_INTRINSIC`, as SLStudio does).
+    TransformOnly,
 }
 
 impl Default for RigOptions {
@@ -69,17 +84,20 @@ impl Default for RigOptions {
             min_modulation: 0.01,
             corner_fit_radius_px: None,
             min_projector_corner_fraction: 0.75,
+            joint_refinement: JointRefinement::Full,
         }
     }
 }
 
 impl RigOptions {
-    /// SLStudio's model constraints (camera fx = fy, principal point at the centre, k1 only;
-    /// projector fx = fy, k1 only).
+    /// SLStudio's procedure: camera fx = fy, principal point at the centre, k1 only;
+    /// projector fx = fy, k1 only; lenses from the separate calibrations, then only
+    /// `projector_from_camera` refined jointly ([`JointRefinement::TransformOnly`]).
     pub fn slstudio() -> Self {
         Self {
             camera: LensConstraints::slstudio_camera(),
             projector: LensConstraints::slstudio_projector(),
+            joint_refinement: JointRefinement::TransformOnly,
             ..Self::default()
         }
     }
@@ -138,6 +156,10 @@ pub struct RigReport {
     pub rotation_deg: f64,
     /// Camera RMS of the camera-only calibration before the joint refinement, px.
     pub camera_only_rms_px: f64,
+    /// The camera lens from the camera-only calibration.
+    pub camera_only: Intrinsics,
+    /// The projector lens from the projector-only calibration.
+    pub projector_only: Intrinsics,
     /// Projector RMS of the projector-only calibration before the joint refinement, px.
     pub projector_only_rms_px: f64,
     /// Median robust residual of the local corner fits, projector px (phase noise).
@@ -452,22 +474,37 @@ fn calibrate_rig_views(
     // 4. Joint refinement.
     let cam_param = LensParameterisation::new(options.camera, cam_fit.lens);
     let proj_param = LensParameterisation::new(options.projector, proj_fit.lens);
+    let lenses_free = options.joint_refinement == JointRefinement::Full;
     let model = Stereo {
         cam: cam_param,
         proj: proj_param,
+        lenses_free,
         views: &stereo_views,
     };
-    let mut init = cam_param.to_params(&cam_fit.lens);
-    init.extend(proj_param.to_params(&proj_fit.lens));
+    let mut init = Vec::new();
+    if lenses_free {
+        init.extend(cam_param.to_params(&cam_fit.lens));
+        init.extend(proj_param.to_params(&proj_fit.lens));
+    }
     init.extend_from_slice(&pose_to_params(&pfc0));
     for p in &init_poses {
         init.extend_from_slice(&pose_to_params(p));
     }
     let sol = solve(&model, init, options.max_iterations.max(1));
-    let (nc, np) = (cam_param.len(), proj_param.len());
+    let (nc, np) = if lenses_free {
+        (cam_param.len(), proj_param.len())
+    } else {
+        (0, 0)
+    };
     let ns = nc + np + 6;
-    let camera = cam_param.from_params(&sol.params[..nc]);
-    let projector = proj_param.from_params(&sol.params[nc..nc + np]);
+    let (camera, projector) = if lenses_free {
+        (
+            cam_param.from_params(&sol.params[..nc]),
+            proj_param.from_params(&sol.params[nc..nc + np]),
+        )
+    } else {
+        (cam_fit.lens, proj_fit.lens)
+    };
     let pfc = pose_from_params(&sol.params[nc + np..ns]);
     let poses: Vec<RigidTransform> = (0..stereo_views.len())
         .map(|v| pose_from_params(&sol.params[ns + 6 * v..ns + 6 * v + 6]))
@@ -508,8 +545,14 @@ fn calibrate_rig_views(
             })
             .collect::<Vec<_>>()
     };
-    let cam_params = estimates(cam_param.names(), &sol.params[..nc], &sd[..nc]);
-    let proj_params = estimates(proj_param.names(), &sol.params[nc..nc + np], &sd[nc..nc + np]);
+    let (cam_params, proj_params) = if lenses_free {
+        (
+            estimates(cam_param.names(), &sol.params[..nc], &sd[..nc]),
+            estimates(proj_param.names(), &sol.params[nc..nc + np], &sd[nc..nc + np]),
+        )
+    } else {
+        (cam_fit.parameters.clone(), proj_fit.parameters.clone())
+    };
     let deg = 180.0 / std::f64::consts::PI;
     let tf_names = ["rx", "ry", "rz", "tx", "ty", "tz"];
     let tf_params: Vec<ParameterEstimate> = (0..6)
@@ -578,6 +621,8 @@ fn calibrate_rig_views(
         baseline_mm: projector_centre_in_camera.norm(),
         rotation_deg: pfc.rotation.angle() * deg,
         camera_only_rms_px: cam_fit.rms_px,
+        camera_only: cam_fit.lens,
+        projector_only: proj_fit.lens,
         projector_only_rms_px: proj_fit.rms_px,
         corner_fit_residual_px: crate::detect::median(&mut all_fit_residuals),
         corner_method: "robust (Huber-IRLS) local quadratic polynomial fit of decoded projector \
@@ -629,12 +674,18 @@ struct StereoView {
 struct Stereo<'a> {
     cam: LensParameterisation,
     proj: LensParameterisation,
+    /// False: the lenses stay at `cam.base` / `proj.base` and only the transform moves.
+    lenses_free: bool,
     views: &'a [StereoView],
 }
 
 impl BlockModel for Stereo<'_> {
     fn shared_len(&self) -> usize {
-        self.cam.len() + self.proj.len() + 6
+        if self.lenses_free {
+            self.cam.len() + self.proj.len() + 6
+        } else {
+            6
+        }
     }
     fn view_count(&self) -> usize {
         self.views.len()
@@ -647,9 +698,17 @@ impl BlockModel for Stereo<'_> {
         2 * (v.camera.board_points.len() + v.projector.board_points.len())
     }
     fn residuals(&self, shared: &[f64], view_params: &[f64], view: usize, out: &mut [f64]) {
-        let (nc, np) = (self.cam.len(), self.proj.len());
-        let cam: Intrinsics = self.cam.from_params(&shared[..nc]);
-        let proj: Intrinsics = self.proj.from_params(&shared[nc..nc + np]);
+        let (cam, proj, nc, np) = if self.lenses_free {
+            let (nc, np) = (self.cam.len(), self.proj.len());
+            (
+                self.cam.from_params(&shared[..nc]),
+                self.proj.from_params(&shared[nc..nc + np]),
+                nc,
+                np,
+            )
+        } else {
+            (self.cam.base, self.proj.base, 0, 0)
+        };
         let pfc = pose_from_params(&shared[nc + np..nc + np + 6]);
         let cfb = pose_from_params(view_params);
         let pfb = pfc.compose(&cfb);
