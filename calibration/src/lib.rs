@@ -5,15 +5,26 @@
 //!   (projection, distortion, undistortion, pixel rays),
 //! - [`Calibration`]: a calibrated camera–projector pair with `projector_from_camera`,
 //! - [`validate`]: checks of a calibration with typed errors naming the field,
+//! - [`file`]: the rigd calibration file (JSON, versioned) with its metadata,
+//! - [`response`]: the radiometric response curve,
+//! - [`opencv`]: OpenCV FileStorage XML/YAML import and export, and format detection
+//!   ([`load_calibration_text`], what `--calib` reads),
 //! - [`triangulate`]: depth, points and normals from decoded projector coordinates.
 //!
 //! Conventions (DESIGN.md §7): millimetres; camera frame x right, y down, z forward; pixel
 //! centres at integer coordinates, (0, 0) the centre of the top-left pixel (OpenCV's
 //! convention); `X_projector = R · X_camera + t`.
 
+pub mod file;
 pub mod model;
+pub mod opencv;
+pub mod response;
 pub mod triangulate;
 pub mod validate;
+
+pub use file::{CalibrationFile, ReprojectionErrors};
+pub use opencv::{ImportHint, Naming, TextFormat, export_xml, export_yaml, load_calibration_text};
+pub use response::ResponseCurve;
 
 pub use model::{Distortion, Intrinsics, RigidTransform};
 pub use triangulate::{TriangulationError, Triangulator, normals_from_points};

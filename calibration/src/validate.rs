@@ -293,3 +293,166 @@ impl Calibration {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{Distortion, RigidTransform};
+    use nalgebra::{Matrix3, Rotation3, Vector3};
+
+    fn good() -> Calibration {
+        let device = |width, height, fx, cx, cy| Intrinsics {
+            width,
+            height,
+            fx,
+            fy: fx,
+            cx,
+            cy,
+            skew: 0.0,
+            distortion: Distortion {
+                k1: -0.05,
+                k2: 0.01,
+                p1: 0.0,
+                p2: 0.0,
+                k3: 0.0,
+            },
+        };
+        Calibration {
+            camera: device(1688, 1352, 2195.0, 843.5, 675.5),
+            projector: device(1824, 1140, 2601.5, 866.5, 1109.1),
+            projector_from_camera: RigidTransform {
+                rotation: Rotation3::from_euler_angles(0.1, 0.25, -0.05),
+                translation_mm: Vector3::new(-145.0, -36.5, 67.9),
+            },
+        }
+    }
+
+    fn field_of(e: CalibrationError) -> String {
+        match e {
+            CalibrationError::NotFinite { field, .. }
+            | CalibrationError::NotPositive { field, .. }
+            | CalibrationError::NotOrthonormal { field, .. }
+            | CalibrationError::NotProperRotation { field, .. }
+            | CalibrationError::DistortionNotInvertible { field, .. } => field,
+            other => panic!("unexpected {other}"),
+        }
+    }
+
+    #[test]
+    fn a_good_calibration_passes() {
+        good().validate().expect("valid");
+    }
+
+    #[test]
+    fn nan_anywhere_is_named() {
+        type Edit = fn(&mut Calibration);
+        let cases: [(Edit, &str); 8] = [
+            (|c| c.camera.fx = f64::NAN, "camera.fx"),
+            (|c| c.camera.cy = f64::INFINITY, "camera.cy"),
+            (|c| c.projector.skew = f64::NAN, "projector.skew"),
+            (
+                |c| c.projector.distortion.p2 = f64::NAN,
+                "projector.distortion[3]",
+            ),
+            (
+                |c| c.camera.distortion.k3 = f64::NAN,
+                "camera.distortion[4]",
+            ),
+            (
+                |c| {
+                    let mut m = *c.projector_from_camera.rotation.matrix();
+                    m[(1, 2)] = f64::NAN;
+                    c.projector_from_camera.rotation = Rotation3::from_matrix_unchecked(m);
+                },
+                "projector_from_camera.rotation[1][2]",
+            ),
+            (
+                |c| c.projector_from_camera.translation_mm.z = f64::NAN,
+                "projector_from_camera.translation_mm[2]",
+            ),
+            (|c| c.projector.cx = f64::NEG_INFINITY, "projector.cx"),
+        ];
+        for (edit, field) in cases {
+            let mut c = good();
+            edit(&mut c);
+            let e = c.validate().expect_err("NaN must be rejected");
+            assert!(matches!(e, CalibrationError::NotFinite { .. }), "{e}");
+            assert_eq!(field_of(e), field);
+        }
+    }
+
+    #[test]
+    fn sizes_and_focal_lengths_must_be_positive_principal_point_may_be_outside() {
+        let mut c = good();
+        c.projector.width = 0;
+        assert_eq!(
+            field_of(c.validate().expect_err("zero width")),
+            "projector.width"
+        );
+        let mut c = good();
+        c.camera.fy = -1.0;
+        assert_eq!(
+            field_of(c.validate().expect_err("negative fy")),
+            "camera.fy"
+        );
+        let mut c = good();
+        c.projector.distortion = Distortion::NONE;
+        c.projector.cy = 1500.0; // beyond the bottom edge (1140 rows): allowed
+        c.validate()
+            .expect("principal point outside the image is fine");
+    }
+
+    #[test]
+    fn rotation_must_be_proper_and_orthonormal() {
+        let mut c = good();
+        let m = *c.projector_from_camera.rotation.matrix();
+        c.projector_from_camera.rotation = Rotation3::from_matrix_unchecked(m * 1.00001);
+        assert!(
+            matches!(c.validate(), Err(CalibrationError::NotOrthonormal { deviation, .. }) if deviation > 1e-5)
+        );
+        let mut c = good();
+        let reflection = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0));
+        c.projector_from_camera.rotation = Rotation3::from_matrix_unchecked(m * reflection);
+        assert!(
+            matches!(c.validate(), Err(CalibrationError::NotProperRotation { determinant, .. }) if (determinant + 1.0).abs() < 1e-9)
+        );
+        let mut c = good();
+        let tiny = Rotation3::from_matrix_unchecked(m + Matrix3::repeat(2e-7));
+        c.projector_from_camera.rotation = tiny;
+        c.validate().expect("within 1e-6 is accepted");
+    }
+
+    #[test]
+    fn distortion_that_folds_inside_the_image_is_rejected() {
+        // k1 = −0.5 on a wide lens: r_d = r (1 − 0.5 r²) turns back at r = 0.816, inside the
+        // image corners (r ≈ 0.98).
+        let mut c = good();
+        c.camera.distortion = Distortion {
+            k1: -0.5,
+            ..Distortion::NONE
+        };
+        c.camera.fx = 1100.0;
+        c.camera.fy = 1100.0;
+        assert_eq!(
+            field_of(c.validate().expect_err("folds")),
+            "camera.distortion"
+        );
+        // The same coefficient on a narrow lens (corners at r ≈ 0.49) is fine.
+        let mut c = good();
+        c.camera.distortion = Distortion {
+            k1: -0.5,
+            ..Distortion::NONE
+        };
+        c.validate().expect("no fold within the image");
+    }
+
+    #[test]
+    fn zero_baseline_is_rejected() {
+        let mut c = good();
+        c.projector_from_camera.translation_mm = Vector3::new(0.0, 1e-4, 0.0);
+        assert!(matches!(
+            c.validate(),
+            Err(CalibrationError::ZeroBaseline { .. })
+        ));
+    }
+}
