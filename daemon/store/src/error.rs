@@ -214,7 +214,10 @@ impl fmt::Display for Defect {
                 name,
                 expected,
                 actual,
-            } => write!(f, "file {name} has {actual} bytes, capture.json says {expected}"),
+            } => write!(
+                f,
+                "file {name} has {actual} bytes, capture.json says {expected}"
+            ),
             Self::ChecksumMismatch(n) => write!(f, "file {n} fails its SHA-256 checksum"),
             Self::NotARegularFile(n) => write!(f, "{n} is not a regular file"),
         }

@@ -107,7 +107,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("lock");
         let held = lock_exclusive(&p, dir.path()).unwrap();
-        assert!(matches!(lock_exclusive(&p, dir.path()), Err(StoreError::Locked(_))));
+        assert!(matches!(
+            lock_exclusive(&p, dir.path()),
+            Err(StoreError::Locked(_))
+        ));
         drop(held);
         lock_exclusive(&p, dir.path()).unwrap();
     }

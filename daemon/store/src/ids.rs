@@ -207,7 +207,10 @@ mod tests {
             ".tmp-20261213T120102Z-abcdef",
         ] {
             assert!(
-                matches!(CaptureId::new(bad), Err(StoreError::InvalidCaptureId { .. })),
+                matches!(
+                    CaptureId::new(bad),
+                    Err(StoreError::InvalidCaptureId { .. })
+                ),
                 "{bad:?}"
             );
         }
@@ -231,7 +234,10 @@ mod tests {
             &"x".repeat(65),
         ] {
             assert!(
-                matches!(SubjectId::new(bad), Err(StoreError::InvalidSubjectId { .. })),
+                matches!(
+                    SubjectId::new(bad),
+                    Err(StoreError::InvalidSubjectId { .. })
+                ),
                 "{bad:?}"
             );
             assert!(matches!(

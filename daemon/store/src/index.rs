@@ -99,7 +99,9 @@ impl Index {
             }
             let app: i64 = conn.query_row("PRAGMA application_id", [], |r| r.get(0))?;
             if app != APPLICATION_ID {
-                return Ok(Err(format!("application_id {app:#x} is not a capture index")));
+                return Ok(Err(format!(
+                    "application_id {app:#x} is not a capture index"
+                )));
             }
             let version: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
             if version != INDEX_SCHEMA_VERSION {
@@ -216,7 +218,9 @@ impl Index {
         let (sql, args) = where_clause(filter);
         let sql = format!("SELECT COUNT(*) FROM captures WHERE {sql}");
         self.conn
-            .query_row(&sql, rusqlite::params_from_iter(args), |r| r.get::<_, i64>(0))
+            .query_row(&sql, rusqlite::params_from_iter(args), |r| {
+                r.get::<_, i64>(0)
+            })
             .map(|n| n.unsigned_abs())
     }
 

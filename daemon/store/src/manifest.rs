@@ -55,7 +55,10 @@ impl TryFrom<String> for Sha256Digest {
     fn try_from(s: String) -> Result<Self, String> {
         let b = s.as_bytes();
         if b.len() != 64 {
-            return Err(format!("sha256 must be 64 hex digits, got {} characters", b.len()));
+            return Err(format!(
+                "sha256 must be 64 hex digits, got {} characters",
+                b.len()
+            ));
         }
         let mut out = [0u8; 32];
         for (i, pair) in b.chunks_exact(2).enumerate() {
@@ -185,10 +188,15 @@ pub(crate) fn parse_manifest(bytes: &[u8]) -> Result<CaptureRecord, Defect> {
     let mut names = BTreeSet::new();
     for f in &json.files {
         if f.name.as_str() == MANIFEST_NAME {
-            return Err(Defect::UnparseableManifest("lists capture.json itself".into()));
+            return Err(Defect::UnparseableManifest(
+                "lists capture.json itself".into(),
+            ));
         }
         if !names.insert(f.name.as_str()) {
-            return Err(Defect::UnparseableManifest(format!("lists {} twice", f.name)));
+            return Err(Defect::UnparseableManifest(format!(
+                "lists {} twice",
+                f.name
+            )));
         }
     }
     Ok(CaptureRecord {
@@ -287,7 +295,9 @@ fn walk(
         } else {
             format!("{prefix}/{name}")
         };
-        let kind = entry.file_type().map_err(|e| StoreError::io(&entry.path(), e))?;
+        let kind = entry
+            .file_type()
+            .map_err(|e| StoreError::io(&entry.path(), e))?;
         if kind.is_dir() {
             if !expected_dirs.contains(&rel) {
                 return Ok(Some(Defect::UnlistedEntry(rel)));
@@ -359,7 +369,10 @@ mod tests {
 
     #[test]
     fn bad_manifests_are_defects() {
-        assert!(matches!(parse_manifest(b"{"), Err(Defect::UnparseableManifest(_))));
+        assert!(matches!(
+            parse_manifest(b"{"),
+            Err(Defect::UnparseableManifest(_))
+        ));
         assert!(matches!(
             parse_manifest(br#"{"format":"other","schema_version":1}"#),
             Err(Defect::UnparseableManifest(_))

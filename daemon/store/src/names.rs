@@ -135,7 +135,9 @@ impl From<FileName> for String {
 /// Checks a content type is a plausible `type/subtype` (printable ASCII, no spaces or controls).
 pub(crate) fn check_content_type(content_type: &str) -> Result<(), StoreError> {
     let ok = content_type.len() <= 127
-        && content_type.split_once('/').is_some_and(|(a, b)| !a.is_empty() && !b.is_empty())
+        && content_type
+            .split_once('/')
+            .is_some_and(|(a, b)| !a.is_empty() && !b.is_empty())
         && content_type
             .bytes()
             .all(|b| b.is_ascii_graphic() && b != b'"' && b != b'\\');
@@ -186,7 +188,12 @@ mod tests {
             "ü.png",
             "new\nline",
             &"x".repeat(129),
-            &format!("{}/{}/{}", "a".repeat(100), "b".repeat(100), "c".repeat(100)),
+            &format!(
+                "{}/{}/{}",
+                "a".repeat(100),
+                "b".repeat(100),
+                "c".repeat(100)
+            ),
         ] {
             assert!(
                 matches!(FileName::new(bad), Err(StoreError::InvalidFileName { .. })),
@@ -199,14 +206,23 @@ mod tests {
     fn parents_and_paths() {
         let n = FileName::new("a/b/c.png").unwrap();
         assert_eq!(n.parent_dirs(), vec!["a", "a/b"]);
-        assert_eq!(n.to_relative_path(), PathBuf::from("a").join("b").join("c.png"));
+        assert_eq!(
+            n.to_relative_path(),
+            PathBuf::from("a").join("b").join("c.png")
+        );
         assert!(FileName::new("c.png").unwrap().parent_dirs().is_empty());
     }
 
     #[test]
     fn content_types() {
-        assert_eq!(FileName::new("x.PNG").unwrap().guess_content_type(), "image/png");
-        assert_eq!(FileName::new("depth.tiff").unwrap().guess_content_type(), "image/tiff");
+        assert_eq!(
+            FileName::new("x.PNG").unwrap().guess_content_type(),
+            "image/png"
+        );
+        assert_eq!(
+            FileName::new("depth.tiff").unwrap().guess_content_type(),
+            "image/tiff"
+        );
         assert_eq!(
             FileName::new("noext").unwrap().guess_content_type(),
             "application/octet-stream"

@@ -141,7 +141,10 @@ mod tests {
         };
         assert_eq!(c.to_string().parse::<PageCursor>().unwrap(), c);
         for bad in ["", "x.y", "12", "-5.20261213T120102Z-000000", "1.../etc"] {
-            assert!(matches!(bad.parse::<PageCursor>(), Err(StoreError::InvalidCursor(_))));
+            assert!(matches!(
+                bad.parse::<PageCursor>(),
+                Err(StoreError::InvalidCursor(_))
+            ));
         }
     }
 }

@@ -1,6 +1,6 @@
 //! A capture being written: a temporary folder (`captures/.tmp-<id>`) that the caller fills
-//! through [`StagedCapture`], each file hashed while written and fsynced, then committed
-//! atomically with its metadata. Until the commit nothing is visible; a dropped or failed staged
+//! through [`StagedCapture`], each file hashed while written, then committed atomically with its
+//! metadata (every file fsynced first). Until the commit nothing is visible; a dropped or failed staged
 //! capture removes its folder, and startup removes any left by a crash.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -148,8 +148,9 @@ impl StagedCapture {
             .open(&path)
             .map_err(|e| StoreError::io(&path, e))?;
         let mut hasher = Sha256::new();
-        let written = fill(&mut file, &mut hasher).and_then(|n| file.sync_all().map(|()| n));
-        let size = match written {
+        // Not fsynced here: commit fsyncs all files together, in parallel, which lets the
+        // filesystem share journal commits between them.
+        let size = match fill(&mut file, &mut hasher) {
             Ok(n) => n,
             Err(e) => {
                 drop(file);

@@ -147,7 +147,9 @@ mod tests {
     fn out_of_range_is_rejected() {
         assert!(Timestamp::from_unix_ms(-1).is_err());
         assert!(Timestamp::from_unix_ms(MAX_UNIX_MS + 1).is_err());
-        assert!(Timestamp::from_system_time(UNIX_EPOCH - std::time::Duration::from_secs(1)).is_err());
+        assert!(
+            Timestamp::from_system_time(UNIX_EPOCH - std::time::Duration::from_secs(1)).is_err()
+        );
     }
 
     #[test]

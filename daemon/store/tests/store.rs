@@ -2,6 +2,8 @@
 //! filters and pages, delete, export, and every kind of bad input and damaged state the startup
 //! reconciliation must repair (corrupt manifests, checksum and size mismatches, leftover temporary
 //! folders, missing, corrupt and old-schema indexes, the free-space floor, a full disk).
+// Test helpers outside #[test] functions unwrap too: a panic is the test failing.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::fs;
 use std::io::Read;
@@ -41,10 +43,15 @@ fn session(s: &str) -> SessionId {
 
 /// Commits a capture with two files; returns its id.
 fn commit_one(store: &Store, subj: &str, sess: &str, created_ms: i64) -> CaptureId {
-    let mut staged = store.stage(subject(subj), session(sess), ts(created_ms)).unwrap();
+    let mut staged = store
+        .stage(subject(subj), session(sess), ts(created_ms))
+        .unwrap();
     staged.write_file("depth.tiff", b"depth data").unwrap();
     staged
-        .write_file("frames/000.png", format!("frame of {subj} at {created_ms}").as_bytes())
+        .write_file(
+            "frames/000.png",
+            format!("frame of {subj} at {created_ms}").as_bytes(),
+        )
         .unwrap();
     staged
         .commit(json!({"codec": "phase-shift", "quality": {"coverage": 0.93}}))
@@ -91,7 +98,9 @@ fn commit_then_get_verify_and_list() {
     assert_eq!(manifest["created"], "2026-12-13T12:01:02.345Z");
     assert_eq!(manifest["files"][1]["name"], "frames/000.png");
 
-    let page = store.list(&CaptureFilter::default(), &PageRequest::first(10)).unwrap();
+    let page = store
+        .list(&CaptureFilter::default(), &PageRequest::first(10))
+        .unwrap();
     assert_eq!(page.items.len(), 1);
     assert_eq!(page.items[0].id, id);
     assert_eq!(page.items[0].file_count, 2);
@@ -122,7 +131,11 @@ fn listing_filters_and_pages() {
         all.push((commit_one(&store, subj, &sess, T0 + i * 60_000), subj, i));
     }
     // Two captures in the same millisecond are still ordered deterministically.
-    all.push((commit_one(&store, "anna", "visit-2", T0 + 24 * 60_000), "anna", 24));
+    all.push((
+        commit_one(&store, "anna", "visit-2", T0 + 24 * 60_000),
+        "anna",
+        24,
+    ));
 
     let everything = store.list_all_ids(&CaptureFilter::default()).unwrap();
     assert_eq!(everything.len(), 26);
@@ -204,7 +217,10 @@ fn delete_removes_folder_and_row() {
     let gone = commit_one(&store, "anna", "v", T0 + 1000);
     store.delete(&gone).unwrap();
     assert_eq!(capture_dirs(dir.path()), [keep.to_string()]);
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [keep.clone()]);
+    assert_eq!(
+        store.list_all_ids(&CaptureFilter::default()).unwrap(),
+        std::slice::from_ref(&keep)
+    );
     assert!(matches!(store.get(&gone), Err(StoreError::NotFound(_))));
     assert!(matches!(store.delete(&gone), Err(StoreError::NotFound(_))));
     drop(store);
@@ -216,7 +232,12 @@ fn delete_removes_folder_and_row() {
     .unwrap();
     let store = open(dir.path());
     assert!(capture_dirs(dir.path()).is_empty());
-    assert!(store.list_all_ids(&CaptureFilter::default()).unwrap().is_empty());
+    assert!(
+        store
+            .list_all_ids(&CaptureFilter::default())
+            .unwrap()
+            .is_empty()
+    );
     assert_eq!(store.startup_report().removed_temporary.len(), 1);
     assert_eq!(store.startup_report().rows_removed, 1);
 }
@@ -317,7 +338,12 @@ fn invalid_file_names_are_refused() {
     ));
     // The refused commit discarded the staging folder.
     assert!(capture_dirs(dir.path()).is_empty());
-    assert!(store.list_all_ids(&CaptureFilter::default()).unwrap().is_empty());
+    assert!(
+        store
+            .list_all_ids(&CaptureFilter::default())
+            .unwrap()
+            .is_empty()
+    );
 }
 
 #[test]
@@ -357,11 +383,16 @@ fn leftover_staging_folder_is_removed_and_never_listed() {
     let dir = tempfile::tempdir().unwrap();
     let store = open(dir.path());
     let done = commit_one(&store, "anna", "v", T0);
-    let mut staged = store.stage(subject("anna"), session("v"), ts(T0 + 5)).unwrap();
+    let mut staged = store
+        .stage(subject("anna"), session("v"), ts(T0 + 5))
+        .unwrap();
     staged.write_file("depth.tiff", b"half").unwrap();
     let staging_dir = staged.staging_dir().to_owned();
     assert!(staging_dir.is_dir());
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [done.clone()]);
+    assert_eq!(
+        store.list_all_ids(&CaptureFilter::default()).unwrap(),
+        std::slice::from_ref(&done)
+    );
     // Keep a copy of the half-written folder and put it back after the store is closed, as a
     // crash would have left it.
     let saved = dir.path().join("saved-staging");
@@ -374,7 +405,10 @@ fn leftover_staging_folder_is_removed_and_never_listed() {
     assert!(!staging_dir.exists());
     assert_eq!(store.startup_report().removed_temporary.len(), 1);
     assert_eq!(capture_dirs(dir.path()), [done.to_string()]);
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [done]);
+    assert_eq!(
+        store.list_all_ids(&CaptureFilter::default()).unwrap(),
+        [done]
+    );
 }
 
 fn quarantine_names(root: &Path) -> Vec<String> {
@@ -393,7 +427,11 @@ fn corrupt_capture_json_is_quarantined() {
     let good = commit_one(&store, "anna", "v", T0);
     let bad = commit_one(&store, "anna", "v", T0 + 1);
     let missing = commit_one(&store, "anna", "v", T0 + 2);
-    fs::write(store.capture_dir(&bad).join("capture.json"), b"{\"format\": \"rigd-cap").unwrap();
+    fs::write(
+        store.capture_dir(&bad).join("capture.json"),
+        b"{\"format\": \"rigd-cap",
+    )
+    .unwrap();
     fs::remove_file(store.capture_dir(&missing).join("capture.json")).unwrap();
     assert!(matches!(store.get(&bad), Err(StoreError::Corrupt { .. })));
     drop(store);
@@ -401,17 +439,33 @@ fn corrupt_capture_json_is_quarantined() {
     let store = open(dir.path());
     let report = store.startup_report();
     assert_eq!(report.quarantined.len(), 2, "{report:?}");
-    assert!(report.quarantined.iter().any(|q| q.original_name == bad.as_str()
-        && matches!(q.defect, Defect::UnparseableManifest(_))));
-    assert!(report.quarantined.iter().any(|q| q.original_name == missing.as_str()
-        && q.defect == Defect::MissingManifest));
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [good.clone()]);
+    assert!(
+        report
+            .quarantined
+            .iter()
+            .any(|q| q.original_name == bad.as_str()
+                && matches!(q.defect, Defect::UnparseableManifest(_)))
+    );
+    assert!(
+        report
+            .quarantined
+            .iter()
+            .any(|q| q.original_name == missing.as_str() && q.defect == Defect::MissingManifest)
+    );
+    assert_eq!(
+        store.list_all_ids(&CaptureFilter::default()).unwrap(),
+        std::slice::from_ref(&good)
+    );
     assert_eq!(capture_dirs(dir.path()), [good.to_string()]);
     let q = quarantine_names(dir.path());
     assert!(q.contains(&bad.to_string()));
     assert!(q.contains(&format!("{bad}.reason.txt")));
-    let reason = fs::read_to_string(dir.path().join("quarantine").join(format!("{bad}.reason.txt")))
-        .unwrap();
+    let reason = fs::read_to_string(
+        dir.path()
+            .join("quarantine")
+            .join(format!("{bad}.reason.txt")),
+    )
+    .unwrap();
     assert!(reason.contains("capture.json does not parse"), "{reason}");
 }
 
@@ -424,7 +478,11 @@ fn checksum_mismatch_is_quarantined() {
     let truncated = commit_one(&store, "anna", "v", T0 + 2);
     let extra = commit_one(&store, "anna", "v", T0 + 3);
     // Same size, different content: only a checksum finds it.
-    fs::write(store.capture_dir(&flipped).join("depth.tiff"), b"depth DATA").unwrap();
+    fs::write(
+        store.capture_dir(&flipped).join("depth.tiff"),
+        b"depth DATA",
+    )
+    .unwrap();
     fs::write(store.capture_dir(&truncated).join("depth.tiff"), b"depth").unwrap();
     fs::write(store.capture_dir(&extra).join("stray.txt"), b"?").unwrap();
     drop(store);
@@ -452,8 +510,14 @@ fn checksum_mismatch_is_quarantined() {
         store.verify(&flipped),
         Err(StoreError::Corrupt { defect: Defect::ChecksumMismatch(ref n), .. }) if n == "depth.tiff"
     ));
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [good.clone()]);
-    assert!(matches!(store.verify(&flipped), Err(StoreError::NotFound(_))));
+    assert_eq!(
+        store.list_all_ids(&CaptureFilter::default()).unwrap(),
+        std::slice::from_ref(&good)
+    );
+    assert!(matches!(
+        store.verify(&flipped),
+        Err(StoreError::NotFound(_))
+    ));
     drop(store);
 
     // Checksum-level startup catches flipped bytes too.
@@ -467,7 +531,10 @@ fn checksum_mismatch_is_quarantined() {
     let q = &store.startup_report().quarantined;
     assert_eq!(q.len(), 1);
     assert_eq!(q[0].defect, Defect::ChecksumMismatch("depth.tiff".into()));
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [good]);
+    assert_eq!(
+        store.list_all_ids(&CaptureFilter::default()).unwrap(),
+        [good]
+    );
 }
 
 #[test]
@@ -481,7 +548,10 @@ fn foreign_entries_in_captures_folder_are_quarantined() {
     let store = open(dir.path());
     assert_eq!(store.startup_report().quarantined.len(), 2);
     assert_eq!(capture_dirs(dir.path()), [good.to_string()]);
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [good]);
+    assert_eq!(
+        store.list_all_ids(&CaptureFilter::default()).unwrap(),
+        [good]
+    );
 }
 
 fn index_path(root: &Path) -> PathBuf {
@@ -492,7 +562,9 @@ fn index_path(root: &Path) -> PathBuf {
 fn missing_index_is_rebuilt_from_folders() {
     let dir = tempfile::tempdir().unwrap();
     let store = open(dir.path());
-    let ids: Vec<CaptureId> = (0..5).map(|i| commit_one(&store, "anna", "v", T0 + i)).collect();
+    let ids: Vec<CaptureId> = (0..5)
+        .map(|i| commit_one(&store, "anna", "v", T0 + i))
+        .collect();
     drop(store);
     for suffix in ["", "-wal", "-shm"] {
         let _ = fs::remove_file(format!("{}{suffix}", index_path(dir.path()).display()));
@@ -517,7 +589,10 @@ fn corrupt_index_is_rebuilt_from_folders() {
     }
     fs::write(index_path(dir.path()), vec![0xA5u8; 8192]).unwrap();
     let store = open(dir.path());
-    assert!(matches!(store.startup_report().index, IndexState::Rebuilt { .. }));
+    assert!(matches!(
+        store.startup_report().index,
+        IndexState::Rebuilt { .. }
+    ));
     assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [id]);
 }
 
@@ -564,20 +639,28 @@ fn index_rows_are_reconciled_with_folders() {
             "INSERT INTO captures VALUES ('20200101T000000Z-000000','x','y',0,0,0,'{}');",
         )
         .unwrap();
-        conn.execute("UPDATE captures SET subject = 'mallory' WHERE id = ?1", [a.as_str()])
-            .unwrap();
+        conn.execute(
+            "UPDATE captures SET subject = 'mallory' WHERE id = ?1",
+            [a.as_str()],
+        )
+        .unwrap();
     }
     let store = open(dir.path());
     assert_eq!(store.startup_report().index, IndexState::Reused);
     assert_eq!(store.startup_report().rows_removed, 2);
     assert_eq!(store.startup_report().rows_written, 1);
-    let page = store.list(&CaptureFilter::default(), &PageRequest::first(10)).unwrap();
+    let page = store
+        .list(&CaptureFilter::default(), &PageRequest::first(10))
+        .unwrap();
     assert_eq!(page.items.len(), 1);
     assert_eq!(page.items[0].id, a);
     assert_eq!(page.items[0].subject.as_str(), "anna");
     // A runtime reconcile finds nothing more to do.
     let again = store.reconcile(Verification::Checksums).unwrap();
-    assert_eq!((again.rows_written, again.rows_removed, again.captures), (0, 0, 1));
+    assert_eq!(
+        (again.rows_written, again.rows_removed, again.captures),
+        (0, 0, 1)
+    );
 }
 
 #[test]
@@ -604,7 +687,12 @@ fn free_space_floor_refuses_staging_and_commit() {
     assert!(matches!(err, StoreError::LowDiskSpace { .. }), "{err}");
     assert!(err.is_out_of_space());
     assert!(capture_dirs(dir.path()).is_empty());
-    assert!(store.list_all_ids(&CaptureFilter::default()).unwrap().is_empty());
+    assert!(
+        store
+            .list_all_ids(&CaptureFilter::default())
+            .unwrap()
+            .is_empty()
+    );
 }
 
 #[test]
@@ -666,7 +754,9 @@ impl TinyFs {
 
 impl Drop for TinyFs {
     fn drop(&mut self) {
-        let _ = std::process::Command::new("umount").arg(self.dir.path()).status();
+        let _ = std::process::Command::new("umount")
+            .arg(self.dir.path())
+            .status();
     }
 }
 
@@ -679,17 +769,25 @@ fn full_disk_while_writing_leaves_nothing_visible() {
     let root = fs_.dir.path().join("store");
     let store = open(&root);
     let kept = commit_one(&store, "anna", "v", T0);
-    let mut staged = store.stage(subject("anna"), session("v"), ts(T0 + 1)).unwrap();
+    let mut staged = store
+        .stage(subject("anna"), session("v"), ts(T0 + 1))
+        .unwrap();
     let big = vec![7u8; 2 << 20];
     let err = staged.write_file("frames/000.png", &big).unwrap_err();
     assert!(matches!(err, StoreError::DiskFull { .. }), "{err}");
     drop(staged);
     assert_eq!(capture_dirs(&root), [kept.to_string()]);
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [kept.clone()]);
+    assert_eq!(
+        store.list_all_ids(&CaptureFilter::default()).unwrap(),
+        std::slice::from_ref(&kept)
+    );
     // The space is back and the store still works.
     let again = commit_one(&store, "anna", "v", T0 + 2);
     drop(store);
     let store = open(&root);
     assert!(store.startup_report().quarantined.is_empty());
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [again, kept]);
+    assert_eq!(
+        store.list_all_ids(&CaptureFilter::default()).unwrap(),
+        [again, kept]
+    );
 }
