@@ -763,7 +763,12 @@ impl Drop for TinyFs {
 #[test]
 fn full_disk_while_writing_leaves_nothing_visible() {
     let Some(fs_) = TinyFs::mount() else {
-        eprintln!("SKIPPED full_disk_while_writing_leaves_nothing_visible: cannot mount a tmpfs");
+        // Written to the real stderr so the skip shows without --nocapture.
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr().lock(),
+            "SKIPPED full_disk_while_writing_leaves_nothing_visible: cannot mount a tmpfs (needs root)"
+        );
         return;
     };
     let root = fs_.dir.path().join("store");
