@@ -60,8 +60,8 @@ pub fn projector_1280() -> Intrinsics {
         height: 800,
         fx: 1450.0,
         fy: 1450.0,
-        cx: 635.0,
-        cy: 760.0,
+        cx: 652.0,
+        cy: 600.0,
         skew: 0.0,
         distortion: Distortion {
             k1: -0.03,
@@ -70,11 +70,11 @@ pub fn projector_1280() -> Intrinsics {
     }
 }
 
-/// Projector 160 mm to the camera's right, turned 14° towards it.
+/// Projector 150 mm to the camera's right and 40 mm below, turned 14° towards it.
 pub fn projector_from_camera() -> RigidTransform {
-    let rotation = Rotation3::from_euler_angles(0.04, -0.245, 0.02);
-    // Projector centre at (160, -20, 10) in camera frame: t = −R·C.
-    let centre = Vector3::new(160.0, -20.0, 10.0);
+    let rotation = Rotation3::from_euler_angles(0.03, 0.245, 0.02);
+    // Projector centre at (150, 40, 5) in camera frame: t = −R·C.
+    let centre = Vector3::new(150.0, 40.0, 5.0);
     RigidTransform {
         rotation,
         translation_mm: -(rotation * centre),
@@ -287,8 +287,8 @@ pub fn true_corners(board: &BoardSpec, cam: &Intrinsics, pose: &RigidTransform) 
         .collect()
 }
 
-/// Renders one rig view: the frames of `(axis_is_columns, periods, steps)` groups in order,
-/// as 8-bit images with noise. Each frame = albedo·(ambient + projector·slide).
+/// Renders one rig view: the frames of `(axis_is_columns, periods, steps)` groups in order
+/// (`periods == 0`: one white frame), as 8-bit images with noise. Each frame = albedo·(ambient + projector·slide).
 pub fn render_rig_view(
     grid: &RayGrid,
     board: &BoardSpec,
@@ -324,6 +324,17 @@ pub fn render_rig_view(
     let mut frames = Vec::new();
     for &(columns, periods, steps) in groups {
         let extent = if columns { proj.width } else { proj.height } as f64;
+        if periods == 0.0 {
+            // The white frame.
+            let vals: Vec<f64> = (0..w * h)
+                .map(|i| {
+                    let lit = if uv[i].0.is_finite() { 0.8 } else { 0.0 };
+                    (alb[i] * (ambient + lit)).min(1.0)
+                })
+                .collect();
+            frames.push(u8_to_f32(&to_u8(&vals, w, h, sigma_dn, rng)));
+            continue;
+        }
         let pitch = extent / periods;
         for k in 0..steps {
             let vals: Vec<f64> = (0..w * h)
