@@ -347,7 +347,13 @@ impl Triangulator {
 
     /// Refines the depth against projector distortion: finds the undistorted (pinhole) projector
     /// coordinate `w` whose plane the camera ray meets at a point whose *distorted* projection is
-    /// `coordinate`, by the secant method on `g(w) = distorted(point(w)) − coordinate`.
+    /// `coordinate`, by the secant method on `g(w) = distorted(n(w)) − coordinate`.
+    ///
+    /// All points of the camera ray project onto one line of the projector's normalized plane,
+    /// the epipolar line `l = t × q`; the undistorted coordinate `w` is another line,
+    /// `c0 n_x + c1 n_y = w − offset`. Their intersection `n(w)` is affine in `w`, so an
+    /// evaluation of `g` costs one distortion and no division; the depth is computed once at
+    /// the end.
     ///
     /// `g` is the identity plus the lens's small, smooth distortion. The start is
     /// `w = coordinate + hint.offset_px` with slope `hint.slope`; along a row of a depth map the
@@ -362,63 +368,75 @@ impl Triangulator {
         tolerance_px: f64,
         hint: &mut RefineHint,
     ) -> Option<f64> {
-        if let Some((z, solved)) = self.secant(q, coordinate, axis, tolerance_px, *hint) {
-            *hint = solved;
-            return Some(z);
-        }
-        if *hint == RefineHint::START {
+        let t = self.projector_from_camera_translation_mm;
+        let epipolar = t.cross(&q);
+        let det = axis.c0 * epipolar.y - axis.c1 * epipolar.x;
+        if det == 0.0 || !det.is_finite() {
             return None;
         }
-        let (z, solved) = self.secant(q, coordinate, axis, tolerance_px, RefineHint::START)?;
-        *hint = solved;
-        Some(z)
+        let inv_det = 1.0 / det;
+        // n(w) = base + w · per_w, from Cramer's rule with s = w − offset.
+        let per_w = Vector2::new(epipolar.y * inv_det, -epipolar.x * inv_det);
+        let base = Vector2::new(
+            (axis.c1 * epipolar.z) * inv_det,
+            (-axis.c0 * epipolar.z) * inv_det,
+        ) - per_w * axis.offset;
+        let line = EpipolarLine { base, per_w };
+        let w = match self.secant(&line, coordinate, axis, tolerance_px, *hint) {
+            Some(solved) => {
+                *hint = solved;
+                coordinate + solved.offset_px
+            }
+            None if *hint != RefineHint::START => {
+                let solved =
+                    self.secant(&line, coordinate, axis, tolerance_px, RefineHint::START)?;
+                *hint = solved;
+                coordinate + solved.offset_px
+            }
+            None => return None,
+        };
+        // Depth on the plane of undistorted coordinate w (the closed form).
+        let m_z = axis.offset - w;
+        let z = -(axis.c0 * t.x + axis.c1 * t.y + m_z * t.z)
+            / (axis.c0 * q.x + axis.c1 * q.y + m_z * q.z);
+        z.is_finite().then_some(z)
     }
 
+    /// Secant iteration on `w` along `line`; returns the converged start for the next pixel
+    /// (its `offset_px` is the solution `w − coordinate`).
     #[inline]
     fn secant(
         &self,
-        q: Vector3<f64>,
+        line: &EpipolarLine,
         coordinate: f64,
         axis: ProjectorAxis,
         tolerance_px: f64,
         start: RefineHint,
-    ) -> Option<(f64, RefineHint)> {
-        let t = self.projector_from_camera_translation_mm;
+    ) -> Option<RefineHint> {
         let distortion = &self.projector.distortion;
-        let c_dot_q = axis.c0 * q.x + axis.c1 * q.y;
-        let c_dot_t = axis.c0 * t.x + axis.c1 * t.y;
-        // Depth on the plane of undistorted coordinate `w` and the residual there.
-        let evaluate = |w: f64| -> Option<(f64, f64)> {
-            let m_z = axis.offset - w;
-            let z = -(c_dot_t + m_z * t.z) / (c_dot_q + m_z * q.z);
-            let p = q * z + t;
-            if p.z.is_nan() || p.z <= 0.0 {
-                return None;
-            }
-            let inv_z = 1.0 / p.z;
-            let n = Vector2::new(p.x * inv_z, p.y * inv_z);
+        let residual = |w: f64| -> Option<f64> {
+            let n = line.base + line.per_w * w;
             let inside_field = n.norm_squared() <= self.projector_field_radius2;
             if !inside_field {
                 return None;
             }
             let d = distortion.distort(n);
-            Some((z, axis.c0 * d.x + axis.c1 * d.y + axis.offset - coordinate))
+            Some(axis.c0 * d.x + axis.c1 * d.y + axis.offset - coordinate)
         };
         let mut w_previous = coordinate + start.offset_px;
-        let (z, mut g_previous) = evaluate(w_previous)?;
+        let mut g_previous = residual(w_previous)?;
         if g_previous.abs() < tolerance_px {
-            return Some((z, start));
+            return Some(start);
         }
         let mut slope = start.slope;
         let mut w = w_previous - g_previous / slope;
         for _ in 0..MAX_REFINE_ITERATIONS {
-            let (z, g) = evaluate(w)?;
+            let g = residual(w)?;
             if g.abs() < tolerance_px {
-                let solved = RefineHint {
+                return Some(RefineHint {
                     offset_px: w - coordinate,
                     slope,
-                };
-                return z.is_finite().then_some((z, solved));
+                });
             }
             slope = (g - g_previous) / (w - w_previous);
             if slope == 0.0 || !slope.is_finite() {
@@ -429,6 +447,13 @@ impl Triangulator {
         }
         None
     }
+}
+
+/// The camera ray's epipolar line in the projector's normalized plane, parametrised by the
+/// undistorted projector coordinate `w`: `n(w) = base + w · per_w`.
+struct EpipolarLine {
+    base: Vector2<f64>,
+    per_w: Vector2<f64>,
 }
 
 /// Where the secant refinement starts: `w = coordinate + offset_px`, first step with `slope`.
