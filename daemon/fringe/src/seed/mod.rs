@@ -1,20 +1,401 @@
-//! The seed codec's decoder (DESIGN.md §2): difference image, FFT fringe frequency,
-//! sine/cosine Gabor phase and modulation, residues and branch cuts, flood-fill unwrapping,
-//! marker-band absolute phase.
+//! The seed codec's decoder (DESIGN.md §2): one texture and one structure frame in, projector
+//! columns per camera pixel out. One module per stage, each named after its math:
+//!
+//! 1. [`difference`]: `ΔI = structure − texture`; the texture frame is the albedo image and,
+//!    when it measures albedo, the reference ΔI is divided by;
+//! 2. [`frequency`]: the camera fringe period from the mean row power spectrum;
+//! 3. [`gabor`]: sine/cosine Gabor phase and modulation, then a local fit `c + a cos Φ` that
+//!    removes the fixed-frequency Gabor's bias (chirp, albedo and mask edges);
+//! 4. [`residues`]: 2×2-loop residues and greedy Goldstein branch cuts;
+//! 5. [`unwrap`]: centre-first flood fill or quality-guided unwrapping;
+//! 6. [`marker`]: marker-band energy, the marker's fringe cycle (absolute phase), and the
+//!    marker grating's subtraction before a final fit;
+//! 7. projector column `x' = Φ λ / 2π` (`cos(2πx/λ)` has phase 0 at column 0).
+//!
+//! [`filter`] holds the image planes and the separable low-pass the Gabor filters are made of.
+//! Masked pixels (no fringe, too little support, a poor local fit, implausible local
+//! frequency, unreachable by unwrapping) are NaN in `projector_x` and 0 in `mask`.
+
+pub mod difference;
+pub mod filter;
+pub mod frequency;
+pub mod gabor;
+pub mod marker;
+pub mod residues;
+pub mod unwrap;
 
 use crate::{
-    DecodeError, DecodeOptions, Decoded, GrayF32, PatternDescription, SeedPattern, StageObserver,
+    DecodeError, DecodeOptions, DecodeReport, Decoded, GrayF32, Intermediate, IntermediateKind,
+    MarkerMode, PatternDescription, SeedPattern, StageObserver, UnwrapOrder,
 };
+use filter::{LowPass, Plane};
+use gabor::wrap;
+use std::f64::consts::TAU;
 
-/// Decodes a texture + structure pair.
+/// Tuning of the seed decoder: the accuracy measures, switchable so their effect can be
+/// measured (`tests/tests/seed_accuracy.rs`). [`SeedTuning::default`] is what
+/// [`crate::decode`] uses; [`SeedTuning::textbook`] is the plain method of DESIGN.md §2.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeedTuning {
+    /// Gabor envelope σ along x, in camera fringe periods.
+    pub sigma_x_periods: f64,
+    /// Gabor envelope σ along y, in camera pixels (0 = one row).
+    pub sigma_y_px: f64,
+    /// Divide ΔI by the texture frame where it measures albedo.
+    pub albedo_normalisation: bool,
+    /// Backfitting iterations of the local fit before the marker stage (0 = Gabor phase only).
+    pub fit_iterations: usize,
+    /// Subtract the demodulated marker grating and fit again with this many iterations
+    /// (0 = off).
+    pub marker_subtraction_iterations: usize,
+    /// Mask pixels whose local fit error (residual RMS / carrier RMS) exceeds this.
+    pub max_fit_error: f32,
+    /// Mask pixels whose local phase gradient is outside `[lo, hi]` times the global
+    /// `2π/λ_cam` (and above 0.8π rad/px, where the fringe aliases).
+    pub local_frequency_range: (f32, f32),
+}
+
+impl Default for SeedTuning {
+    fn default() -> Self {
+        Self {
+            sigma_x_periods: 0.5,
+            sigma_y_px: 1.5,
+            albedo_normalisation: true,
+            fit_iterations: 4,
+            marker_subtraction_iterations: 3,
+            max_fit_error: 0.6,
+            local_frequency_range: (0.3, 2.5),
+        }
+    }
+}
+
+impl SeedTuning {
+    /// The plain method: Gabor phase only (σ = 1 period, one row), no normalisation, no
+    /// refinement, no marker subtraction, modulation threshold as the only mask criterion.
+    pub fn textbook() -> Self {
+        Self {
+            sigma_x_periods: 1.0,
+            sigma_y_px: 0.0,
+            albedo_normalisation: false,
+            fit_iterations: 0,
+            marker_subtraction_iterations: 0,
+            max_fit_error: f32::INFINITY,
+            local_frequency_range: (f32::NEG_INFINITY, f32::INFINITY),
+        }
+    }
+}
+
+/// Decodes a texture + structure pair with the default tuning.
 pub fn decode(
-    _pattern: &PatternDescription,
-    _seed: &SeedPattern,
-    _frames: &[GrayF32],
-    _options: &DecodeOptions,
-    _observer: &mut dyn StageObserver,
+    pattern: &PatternDescription,
+    seed: &SeedPattern,
+    frames: &[GrayF32],
+    options: &DecodeOptions,
+    observer: &mut dyn StageObserver,
 ) -> Result<Decoded, DecodeError> {
-    Err(DecodeError::NoFringeSignal(
-        "seed decoder not built yet".into(),
-    ))
+    decode_tuned(
+        pattern,
+        seed,
+        frames,
+        options,
+        &SeedTuning::default(),
+        observer,
+    )
+}
+
+/// Fewest pixels above the modulation threshold for a decode to be attempted.
+const MIN_SIGNAL_PIXELS: usize = 64;
+
+/// Decodes a texture + structure pair with explicit tuning.
+pub fn decode_tuned(
+    _pattern: &PatternDescription,
+    seed: &SeedPattern,
+    frames: &[GrayF32],
+    options: &DecodeOptions,
+    tuning: &SeedTuning,
+    observer: &mut dyn StageObserver,
+) -> Result<Decoded, DecodeError> {
+    crate::decode::check_frames(2, "seed", frames)?;
+    let texture = Plane::from_gray(&frames[0]);
+    let structure = Plane::from_gray(&frames[1]);
+    let (w, h) = (texture.width, texture.height);
+    let n = w * h;
+
+    // 1. Difference image.
+    let diff = difference::difference_image(&texture, &structure);
+    observer.stage_done("difference");
+
+    // 2. Camera fringe period.
+    let period = frequency::fringe_period_from_row_spectrum(&diff)?;
+    observer.stage_done("frequency");
+
+    // 3. Gabor phase, modulation, local fit, mask.
+    let envelope = LowPass::gaussian(tuning.sigma_x_periods * period, tuning.sigma_y_px);
+    let gabor = gabor::gabor_wrapped_phase(&diff, period, envelope);
+    let min_mod = options.min_modulation.max(0.0);
+    let signal: Vec<bool> = gabor
+        .modulation
+        .data
+        .iter()
+        .map(|&m| m.is_finite() && m >= min_mod)
+        .collect();
+    let signal_count = signal.iter().filter(|&&s| s).count();
+    if signal_count < MIN_SIGNAL_PIXELS {
+        return Err(DecodeError::NoFringeSignal(format!(
+            "{signal_count} pixels have fringe modulation ≥ {min_mod}"
+        )));
+    }
+    let reference = if tuning.albedo_normalisation {
+        difference::albedo_reference(&texture, &diff, &signal, seed.texture_slide)
+    } else {
+        None
+    };
+    let normalised = difference::normalise_by_albedo(&diff, reference.as_ref());
+    let (phase, amplitude, fit_error) = if tuning.fit_iterations > 0 {
+        let fit = gabor::refine_phase_by_local_fit(
+            &normalised,
+            &signal,
+            &gabor.phase,
+            envelope,
+            tuning.fit_iterations,
+        );
+        (fit.phase, fit.amplitude, fit.fit_error)
+    } else {
+        let amplitude = match &reference {
+            None => gabor.modulation.clone(),
+            Some(r) => Plane {
+                data: gabor
+                    .modulation
+                    .data
+                    .iter()
+                    .zip(&r.data)
+                    .map(|(m, r)| m / r)
+                    .collect(),
+                ..gabor.modulation.clone()
+            },
+        };
+        (gabor.phase.clone(), amplitude, Plane::filled(w, h, 0.0))
+    };
+    let omega = (TAU / period) as f32;
+    let (flo, fhi) = tuning.local_frequency_range;
+    let fmax = (fhi * omega).min(0.8 * std::f32::consts::PI);
+    let mut valid: Vec<bool> = (0..n)
+        .map(|i| {
+            signal[i]
+                && phase.data[i].is_finite()
+                && amplitude.data[i].is_finite()
+                && fit_error.data[i] <= tuning.max_fit_error
+        })
+        .collect();
+    if flo.is_finite() || fhi.is_finite() {
+        let freq_ok: Vec<bool> = (0..n)
+            .map(|i| {
+                let x = i % w;
+                if !valid[i] || x == 0 || x + 1 >= w || !valid[i - 1] || !valid[i + 1] {
+                    return valid[i];
+                }
+                let f = 0.5 * wrap(phase.data[i + 1] - phase.data[i - 1]);
+                f >= flo * omega && f <= fmax
+            })
+            .collect();
+        for (v, ok) in valid.iter_mut().zip(freq_ok) {
+            *v &= ok;
+        }
+    }
+    observer.stage_done("gabor");
+
+    // 4. Residues and branch cuts.
+    let residues = residues::find_residues(&phase, &valid);
+    let cuts = residues::branch_cuts(&residues, &valid, w, h);
+    observer.stage_done("residues");
+
+    // 5. Unwrapping.
+    let quality = Plane {
+        width: w,
+        height: h,
+        data: (0..n)
+            .map(|i| {
+                let m = gabor.modulation.data[i];
+                let e = fit_error.data[i];
+                if m.is_finite() && e.is_finite() {
+                    m / (1.0 + 4.0 * e)
+                } else {
+                    0.0
+                }
+            })
+            .collect(),
+    };
+    let unwrapped = match options.unwrap_order {
+        UnwrapOrder::CentreFlood => unwrap::unwrap_centre_flood(&phase, &valid, &cuts.cut),
+        UnwrapOrder::QualityGuided => {
+            unwrap::unwrap_quality_guided(&phase, &quality, &valid, &cuts.cut)
+        }
+    }
+    .ok_or_else(|| DecodeError::NoFringeSignal("no valid pixel to start unwrapping".into()))?;
+    observer.stage_done("unwrap");
+
+    // 6. Marker: energy, cycle, absolute phase; subtract the marker grating and fit again.
+    let period_ratio = seed.period_px / period; // projector px per camera px along x
+    let marker_period_cam = seed.marker.period_px / period_ratio;
+    let carrier_residual = Plane {
+        width: w,
+        height: h,
+        data: (0..n)
+            .map(|i| normalised.data[i] - amplitude.data[i] * phase.data[i].cos())
+            .collect(),
+    };
+    let reached: Vec<bool> = unwrapped.phase.data.iter().map(|p| p.is_finite()).collect();
+    let energy = marker::marker_energy(&carrier_residual, &reached, &amplitude, marker_period_cam);
+    let centre_phase = TAU * seed.marker.center_column / seed.period_px;
+    let cycle =
+        marker::identify_marker_cycle(&unwrapped.phase, &energy.relative_amplitude, centre_phase)?;
+    let shift = (TAU * cycle.cycle as f64) as f32;
+    let mut absolute: Vec<f32> = unwrapped.phase.data.iter().map(|&p| p - shift).collect();
+    let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
+    let phase_per_px = f64::from(omega);
+    let fraction: Vec<f32> = absolute
+        .iter()
+        .map(|&p| {
+            if p.is_finite() {
+                marker::band_fraction(f64::from(p), centre_phase, half_width_phase, phase_per_px)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let final_phase = if tuning.marker_subtraction_iterations > 0 {
+        let model = marker::marker_model(&energy, &fraction);
+        let cleaned = Plane {
+            width: w,
+            height: h,
+            data: normalised
+                .data
+                .iter()
+                .zip(&model.data)
+                .map(|(s, m)| s - m)
+                .collect(),
+        };
+        let fit = gabor::refine_phase_by_local_fit(
+            &cleaned,
+            &reached,
+            &phase,
+            envelope,
+            tuning.marker_subtraction_iterations,
+        );
+        Some(fit.phase)
+    } else {
+        None
+    };
+    if let Some(fp) = &final_phase {
+        for (a, &p) in absolute.iter_mut().zip(&fp.data) {
+            if a.is_finite() {
+                // The refit moves the phase by far less than π: follow it from the old value.
+                *a = if p.is_finite() {
+                    *a + wrap(p - wrap(*a))
+                } else {
+                    f32::NAN
+                };
+            }
+        }
+    }
+    if seed.marker.mode == MarkerMode::Replaced {
+        // No main grating inside a replacing band: its pixels carry no projector column.
+        for (a, &f) in absolute.iter_mut().zip(&fraction) {
+            if f > 0.0 {
+                *a = f32::NAN;
+            }
+        }
+    }
+    observer.stage_done("marker");
+
+    // 7. Projector columns.
+    let to_column = (seed.period_px / TAU) as f32;
+    let projector_x: Vec<f32> = absolute.iter().map(|&p| p * to_column).collect();
+    let mask: Vec<f32> = projector_x
+        .iter()
+        .map(|v| if v.is_finite() { 1.0 } else { 0.0 })
+        .collect();
+    let decoded_count = mask.iter().filter(|&&m| m > 0.0).count();
+
+    let mut residue_labels = Plane::filled(w, h, 0.0);
+    for (l, &c) in residue_labels.data.iter_mut().zip(&cuts.cut) {
+        if c {
+            *l = 0.5;
+        }
+    }
+    for r in &residues {
+        residue_labels.data[r.y as usize * w + r.x as usize] = f32::from(r.charge);
+    }
+    let wrapped_out = Plane {
+        data: phase
+            .data
+            .iter()
+            .zip(&valid)
+            .map(|(&p, &v)| if v { p } else { f32::NAN })
+            .collect(),
+        ..phase.clone()
+    };
+    let intermediate = |name, kind, p: &Plane| Intermediate {
+        name,
+        kind,
+        image: p.to_gray(),
+    };
+    let mask_plane = Plane {
+        width: w,
+        height: h,
+        data: mask,
+    };
+    let mut intermediates = vec![
+        intermediate("difference", IntermediateKind::Signed, &diff),
+        intermediate("modulation", IntermediateKind::Scalar, &gabor.modulation),
+        intermediate(
+            "normalised_difference",
+            IntermediateKind::Signed,
+            &normalised,
+        ),
+        intermediate("gabor_phase", IntermediateKind::Phase, &gabor.phase),
+        intermediate("wrapped_phase", IntermediateKind::Phase, &wrapped_out),
+        intermediate("fit_error", IntermediateKind::Scalar, &fit_error),
+        intermediate("residues", IntermediateKind::Labels, &residue_labels),
+        intermediate("unwrapped_phase", IntermediateKind::Phase, &unwrapped.phase),
+        intermediate(
+            "marker_energy",
+            IntermediateKind::Scalar,
+            &energy.relative_amplitude,
+        ),
+    ];
+    if let Some(fp) = &final_phase {
+        intermediates.push(intermediate(
+            "final_wrapped_phase",
+            IntermediateKind::Phase,
+            fp,
+        ));
+    }
+    intermediates.push(intermediate("mask", IntermediateKind::Labels, &mask_plane));
+
+    let report = DecodeReport {
+        codec: "seed".into(),
+        fringe_period_camera_px: Some(period),
+        residues: Some(residues.len()),
+        branch_cuts: Some(cuts.count),
+        marker_cycle: Some(cycle.cycle),
+        marker_confidence: Some(cycle.confidence),
+        valid_fraction: decoded_count as f64 / n as f64,
+    };
+    Ok(Decoded {
+        projector_x: Some(
+            Plane {
+                width: w,
+                height: h,
+                data: projector_x,
+            }
+            .to_gray(),
+        ),
+        projector_y: None,
+        modulation: gabor.modulation.to_gray(),
+        mask: mask_plane.to_gray(),
+        texture: frames[0].clone(),
+        intermediates,
+        report,
+    })
 }

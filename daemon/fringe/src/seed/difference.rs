@@ -1,0 +1,136 @@
+//! Stage 1: the difference image `ΔI = structure − texture` and the albedo reference used to
+//! normalise it.
+//!
+//! With the texture slide black, `ΔI = ρ·P·(0.5 + 0.5 cos Φ)`: the projector's light alone,
+//! scaled by albedo ρ and shading. With it white, `ΔI = ρ·P·(0.5 cos Φ − 0.5)`: the cosine keeps
+//! its sign and amplitude, only the DC term flips, so the phase is read the same way.
+//!
+//! Albedo edges bias a windowed phase estimate because the window sees the fringe's amplitude
+//! and mean jump. Dividing ΔI by a per-pixel albedo reference removes the jump: with the white
+//! texture slide the texture frame is `ambient + ρ·P`, proportional to albedo; with the black
+//! one it is the ambient light's image, proportional to albedo only when there is ambient light
+//! worth the name (see [`albedo_reference`]).
+
+use super::filter::Plane;
+use crate::TextureSlide;
+
+/// `structure − texture`, NaN where either is NaN.
+pub fn difference_image(texture: &Plane, structure: &Plane) -> Plane {
+    let data = structure
+        .data
+        .iter()
+        .zip(&texture.data)
+        .map(|(&s, &t)| s - t)
+        .collect();
+    Plane {
+        width: texture.width,
+        height: texture.height,
+        data,
+    }
+}
+
+/// Median texture level, relative to the median |ΔI|, below which the black-slide texture frame
+/// is considered too dark to serve as albedo reference (its noise would be amplified).
+const MIN_AMBIENT_RATIO: f32 = 0.15;
+/// Absolute floor of the median texture level for the same test (normalised grey).
+const MIN_AMBIENT_LEVEL: f32 = 6.0 / 255.0;
+
+/// The per-pixel reference ΔI is divided by before phase estimation, or `None` when the texture
+/// frame does not measure albedo well enough (black texture slide and little ambient light).
+///
+/// `signal` marks pixels with fringe signal (where the statistics are taken). The reference is
+/// clamped below at a quarter of its median so dark pixels do not blow up.
+pub fn albedo_reference(
+    texture: &Plane,
+    difference: &Plane,
+    signal: &[bool],
+    slide: TextureSlide,
+) -> Option<Plane> {
+    let mut t: Vec<f32> = Vec::new();
+    let mut d: Vec<f32> = Vec::new();
+    for ((&tv, &dv), &s) in texture.data.iter().zip(&difference.data).zip(signal) {
+        if s && tv.is_finite() && dv.is_finite() {
+            t.push(tv);
+            d.push(dv.abs());
+        }
+    }
+    if t.len() < 16 {
+        return None;
+    }
+    let t_med = median(&mut t)?;
+    let d_med = median(&mut d)?;
+    if slide == TextureSlide::Black
+        && (t_med < MIN_AMBIENT_LEVEL || t_med < MIN_AMBIENT_RATIO * d_med)
+    {
+        return None;
+    }
+    let floor = 0.25 * t_med;
+    let data = texture
+        .data
+        .iter()
+        .map(|&v| {
+            if v.is_finite() {
+                v.max(floor) / t_med
+            } else {
+                f32::NAN
+            }
+        })
+        .collect();
+    Some(Plane {
+        width: texture.width,
+        height: texture.height,
+        data,
+    })
+}
+
+/// Median of finite values (reorders the slice); `None` when empty.
+pub fn median(values: &mut [f32]) -> Option<f32> {
+    if values.is_empty() {
+        return None;
+    }
+    let mid = values.len() / 2;
+    let (_, m, _) = values.select_nth_unstable_by(mid, f32::total_cmp);
+    Some(*m)
+}
+
+/// `difference / reference` (or a copy of `difference` when there is no reference).
+pub fn normalise_by_albedo(difference: &Plane, reference: Option<&Plane>) -> Plane {
+    match reference {
+        None => difference.clone(),
+        Some(r) => Plane {
+            width: difference.width,
+            height: difference.height,
+            data: difference
+                .data
+                .iter()
+                .zip(&r.data)
+                .map(|(&d, &r)| d / r)
+                .collect(),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn difference_is_structure_minus_texture_with_nan_propagated() {
+        let t = Plane::from_vec(2, 1, vec![0.1, f32::NAN]).unwrap();
+        let s = Plane::from_vec(2, 1, vec![0.5, 0.3]).unwrap();
+        let d = difference_image(&t, &s);
+        assert!((d.data[0] - 0.4).abs() < 1e-6);
+        assert!(d.data[1].is_nan());
+    }
+
+    #[test]
+    fn dark_black_texture_gives_no_reference_but_white_does() {
+        let t = Plane::filled(8, 8, 1.0 / 255.0);
+        let d = Plane::filled(8, 8, 0.3);
+        let signal = vec![true; 64];
+        assert!(albedo_reference(&t, &d, &signal, TextureSlide::Black).is_none());
+        let bright = Plane::filled(8, 8, 0.5);
+        let r = albedo_reference(&bright, &d, &signal, TextureSlide::White).unwrap();
+        assert!(r.data.iter().all(|&v| (v - 1.0).abs() < 1e-6));
+    }
+}

@@ -1,0 +1,175 @@
+//! Stage 2: the fringe period in the camera image, from the mean power spectrum of the rows.
+//!
+//! Each row (a subset when the image is tall) has its mean removed, is Hann-windowed and
+//! zero-padded to a power of two at least twice its length, and Fourier transformed (rustfft);
+//! the power spectra are averaged. The peak bin is refined by a parabola through the logarithms
+//! of the three bins around it (exact for a Gaussian peak, close for the Hann window's).
+//!
+//! On a face the camera period varies across the image; this global value only seeds the Gabor
+//! filters, whose phase refinement follows the local frequency.
+
+use super::filter::Plane;
+use crate::DecodeError;
+use rayon::prelude::*;
+use rustfft::{FftPlanner, num_complex::Complex32};
+
+/// Shortest fringe period searched for, in camera pixels.
+pub const MIN_PERIOD_PX: f64 = 2.5;
+/// The spectral peak must exceed the median power of the searched band by this factor.
+const MIN_PEAK_TO_MEDIAN: f32 = 8.0;
+/// At most this many rows are transformed (evenly spaced).
+const MAX_ROWS: usize = 256;
+
+/// The dominant fringe period along rows of `difference`, in camera pixels.
+///
+/// NaN samples count as the row mean. Fails with [`DecodeError::NoFringeSignal`] when the image
+/// is constant, all-NaN, or its spectrum has no clear peak.
+pub fn fringe_period_from_row_spectrum(difference: &Plane) -> Result<f64, DecodeError> {
+    let (w, h) = (difference.width, difference.height);
+    if w < 8 || h == 0 {
+        return Err(DecodeError::NoFringeSignal(
+            "image too small for a spectrum".into(),
+        ));
+    }
+    let n = (2 * w).next_power_of_two();
+    let fft = FftPlanner::<f32>::new().plan_fft_forward(n);
+    let step = h.div_ceil(MAX_ROWS).max(1);
+    let rows: Vec<usize> = (0..h).step_by(step).collect();
+    let hann: Vec<f32> = (0..w)
+        .map(|i| {
+            let t = (i as f64 + 0.5) / w as f64;
+            (0.5 - 0.5 * (std::f64::consts::TAU * t).cos()) as f32
+        })
+        .collect();
+    let half = n / 2;
+    let power = rows
+        .par_iter()
+        .fold(
+            || {
+                (
+                    vec![0.0f32; half],
+                    vec![Complex32::new(0.0, 0.0); n],
+                    0usize,
+                )
+            },
+            |(mut acc, mut buf, mut used), &y| {
+                let row = &difference.data[y * w..(y + 1) * w];
+                let (sum, count) = row
+                    .iter()
+                    .filter(|v| v.is_finite())
+                    .fold((0.0f64, 0usize), |(s, c), &v| (s + f64::from(v), c + 1));
+                if count < w / 2 {
+                    return (acc, buf, used);
+                }
+                let mean = (sum / count as f64) as f32;
+                for (i, b) in buf.iter_mut().enumerate() {
+                    *b = if i < w && row[i].is_finite() {
+                        Complex32::new((row[i] - mean) * hann[i], 0.0)
+                    } else {
+                        Complex32::new(0.0, 0.0)
+                    };
+                }
+                fft.process(&mut buf);
+                for (a, b) in acc.iter_mut().zip(&buf) {
+                    *a += b.norm_sqr();
+                }
+                used += 1;
+                (acc, buf, used)
+            },
+        )
+        .map(|(acc, _, used)| (acc, used))
+        .reduce(
+            || (vec![0.0f32; half], 0usize),
+            |(mut a, ua), (b, ub)| {
+                for (x, y) in a.iter_mut().zip(&b) {
+                    *x += y;
+                }
+                (a, ua + ub)
+            },
+        );
+    let (spectrum, used) = power;
+    if used == 0 {
+        return Err(DecodeError::NoFringeSignal(
+            "no row has enough finite samples".into(),
+        ));
+    }
+    // Search periods from MIN_PERIOD_PX up to a quarter of the width.
+    let k_min = ((4 * n) / w).max(2);
+    let k_max = ((n as f64 / MIN_PERIOD_PX).floor() as usize).min(half - 2);
+    if k_min + 2 >= k_max {
+        return Err(DecodeError::NoFringeSignal(
+            "image too narrow for a spectrum".into(),
+        ));
+    }
+    let band = &spectrum[k_min..=k_max];
+    let (peak_offset, &peak) = band
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .ok_or_else(|| DecodeError::NoFringeSignal("empty spectrum".into()))?;
+    let mut sorted = band.to_vec();
+    let median = super::difference::median(&mut sorted).unwrap_or(0.0);
+    if !(peak.is_finite() && peak > 0.0 && peak > MIN_PEAK_TO_MEDIAN * median) {
+        return Err(DecodeError::NoFringeSignal(format!(
+            "no spectral peak (peak {peak:.3e}, median {median:.3e})"
+        )));
+    }
+    let k = k_min + peak_offset;
+    let (pm, p0, pp) = (spectrum[k - 1], spectrum[k], spectrum[k + 1]);
+    let offset = if pm > 0.0 && pp > 0.0 {
+        let (lm, l0, lp) = (f64::from(pm).ln(), f64::from(p0).ln(), f64::from(pp).ln());
+        let denom = lm - 2.0 * l0 + lp;
+        if denom < 0.0 {
+            (0.5 * (lm - lp) / denom).clamp(-0.5, 0.5)
+        } else {
+            0.0
+        }
+    } else {
+        0.0
+    };
+    Ok(n as f64 / (k as f64 + offset))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sinusoid(w: usize, h: usize, period: f64, phase: f64) -> Plane {
+        let mut p = Plane::filled(w, h, 0.0);
+        for y in 0..h {
+            for x in 0..w {
+                p.data[y * w + x] = (0.3
+                    + 0.2
+                        * (std::f64::consts::TAU * x as f64 / period + phase + 0.01 * y as f64)
+                            .cos()) as f32;
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn period_of_known_sinusoid_within_five_hundredths_px() {
+        for &period in &[6.3, 11.0, 17.3, 20.0, 27.9] {
+            let p = sinusoid(640, 64, period, 0.4);
+            let found = fringe_period_from_row_spectrum(&p).unwrap();
+            assert!(
+                (found - period).abs() < 0.05,
+                "period {period} px found as {found} px (tolerance 0.05 px)"
+            );
+        }
+    }
+
+    #[test]
+    fn constant_and_nan_images_have_no_fringe_signal() {
+        let c = Plane::filled(64, 64, 0.4);
+        assert!(matches!(
+            fringe_period_from_row_spectrum(&c),
+            Err(DecodeError::NoFringeSignal(_))
+        ));
+        let n = Plane::filled(64, 64, f32::NAN);
+        assert!(matches!(
+            fringe_period_from_row_spectrum(&n),
+            Err(DecodeError::NoFringeSignal(_))
+        ));
+    }
+}

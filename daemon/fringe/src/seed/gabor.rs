@@ -1,0 +1,405 @@
+//! Stage 3: wrapped phase and modulation from sine/cosine Gabor filters along x, then a
+//! bias-removing refinement of the phase by a local fit.
+//!
+//! **Gabor pass.** `G_cos + i·G_sin = Σ ΔI(x) w(x − x₀) e^{iω(x₀ − x)}·e^{…}` is computed as
+//! demodulation by `e^{−iωx}`, a Gaussian low-pass `w` (box cascade, [`super::filter`]) and
+//! remodulation: `B = LP[(ΔI − mean)·e^{−iωx}] / LP[1]`, `φ = arg B + ωx`, modulation `2|B|`
+//! (the fringe amplitude in grey levels). Pixels where ΔI is NaN carry zero weight
+//! (normalised convolution).
+//!
+//! **Why a refinement.** A fixed-frequency Gabor is biased wherever the signal is not a
+//! stationary sinusoid inside its window: where the camera period differs from `λ_cam` and
+//! changes (perspective, the nose), where amplitude or mean jump (albedo edges, the marker band,
+//! the silhouette where the window straddles background). [`refine_phase_by_local_fit`] fits
+//! the model `s(x) = c(x) + a(x)·cos Φ(x)` in a Gaussian window around every pixel, by
+//! alternating (backfitting) updates of the offset `c` and of the complex carrier amplitude in
+//! the frame rotating with the current phase estimate: `z = LP[m·r·e^{−iΦ}] / LP[m]` with the
+//! residual `r = s − c − a cos Φ`, then `Φ += arg(a/2 + z)`, `a = 2|a/2 + z|`. At the fixed
+//! point the residual is locally orthogonal to `1`, `cos Φ` and `sin Φ`; a carrier that follows
+//! the local phase is the local frequency adaptation, and because the window weights `m` are
+//! real and positive, amplitude changes inside the window (albedo, the half-amplitude marker
+//! band, a window cut by the mask) do not bias the fixed point. No trigonometric function is
+//! evaluated in the loop: the carrier is a unit complex number updated by complex products.
+
+use super::filter::{LowPass, Plane, blur_cols, fir_rows, gaussian_kernel};
+use rayon::prelude::*;
+use std::f64::consts::TAU;
+
+/// Wrapped phase and modulation of the Gabor pass.
+#[derive(Debug, Clone)]
+pub struct GaborPhase {
+    /// Wrapped phase `φ ∈ (−π, π]` (rad), NaN without support.
+    pub phase: Plane,
+    /// Fringe amplitude `2|B|` in the units of the input (grey levels), NaN without support.
+    pub modulation: Plane,
+}
+
+/// Normalised-convolution support (low-passed weight) below which a pixel gets no estimate.
+pub const MIN_SUPPORT: f32 = 0.3;
+
+/// `x` wrapped into `(−π, π]`.
+#[inline]
+pub fn wrap(x: f32) -> f32 {
+    use std::f32::consts::{PI, TAU};
+    let y = x - TAU * (x / TAU).round();
+    if y <= -PI {
+        y + TAU
+    } else if y > PI {
+        y - TAU
+    } else {
+        y
+    }
+}
+
+/// cos and sin of `ω·x` for every column (computed in f64 so large `x` stays accurate).
+fn column_carrier(width: usize, omega: f64) -> Vec<(f32, f32)> {
+    (0..width)
+        .map(|x| {
+            let p = (omega * x as f64) % TAU;
+            (p.cos() as f32, p.sin() as f32)
+        })
+        .collect()
+}
+
+/// The Gabor pass: sine/cosine Gabor filters along x at the given camera period, with the
+/// envelope `envelope` (its σ_y > 0 averages a few rows as well).
+pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) -> GaborPhase {
+    let (w, h) = (signal.width, signal.height);
+    let omega = TAU / period_px;
+    let carrier = column_carrier(w, omega);
+    // Local mean first (normalised convolution over finite samples).
+    let mut mean: Vec<[f32; 2]> = signal
+        .data
+        .iter()
+        .map(|&v| if v.is_finite() { [1.0, v] } else { [0.0, 0.0] })
+        .collect();
+    envelope.apply(&mut mean, w);
+    let mut demod: Vec<[f32; 3]> = vec![[0.0; 3]; w * h];
+    demod
+        .par_chunks_mut(w)
+        .zip(signal.data.par_chunks(w))
+        .zip(mean.par_chunks(w))
+        .for_each(|((out, row), mrow)| {
+            for x in 0..w {
+                let v = row[x];
+                let m = mrow[x];
+                if v.is_finite() && m[0] > 0.0 {
+                    let d = v - m[1] / m[0];
+                    let (c, s) = carrier[x];
+                    out[x] = [d * c, -d * s, 1.0];
+                }
+            }
+        });
+    // The Gabor envelope itself: a sampled Gaussian along x (no side lobes, so no ripple at
+    // twice the fringe frequency), the envelope's box cascade along y.
+    let sigma_x = super::filter::cascade_sigma(envelope.x);
+    fir_rows(&mut demod, w, &gaussian_kernel(sigma_x));
+    blur_cols(&mut demod, w, h, envelope.y);
+    let mut phase = Plane::filled(w, h, f32::NAN);
+    let mut modulation = Plane::filled(w, h, f32::NAN);
+    phase
+        .data
+        .par_chunks_mut(w)
+        .zip(modulation.data.par_chunks_mut(w))
+        .zip(demod.par_chunks(w))
+        .for_each(|((prow, mrow), drow)| {
+            for x in 0..w {
+                let support = drow[x][2];
+                if support < MIN_SUPPORT {
+                    continue;
+                }
+                let (br, bi) = (drow[x][0] / support, drow[x][1] / support);
+                let (c, s) = carrier[x];
+                // arg(B · e^{iωx})
+                let (pr, pi) = (br * c - bi * s, br * s + bi * c);
+                prow[x] = pi.atan2(pr);
+                mrow[x] = 2.0 * (br * br + bi * bi).sqrt();
+            }
+        });
+    // Pixels that are themselves NaN get no estimate.
+    for (i, &v) in signal.data.iter().enumerate() {
+        if !v.is_finite() {
+            phase.data[i] = f32::NAN;
+            modulation.data[i] = f32::NAN;
+        }
+    }
+    GaborPhase { phase, modulation }
+}
+
+/// Result of [`refine_phase_by_local_fit`].
+#[derive(Debug, Clone)]
+pub struct LocalFit {
+    /// Wrapped phase `Φ mod 2π ∈ (−π, π]` (rad); NaN outside the weights' support.
+    pub phase: Plane,
+    /// Carrier amplitude `a` (units of the input signal).
+    pub amplitude: Plane,
+    /// Local offset `c` (units of the input signal).
+    pub offset: Plane,
+    /// RMS of the residual `s − c − a cos Φ` in the window, divided by the carrier's RMS
+    /// `a/√2`: near 0 where the model fits, ≳ 1 where there is no clean fringe.
+    pub fit_error: Plane,
+}
+
+/// Refines a wrapped phase by fitting `c + a cos Φ` locally (see the module docs).
+///
+/// `weight` is 1 for pixels that take part (the mask), 0 elsewhere; `initial_phase` is the
+/// Gabor phase (or any estimate within about ±1 rad). Pixels with weight 0, non-finite input or
+/// too little support come out NaN. Work is confined to the weights' bounding box.
+pub fn refine_phase_by_local_fit(
+    signal: &Plane,
+    weight: &[bool],
+    initial_phase: &Plane,
+    envelope: LowPass,
+    iterations: usize,
+) -> LocalFit {
+    let (w, h) = (signal.width, signal.height);
+    let nan = || Plane::filled(w, h, f32::NAN);
+    let mut out = LocalFit {
+        phase: nan(),
+        amplitude: nan(),
+        offset: nan(),
+        fit_error: nan(),
+    };
+    let usable =
+        |i: usize| weight[i] && signal.data[i].is_finite() && initial_phase.data[i].is_finite();
+    // Bounding box of the weights, with a margin of the filter's reach.
+    let (mut x0, mut x1, mut y0, mut y1) = (w, 0, h, 0);
+    for y in 0..h {
+        for x in 0..w {
+            if usable(y * w + x) {
+                x0 = x0.min(x);
+                x1 = x1.max(x);
+                y0 = y0.min(y);
+                y1 = y1.max(y);
+            }
+        }
+    }
+    if x0 > x1 || y0 > y1 {
+        return out;
+    }
+    let reach = |ws: [usize; 3]| ws.iter().map(|b| b / 2).sum::<usize>();
+    let (mx, my) = (reach(envelope.x), reach(envelope.y));
+    let (x0, x1) = (x0.saturating_sub(mx), (x1 + mx).min(w - 1));
+    let (y0, y1) = (y0.saturating_sub(my), (y1 + my).min(h - 1));
+    let (cw, ch) = (x1 - x0 + 1, y1 - y0 + 1);
+    let n = cw * ch;
+    let idx = |i: usize| (y0 + i / cw) * w + x0 + i % cw;
+
+    let m: Vec<f32> = (0..n)
+        .map(|i| if usable(idx(i)) { 1.0 } else { 0.0 })
+        .collect();
+    let s: Vec<f32> = (0..n)
+        .map(|i| if m[i] > 0.0 { signal.data[idx(i)] } else { 0.0 })
+        .collect();
+    // Reference carrier u = e^{iΦ̂}; each iteration fits c₀ + Re(b·e^{iΦ̂}) in every window.
+    let mut u: Vec<[f32; 2]> = (0..n)
+        .map(|i| {
+            let p = initial_phase.data[idx(i)];
+            if m[i] > 0.0 {
+                [p.cos(), p.sin()]
+            } else {
+                [1.0, 0.0]
+            }
+        })
+        .collect();
+    let mut solution: Vec<Option<WindowFit>> = vec![None; n];
+    let mut moments: Vec<[f32; 9]> = vec![[0.0; 9]; n];
+    for _ in 0..iterations.max(1) {
+        moments.par_iter_mut().enumerate().for_each(|(i, mo)| {
+            let (wv, sv) = (m[i], s[i]);
+            let [ur, ui] = u[i];
+            let ws = wv * sv;
+            *mo = [
+                wv,
+                wv * ur,
+                wv * ui,
+                wv * (ur * ur - ui * ui),
+                wv * 2.0 * ur * ui,
+                ws,
+                ws * ur,
+                -ws * ui,
+                ws * sv,
+            ];
+        });
+        envelope.apply(&mut moments, cw);
+        u.par_iter_mut()
+            .zip(solution.par_iter_mut())
+            .zip(moments.par_iter().zip(m.par_iter()))
+            .for_each(|((u, sol), (mo, &mv))| {
+                *sol = None;
+                if mv == 0.0 || mo[0] < MIN_SUPPORT {
+                    return;
+                }
+                let Some(fit) = solve_window(mo) else {
+                    return;
+                };
+                let norm = (fit.br * fit.br + fit.bi * fit.bi).sqrt();
+                if norm > 0.0 {
+                    let (er, ei) = (fit.br / norm, fit.bi / norm);
+                    let (ur, ui) = (u[0] * er - u[1] * ei, u[0] * ei + u[1] * er);
+                    let un = (ur * ur + ui * ui).sqrt();
+                    *u = [ur / un, ui / un];
+                }
+                *sol = Some(fit);
+            });
+    }
+    for i in 0..n {
+        let Some(fit) = solution[i] else {
+            continue;
+        };
+        let j = idx(i);
+        let amp = (fit.br * fit.br + fit.bi * fit.bi).sqrt();
+        out.phase.data[j] = u[i][1].atan2(u[i][0]);
+        out.amplitude.data[j] = amp;
+        out.offset.data[j] = fit.c0;
+        let carrier_rms = amp * std::f32::consts::FRAC_1_SQRT_2;
+        out.fit_error.data[j] = if carrier_rms > 0.0 {
+            fit.residual_ms.max(0.0).sqrt() / carrier_rms
+        } else {
+            f32::INFINITY
+        };
+    }
+    out
+}
+
+/// The least-squares fit in one window.
+#[derive(Debug, Clone, Copy)]
+struct WindowFit {
+    c0: f32,
+    br: f32,
+    bi: f32,
+    /// Weighted mean squared residual.
+    residual_ms: f32,
+}
+
+/// Solves the 3×3 normal equations of `s ≈ c₀ + Re(b·e^{iΦ̂})` from the window moments
+/// `[M0, Re M1, Im M1, Re M2, Im M2, S0, Re S1, Im S1, S2]` with `M_k = Σw e^{ikΦ̂}`,
+/// `S0 = Σws`, `S1 = Σws e^{−iΦ̂}`, `S2 = Σws²`. `None` when the system is ill-conditioned
+/// (the window does not see enough of a fringe).
+fn solve_window(mo: &[f32; 9]) -> Option<WindowFit> {
+    let [m0, m1r, m1i, m2r, m2i, s0, s1r, s1i, s2] = mo.map(f64::from);
+    // Symmetric matrix [[a, b, c], [b, d, e], [c, e, f]].
+    let (a, b, c) = (m0, m1r, -m1i);
+    let (d, e, f) = (0.5 * (m0 + m2r), -0.5 * m2i, 0.5 * (m0 - m2r));
+    let (r0, r1, r2) = (s0, s1r, s1i);
+    let co00 = d * f - e * e;
+    let co01 = c * e - b * f;
+    let co02 = b * e - c * d;
+    let det = a * co00 + b * co01 + c * co02;
+    // Relative to the interior value m0 · m0/2 · m0/2.
+    if !(det > 1e-3 * m0 * m0 * m0 * 0.25) {
+        return None;
+    }
+    let co11 = a * f - c * c;
+    let co12 = b * c - a * e;
+    let co22 = a * d - b * b;
+    let c0 = (co00 * r0 + co01 * r1 + co02 * r2) / det;
+    let br = (co01 * r0 + co11 * r1 + co12 * r2) / det;
+    let bi = (co02 * r0 + co12 * r1 + co22 * r2) / det;
+    // Σw r² = Σw s² − θ·(Xᵀ W s).
+    let residual = (s2 - (c0 * r0 + br * r1 + bi * r2)) / m0;
+    Some(WindowFit {
+        c0: c0 as f32,
+        br: br as f32,
+        bi: bi as f32,
+        residual_ms: residual as f32,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(
+        w: usize,
+        h: usize,
+        phase_of: impl Fn(f64, f64) -> f64,
+        amp: impl Fn(f64, f64) -> f64,
+    ) -> (Plane, Plane) {
+        let mut s = Plane::filled(w, h, 0.0);
+        let mut p = Plane::filled(w, h, 0.0);
+        for y in 0..h {
+            for x in 0..w {
+                let (xf, yf) = (x as f64, y as f64);
+                let ph = phase_of(xf, yf);
+                s.data[y * w + x] = (amp(xf, yf) * (0.5 + 0.5 * ph.cos())) as f32;
+                p.data[y * w + x] = wrap(ph as f32);
+            }
+        }
+        (s, p)
+    }
+
+    fn max_err_inside(est: &Plane, truth: &Plane, border: usize) -> f32 {
+        let mut worst = 0.0f32;
+        let by = border.min(est.height / 4);
+        for y in by..est.height - by {
+            for x in border..est.width - border {
+                let e = wrap(est.at(x, y) - truth.at(x, y)).abs();
+                worst = worst.max(if e.is_nan() { f32::INFINITY } else { e });
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn gabor_recovers_a_linear_phase_ramp_within_a_milliradian() {
+        let period = 14.7;
+        let (s, truth) = ramp(
+            256,
+            64,
+            |x, y| TAU * x / period + 0.3 + 0.002 * y,
+            |_, _| 0.6,
+        );
+        let env = LowPass::gaussian(period * 0.6, 1.0);
+        let g = gabor_wrapped_phase(&s, period, env);
+        let worst = max_err_inside(&g.phase, &truth, 40);
+        assert!(
+            worst < 3e-3,
+            "worst Gabor phase error {worst} rad (tolerance 3e-3 rad)"
+        );
+        let fit = refine_phase_by_local_fit(&s, &vec![true; 256 * 64], &g.phase, env, 4);
+        let worst_fit = max_err_inside(&fit.phase, &truth, 60);
+        assert!(
+            worst_fit < 1e-3,
+            "worst fitted phase error {worst_fit} rad (tolerance 1e-3 rad)"
+        );
+        let m = g.modulation.at(128, 32);
+        assert!(
+            (m - 0.3).abs() < 0.01,
+            "modulation {m}, expected 0.3 grey levels"
+        );
+    }
+
+    #[test]
+    fn local_fit_removes_chirp_bias() {
+        let period = 12.0;
+        // A chirped phase (local period 12 px · (1 ± 20 %)) and a smooth amplitude ramp.
+        let phase = |x: f64, _y: f64| TAU * x / period + 0.0004 * (x - 128.0).powi(2);
+        let amp = |x: f64, _y: f64| 0.3 + 0.4 * x / 256.0;
+        let (s, truth) = ramp(256, 32, phase, amp);
+        let env = LowPass::gaussian(period * 0.5, 1.0);
+        let g = gabor_wrapped_phase(&s, period, env);
+        let before = max_err_inside(&g.phase, &truth, 60);
+        let weight = vec![true; 256 * 32];
+        let fit = refine_phase_by_local_fit(&s, &weight, &g.phase, env, 6);
+        let after = max_err_inside(&fit.phase, &truth, 60);
+        assert!(
+            after < before * 0.5 && after < 0.01,
+            "local fit error {after} rad vs Gabor {before} rad (want < 0.01 rad and half the Gabor error)"
+        );
+    }
+
+    #[test]
+    fn local_fit_of_masked_input_is_all_nan() {
+        let s = Plane::filled(32, 32, 0.5);
+        let p = Plane::filled(32, 32, 0.0);
+        let fit = refine_phase_by_local_fit(
+            &s,
+            &vec![false; 32 * 32],
+            &p,
+            LowPass::gaussian(3.0, 1.0),
+            3,
+        );
+        assert!(fit.phase.data.iter().all(|v| v.is_nan()));
+    }
+}

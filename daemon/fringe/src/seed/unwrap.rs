@@ -1,0 +1,314 @@
+//! Stage 5: spatial phase unwrapping by flood fill, `Φ = Φ_nb + wrap(φ − Φ_nb)`, never across a
+//! branch cut.
+//!
+//! Two orders:
+//! - [`unwrap_centre_flood`]: breadth-first from the valid pixel nearest the image centre,
+//!   the centre column first (a ring-buffer queue of `u32` indices);
+//! - [`unwrap_quality_guided`]: the frontier pixel of highest quality first (a radix-bucket
+//!   priority queue over 256 quality levels, LIFO within a level).
+//!
+//! Only the connected region of the seed is unwrapped; pixels on cuts are unwrapped afterwards
+//! from an unwrapped neighbour (they do not propagate). Pixels that cannot be reached stay
+//! NaN: their phase is not known relative to the seed.
+
+use super::filter::Plane;
+use super::gabor::wrap;
+use std::collections::VecDeque;
+
+/// An unwrapped phase map.
+#[derive(Debug, Clone)]
+pub struct Unwrapped {
+    /// Unwrapped phase relative to the seed's wrapped phase (rad), NaN where not reached.
+    pub phase: Plane,
+    /// The seed pixel (x, y).
+    pub seed: (u32, u32),
+    /// Number of pixels unwrapped.
+    pub count: usize,
+}
+
+/// The seed: the traversable pixel nearest the image centre, searching the centre column
+/// first, then columns alternately left and right of it.
+pub fn seed_pixel(traversable: &[bool], w: usize, h: usize) -> Option<(usize, usize)> {
+    let (cx, cy) = (w / 2, h / 2);
+    for dx in 0..w {
+        for x in [cx.checked_sub(dx), (dx > 0).then_some(cx + dx)]
+            .into_iter()
+            .flatten()
+        {
+            if x >= w {
+                continue;
+            }
+            for dy in 0..h {
+                for y in [cy.checked_sub(dy), (dy > 0).then_some(cy + dy)]
+                    .into_iter()
+                    .flatten()
+                {
+                    if y < h && traversable[y * w + x] {
+                        return Some((x, y));
+                    }
+                }
+            }
+        }
+    }
+    None
+}
+
+/// `valid && !cut` per pixel.
+fn traversable(valid: &[bool], cut: &[bool]) -> Vec<bool> {
+    valid.iter().zip(cut).map(|(&v, &c)| v && !c).collect()
+}
+
+/// 4-neighbours of pixel `i`.
+#[inline]
+fn neighbours(i: u32, w: u32, h: u32) -> impl Iterator<Item = u32> {
+    let (x, y) = (i % w, i / w);
+    [
+        (x > 0).then(|| i - 1),
+        (x + 1 < w).then(|| i + 1),
+        (y > 0).then(|| i - w),
+        (y + 1 < h).then(|| i + w),
+    ]
+    .into_iter()
+    .flatten()
+}
+
+/// Unwraps the cut pixels that touch the unwrapped region, each from its best neighbour.
+fn unwrap_cut_pixels(
+    wrapped: &Plane,
+    valid: &[bool],
+    cut: &[bool],
+    quality: Option<&Plane>,
+    phase: &mut Plane,
+) -> usize {
+    let (w, h) = (wrapped.width as u32, wrapped.height as u32);
+    let mut added = Vec::new();
+    for i in 0..(w * h) {
+        let iu = i as usize;
+        if !(cut[iu] && valid[iu]) || phase.data[iu].is_finite() {
+            continue;
+        }
+        let best = neighbours(i, w, h)
+            .filter(|&j| !cut[j as usize] && phase.data[j as usize].is_finite())
+            .max_by(|&a, &b| {
+                let q = |k: u32| quality.map_or(0.0, |q| q.data[k as usize]);
+                q(a).total_cmp(&q(b))
+            });
+        if let Some(j) = best {
+            let nb = phase.data[j as usize];
+            added.push((iu, nb + wrap(wrapped.data[iu] - nb)));
+        }
+    }
+    for &(i, v) in &added {
+        phase.data[i] = v;
+    }
+    added.len()
+}
+
+/// Breadth-first unwrapping from the centre, the centre column first.
+pub fn unwrap_centre_flood(wrapped: &Plane, valid: &[bool], cut: &[bool]) -> Option<Unwrapped> {
+    let (w, h) = (wrapped.width, wrapped.height);
+    let trav = traversable(valid, cut);
+    let (sx, sy) = seed_pixel(&trav, w, h)?;
+    let mut phase = Plane::filled(w, h, f32::NAN);
+    let (wu, hu) = (w as u32, h as u32);
+    let mut queue: VecDeque<u32> = VecDeque::with_capacity(w * h / 4);
+    let s = (sy * w + sx) as u32;
+    phase.data[s as usize] = wrapped.data[s as usize];
+    let mut count = 1usize;
+    // Centre column first: walk up and down from the seed.
+    queue.push_back(s);
+    for dir in [-1i64, 1] {
+        let mut prev = s as usize;
+        let mut y = sy as i64 + dir;
+        while y >= 0 && y < h as i64 {
+            let i = y as usize * w + sx;
+            if !trav[i] || phase.data[i].is_finite() {
+                break;
+            }
+            let nb = phase.data[prev];
+            phase.data[i] = nb + wrap(wrapped.data[i] - nb);
+            count += 1;
+            queue.push_back(i as u32);
+            prev = i;
+            y += dir;
+        }
+    }
+    while let Some(i) = queue.pop_front() {
+        let nb = phase.data[i as usize];
+        for j in neighbours(i, wu, hu) {
+            let ju = j as usize;
+            if trav[ju] && !phase.data[ju].is_finite() {
+                phase.data[ju] = nb + wrap(wrapped.data[ju] - nb);
+                count += 1;
+                queue.push_back(j);
+            }
+        }
+    }
+    count += unwrap_cut_pixels(wrapped, valid, cut, None, &mut phase);
+    Some(Unwrapped {
+        phase,
+        seed: (sx as u32, sy as u32),
+        count,
+    })
+}
+
+/// Number of quality levels of the bucket queue.
+const LEVELS: usize = 256;
+
+/// Quality-guided unwrapping: highest `quality` first (any non-negative scale; it is
+/// normalised by its maximum over the valid pixels). The seed is the centre pixel as for the
+/// flood, so both orders give the same 2π offset on the same region.
+pub fn unwrap_quality_guided(
+    wrapped: &Plane,
+    quality: &Plane,
+    valid: &[bool],
+    cut: &[bool],
+) -> Option<Unwrapped> {
+    let (w, h) = (wrapped.width, wrapped.height);
+    let trav = traversable(valid, cut);
+    let (sx, sy) = seed_pixel(&trav, w, h)?;
+    let qmax = quality
+        .data
+        .iter()
+        .zip(&trav)
+        .filter(|(q, t)| **t && q.is_finite())
+        .fold(0.0f32, |m, (&q, _)| m.max(q));
+    let scale = if qmax > 0.0 {
+        (LEVELS - 1) as f32 / qmax
+    } else {
+        0.0
+    };
+    let level = |i: usize| {
+        let q = quality.data[i];
+        if q.is_finite() {
+            ((q * scale) as usize).min(LEVELS - 1)
+        } else {
+            0
+        }
+    };
+    let (wu, hu) = (w as u32, h as u32);
+    let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); LEVELS];
+    let mut top = 0usize;
+    let mut phase = Plane::filled(w, h, f32::NAN);
+    let s = sy * w + sx;
+    phase.data[s] = wrapped.data[s];
+    let mut count = 1usize;
+    buckets[level(s)].push(s as u32);
+    top = top.max(level(s));
+    loop {
+        while top > 0 && buckets[top].is_empty() {
+            top -= 1;
+        }
+        let Some(i) = buckets[top].pop() else {
+            break;
+        };
+        let nb = phase.data[i as usize];
+        for j in neighbours(i, wu, hu) {
+            let ju = j as usize;
+            if trav[ju] && !phase.data[ju].is_finite() {
+                phase.data[ju] = nb + wrap(wrapped.data[ju] - nb);
+                count += 1;
+                let l = level(ju);
+                buckets[l].push(j);
+                top = top.max(l);
+            }
+        }
+    }
+    count += unwrap_cut_pixels(wrapped, valid, cut, Some(quality), &mut phase);
+    Some(Unwrapped {
+        phase,
+        seed: (sx as u32, sy as u32),
+        count,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::residues::{branch_cuts, find_residues};
+    use super::*;
+
+    /// Largest |Φ_a − Φ_b − wrap(φ_a − φ_b)| over 4-neighbour pairs that are both unwrapped and
+    /// not on a cut: 0 when unwrapping is consistent everywhere, ≈ 2π across a jump.
+    fn worst_inconsistency(u: &Plane, wrapped: &Plane, cut: &[bool]) -> f32 {
+        let (w, h) = (u.width, u.height);
+        let mut worst = 0.0f32;
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                for j in [(x + 1 < w).then(|| i + 1), (y + 1 < h).then(|| i + w)]
+                    .into_iter()
+                    .flatten()
+                {
+                    if cut[i] || cut[j] || !u.data[i].is_finite() || !u.data[j].is_finite() {
+                        continue;
+                    }
+                    let d = (u.data[j] - u.data[i]) - wrap(wrapped.data[j] - wrapped.data[i]);
+                    worst = worst.max(d.abs());
+                }
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn unwrapping_a_ramp_recovers_it_up_to_a_constant() {
+        let (w, h) = (80, 40);
+        let mut p = Plane::filled(w, h, 0.0);
+        let truth: Vec<f32> = (0..w * h)
+            .map(|i| 0.4 * (i % w) as f32 + 0.05 * (i / w) as f32)
+            .collect();
+        for (d, &t) in p.data.iter_mut().zip(&truth) {
+            *d = wrap(t);
+        }
+        let valid = vec![true; w * h];
+        let cut = vec![false; w * h];
+        for u in [
+            unwrap_centre_flood(&p, &valid, &cut).unwrap(),
+            unwrap_quality_guided(&p, &Plane::filled(w, h, 1.0), &valid, &cut).unwrap(),
+        ] {
+            assert_eq!(u.count, w * h);
+            let off = u.phase.data[0] - truth[0];
+            for (a, &t) in u.phase.data.iter().zip(&truth) {
+                assert!(
+                    (a - t - off).abs() < 1e-3,
+                    "unwrapped ramp off by {} rad",
+                    a - t - off
+                );
+            }
+            assert!(
+                (off / std::f32::consts::TAU - (off / std::f32::consts::TAU).round()).abs() < 1e-4
+            );
+        }
+    }
+
+    #[test]
+    fn unwrapping_does_not_cross_a_branch_cut() {
+        let (w, h) = (64, 64);
+        let p = super::super::residues::tests::vortex_pair(w, h);
+        let valid = vec![true; w * h];
+        let res = find_residues(&p, &valid);
+        let cuts = branch_cuts(&res, &valid, w, h);
+        let no_cut = vec![false; w * h];
+        // Without the cut the vortex pair forces a 2π jump somewhere.
+        let bad = unwrap_centre_flood(&p, &valid, &no_cut).unwrap();
+        assert!(worst_inconsistency(&bad.phase, &p, &no_cut) > 6.0);
+        for u in [
+            unwrap_centre_flood(&p, &valid, &cuts.cut).unwrap(),
+            unwrap_quality_guided(&p, &Plane::filled(w, h, 1.0), &valid, &cuts.cut).unwrap(),
+        ] {
+            let worst = worst_inconsistency(&u.phase, &p, &cuts.cut);
+            assert!(
+                worst < 1e-3,
+                "unwrapping crossed the cut: jump of {worst} rad"
+            );
+            assert!(u.count >= w * h - 5, "only {} pixels unwrapped", u.count);
+        }
+    }
+
+    #[test]
+    fn fully_masked_input_has_no_seed() {
+        let p = Plane::filled(8, 8, 0.0);
+        assert!(unwrap_centre_flood(&p, &[false; 64], &[false; 64]).is_none());
+        assert!(unwrap_quality_guided(&p, &p, &[false; 64], &[false; 64]).is_none());
+    }
+}
