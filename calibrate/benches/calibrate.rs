@@ -16,7 +16,13 @@ fn bench(c: &mut Criterion) {
     let images: Vec<image::GrayImage> = (0..15)
         .map(|_| {
             let pose = random_pose(&mut rng, &board, &cam, None, (450.0, 750.0), 35.0);
-            to_u8(&render_albedo(&grid, &board, &pose, &Look::default()), 1280, 1024, 1.0, &mut rng)
+            to_u8(
+                &render_albedo(&grid, &board, &pose, &Look::default()),
+                1280,
+                1024,
+                1.0,
+                &mut rng,
+            )
         })
         .collect();
     let mut group = c.benchmark_group("calibrate");

@@ -94,7 +94,7 @@ impl BoardSpec {
     /// squares diagonally outside corner 0 and the last corner have the same colour, which
     /// happens exactly when `cols + rows` is even (e.g. 13×9; not 9×6).
     pub fn is_symmetric_under_half_turn(&self) -> bool {
-        (self.cols + self.rows) % 2 == 0
+        (self.cols + self.rows).is_multiple_of(2)
     }
 }
 
@@ -106,9 +106,7 @@ impl FromStr for BoardSpec {
         let syntax = || BoardSpecError::Syntax(s.to_owned());
         let t = s.trim();
         let (grid, size) = t.split_once('@').ok_or_else(syntax)?;
-        let (c, r) = grid
-            .split_once(['x', 'X', '×'])
-            .ok_or_else(syntax)?;
+        let (c, r) = grid.split_once(['x', 'X', '×']).ok_or_else(syntax)?;
         let cols: u32 = c.trim().parse().map_err(|_| syntax())?;
         let rows: u32 = r.trim().parse().map_err(|_| syntax())?;
         let size = size.trim();
@@ -142,7 +140,15 @@ mod tests {
         assert_eq!(c[1], Point3::new(10.0, 0.0, 0.0));
         assert_eq!(c[4], Point3::new(0.0, 10.0, 0.0));
         assert!(b.is_symmetric_under_half_turn() == (7 % 2 == 0));
-        assert!(BoardSpec::new(13, 9, 10.0).unwrap().is_symmetric_under_half_turn());
-        assert!(!BoardSpec::new(9, 6, 10.0).unwrap().is_symmetric_under_half_turn());
+        assert!(
+            BoardSpec::new(13, 9, 10.0)
+                .unwrap()
+                .is_symmetric_under_half_turn()
+        );
+        assert!(
+            !BoardSpec::new(9, 6, 10.0)
+                .unwrap()
+                .is_symmetric_under_half_turn()
+        );
     }
 }

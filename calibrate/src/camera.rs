@@ -140,7 +140,10 @@ fn calibrate_camera_rasters(
         .map(|r| {
             if (r.width, r.height) != (w, h) {
                 return Err(RejectReason::InvalidInput {
-                    detail: format!("{}x{} differs from the first image's {w}x{h}", r.width, r.height),
+                    detail: format!(
+                        "{}x{} differs from the first image's {w}x{h}",
+                        r.width, r.height
+                    ),
                 });
             }
             detect_in_raster(r, board, &options.detect)

@@ -135,7 +135,7 @@ pub(crate) fn detect_in_raster(
     }
     let lo = raster.percentile(0.01);
     let hi = raster.percentile(0.99);
-    if !(hi - lo > 1e-3) {
+    if (hi - lo).is_nan() || hi - lo <= 1e-3 {
         return Err(DetectFailure::InvalidImage {
             detail: "image has no contrast".into(),
         });
@@ -481,8 +481,8 @@ fn check_lattice(lattice: &Lattice, board: &BoardSpec) -> Result<Lattice, String
             }
             for si in i0..=i1 - wi + 1 {
                 for sj in j0..=j1 - wj + 1 {
-                    let full = (si..si + wi)
-                        .all(|i| (sj..sj + wj).all(|j| lattice.contains_key(&(i, j))));
+                    let full =
+                        (si..si + wi).all(|i| (sj..sj + wj).all(|j| lattice.contains_key(&(i, j))));
                     if full {
                         found.push((si, sj, wi, wj));
                     }
@@ -512,8 +512,7 @@ fn check_lattice(lattice: &Lattice, board: &BoardSpec) -> Result<Lattice, String
         for j in 0..wj {
             let p = out[&(i, j)];
             for (di, dj) in [(1, 0), (0, 1)] {
-                if let (Some(a), Some(b)) =
-                    (out.get(&(i - di, j - dj)), out.get(&(i + di, j + dj)))
+                if let (Some(a), Some(b)) = (out.get(&(i - di, j - dj)), out.get(&(i + di, j + dj)))
                 {
                     let second = (a.coords + b.coords - 2.0 * p.coords).norm();
                     let step = 0.5 * (b - a).norm();
@@ -577,10 +576,10 @@ fn order_grid(lattice: &Lattice, board: &BoardSpec, image: &Raster) -> Vec<Point
     }
     let idx = |c: i32, r: i32| (r * cols + c) as usize;
     let axes = |pts: &[Point2<f64>]| {
-        let u = pts[idx(cols - 1, 0)] - pts[idx(0, 0)] + (pts[idx(cols - 1, rows - 1)]
-            - pts[idx(0, rows - 1)]);
-        let v = pts[idx(0, rows - 1)] - pts[idx(0, 0)] + (pts[idx(cols - 1, rows - 1)]
-            - pts[idx(cols - 1, 0)]);
+        let u = pts[idx(cols - 1, 0)] - pts[idx(0, 0)]
+            + (pts[idx(cols - 1, rows - 1)] - pts[idx(0, rows - 1)]);
+        let v = pts[idx(0, rows - 1)] - pts[idx(0, 0)]
+            + (pts[idx(cols - 1, rows - 1)] - pts[idx(cols - 1, 0)]);
         (u, v)
     };
     // Handedness: seen from the printed side, x (columns) × y (rows) points into the image.
@@ -738,7 +737,7 @@ fn refine_corner(g: &Gradient, start: Point2<f64>, half_window: f64) -> Point2<f
             }
         }
         let det = a.determinant();
-        if !(det.abs() > 1e-12) {
+        if det.is_nan() || det.abs() <= 1e-12 {
             return q;
         }
         let Some(inv) = a.try_inverse() else {

@@ -9,9 +9,7 @@ use crate::geometry::{
 };
 use crate::lens::{LensConstraints, LensParameterisation};
 use crate::lm::{BlockModel, LmSolution, reciprocal_condition, solve, standard_deviations};
-use crate::report::{
-    CalibrateError, ParameterEstimate, RejectReason, RejectedView, ViewError,
-};
+use crate::report::{CalibrateError, ParameterEstimate, RejectReason, RejectedView, ViewError};
 use nalgebra::{Point2, Point3};
 use rig_calibration::{Distortion, Intrinsics, RigidTransform};
 
@@ -93,7 +91,7 @@ impl BlockModel for SingleDevice<'_> {
         2 * self.views[view].board_points.len()
     }
     fn residuals(&self, shared: &[f64], view_params: &[f64], view: usize, out: &mut [f64]) {
-        let lens = self.param.from_params(shared);
+        let lens = self.param.lens_from(shared);
         let pose = pose_from_params(view_params);
         let v = &self.views[view];
         reprojection_residuals(&lens, &pose, &v.board_points, &v.image_points, out);
@@ -109,7 +107,11 @@ pub(crate) fn initial_lens(
 ) -> Result<(Intrinsics, Vec<RigidTransform>), CalibrateError> {
     let mut hs = Vec::with_capacity(views.len());
     for v in views {
-        let plane: Vec<Point2<f64>> = v.board_points.iter().map(|p| Point2::new(p.x, p.y)).collect();
+        let plane: Vec<Point2<f64>> = v
+            .board_points
+            .iter()
+            .map(|p| Point2::new(p.x, p.y))
+            .collect();
         let h = homography(&plane, &v.image_points).ok_or_else(|| {
             CalibrateError::Degenerate(format!("view {}: no homography from its corners", v.view))
         })?;
@@ -119,11 +121,16 @@ pub(crate) fn initial_lens(
     let same = constraints.fixed_aspect_ratio.is_some();
     let centre = ((w - 1.0) / 2.0, (h - 1.0) / 2.0);
     let lin = match constraints.fixed_centre(width, height) {
-        Some((cx, cy)) => focal_with_known_centre(&hs, cx, cy, same).map(|(fx, fy)| (fx, fy, cx, cy)),
+        Some((cx, cy)) => {
+            focal_with_known_centre(&hs, cx, cy, same).map(|(fx, fy)| (fx, fy, cx, cy))
+        }
         None => zhang_intrinsics(&hs, w, h)
             .filter(|z| {
                 // Accept Zhang only if its principal point is plausible (inside 1.5× the image).
-                z.cx > -0.25 * w && z.cx < 1.25 * w && z.cy > -0.25 * h && z.cy < 1.25 * h
+                z.cx > -0.25 * w
+                    && z.cx < 1.25 * w
+                    && z.cy > -0.25 * h
+                    && z.cy < 1.25 * h
                     && z.fx > 0.0
                     && z.fy > 0.0
             })
@@ -212,7 +219,12 @@ pub(crate) fn view_errors(
 
 pub(crate) fn board_centre(points: &[Point3<f64>]) -> Point3<f64> {
     let n = points.len().max(1) as f64;
-    Point3::from(points.iter().fold(nalgebra::Vector3::zeros(), |a, p| a + p.coords) / n)
+    Point3::from(
+        points
+            .iter()
+            .fold(nalgebra::Vector3::zeros(), |a, p| a + p.coords)
+            / n,
+    )
 }
 
 pub(crate) fn rms(residuals: &[f64]) -> f64 {
@@ -221,7 +233,10 @@ pub(crate) fn rms(residuals: &[f64]) -> f64 {
 }
 
 /// The view (index into `errors`) to reject as an outlier, with its limit, if any.
-pub(crate) fn worst_outlier(errors: &[ViewError], policy: &RejectionPolicy) -> Option<(usize, f64)> {
+pub(crate) fn worst_outlier(
+    errors: &[ViewError],
+    policy: &RejectionPolicy,
+) -> Option<(usize, f64)> {
     let mut rmss: Vec<f64> = errors.iter().map(|e| e.rms_px).collect();
     let med = crate::detect::median(&mut rmss);
     let limit = (policy.outlier_factor * med).max(policy.outlier_floor_px);
@@ -243,7 +258,9 @@ pub(crate) fn calibrate_device(
     device: &str,
     mut rejected: Vec<RejectedView>,
 ) -> Result<DeviceFit, CalibrateError> {
-    constraints.validate().map_err(CalibrateError::InvalidInput)?;
+    constraints
+        .validate()
+        .map_err(CalibrateError::InvalidInput)?;
     let too_few = |usable: usize, rejected: &Vec<RejectedView>| CalibrateError::TooFewViews {
         usable,
         needed: policy.min_views,
@@ -288,7 +305,7 @@ pub(crate) fn calibrate_device(
         )));
     }
     let param = LensParameterisation::new(*constraints, lens0);
-    let mut init: Vec<f64> = param.to_params(&param.base);
+    let mut init: Vec<f64> = param.params_of(&param.base);
     for p in &poses {
         init.extend_from_slice(&pose_to_params(p));
     }
@@ -299,7 +316,7 @@ pub(crate) fn calibrate_device(
         };
         let sol = solve(&model, init.clone(), policy.max_iterations);
         let ns = param.len();
-        let lens = param.from_params(&sol.params[..ns]);
+        let lens = param.lens_from(&sol.params[..ns]);
         let poses: Vec<RigidTransform> = (0..views.len())
             .map(|v| pose_from_params(&sol.params[ns + 6 * v..ns + 6 * v + 6]))
             .collect();
@@ -339,7 +356,8 @@ fn finish_fit(
 ) -> Result<DeviceFit, CalibrateError> {
     let ns = param.len();
     let rcond = reciprocal_condition(sol);
-    if !(rcond > 1e-16) || !lens.fx.is_finite() || lens.fx <= 0.0 || lens.fy <= 0.0 {
+    if rcond.is_nan() || rcond <= 1e-16 || !lens.fx.is_finite() || lens.fx <= 0.0 || lens.fy <= 0.0
+    {
         return Err(CalibrateError::Degenerate(format!(
             "the views do not determine the lens (reciprocal condition {rcond:.1e}); use more \
              views with varied tilt"

@@ -42,17 +42,30 @@ pub(crate) fn homography(plane: &[Point2<f64>], image: &[Point2<f64>]) -> Option
 /// Similarity that moves the centroid to 0 and the mean distance to √2.
 fn normaliser(pts: &[Point2<f64>]) -> Option<Matrix3<f64>> {
     let n = pts.len() as f64;
-    let c = pts.iter().fold(Vector3::zeros(), |a, p| a + Vector3::new(p.x, p.y, 0.0)) / n;
+    let c = pts
+        .iter()
+        .fold(Vector3::zeros(), |a, p| a + Vector3::new(p.x, p.y, 0.0))
+        / n;
     let d = pts
         .iter()
         .map(|p| ((p.x - c.x).powi(2) + (p.y - c.y).powi(2)).sqrt())
         .sum::<f64>()
         / n;
-    if !(d > 1e-12) {
+    if d.is_nan() || d <= 1e-12 {
         return None;
     }
     let s = std::f64::consts::SQRT_2 / d;
-    Some(Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0))
+    Some(Matrix3::new(
+        s,
+        0.0,
+        -s * c.x,
+        0.0,
+        s,
+        -s * c.y,
+        0.0,
+        0.0,
+        1.0,
+    ))
 }
 
 /// Unit vector minimising |A x| (last right singular vector), via the eigen-decomposition of
@@ -88,7 +101,17 @@ pub(crate) fn zhang_intrinsics(
         return None;
     }
     let s = 2.0 / (width + height);
-    let t = Matrix3::new(s, 0.0, -0.5 * width * s, 0.0, s, -0.5 * height * s, 0.0, 0.0, 1.0);
+    let t = Matrix3::new(
+        s,
+        0.0,
+        -0.5 * width * s,
+        0.0,
+        s,
+        -0.5 * height * s,
+        0.0,
+        0.0,
+        1.0,
+    );
     let mut rows: Vec<[f64; 6]> = Vec::new();
     let v = |h: &Matrix3<f64>, i: usize, j: usize| -> [f64; 6] {
         let hi = h.column(i);
@@ -185,7 +208,7 @@ pub(crate) fn focal_with_known_centre(
     let (ia, ib) = if same_focal {
         let s = ata.sum();
         let r = atb.sum();
-        if !(s.abs() > 1e-300) {
+        if s.is_nan() || s.abs() <= 1e-300 {
             return None;
         }
         (r / s, r / s)
@@ -308,7 +331,9 @@ mod tests {
     fn homography_recovers_a_projective_map_to_1e_9() {
         let h = Matrix3::new(1.2, 0.1, 300.0, -0.05, 1.1, 200.0, 1e-4, -2e-4, 1.0);
         let plane: Vec<Point2<f64>> = (0..5)
-            .flat_map(|i| (0..4).map(move |j| Point2::new(10.0 * f64::from(i), 10.0 * f64::from(j))))
+            .flat_map(|i| {
+                (0..4).map(move |j| Point2::new(10.0 * f64::from(i), 10.0 * f64::from(j)))
+            })
             .collect();
         let img: Vec<Point2<f64>> = plane
             .iter()

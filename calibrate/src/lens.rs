@@ -160,7 +160,7 @@ impl LensParameterisation {
         self.names().len()
     }
 
-    pub fn to_params(&self, lens: &Intrinsics) -> Vec<f64> {
+    pub fn params_of(&self, lens: &Intrinsics) -> Vec<f64> {
         let c = &self.constraints;
         let mut p = vec![lens.fx];
         if c.fixed_aspect_ratio.is_none() {
@@ -182,7 +182,7 @@ impl LensParameterisation {
         p
     }
 
-    pub fn from_params(&self, p: &[f64]) -> Intrinsics {
+    pub fn lens_from(&self, p: &[f64]) -> Intrinsics {
         let c = &self.constraints;
         let mut lens = self.base;
         let mut i = 0;
@@ -239,9 +239,9 @@ mod tests {
             LensConstraints::slstudio_projector(),
         ] {
             let p = LensParameterisation::new(c, lens);
-            let v = p.to_params(&lens);
+            let v = p.params_of(&lens);
             assert_eq!(v.len(), p.names().len());
-            assert_eq!(p.from_params(&v), lens);
+            assert_eq!(p.lens_from(&v), lens);
         }
         assert_eq!(
             LensParameterisation::new(LensConstraints::slstudio_camera(), lens).names(),

@@ -12,6 +12,8 @@
 //! - [`calibrate_rig`]: per view the frames of a phase-shift pattern coding both projector
 //!   axes → [`RigCalibration`] (a [`rig_calibration::Calibration`], [`RigReport`], coverage
 //!   maps of camera and projector); [`calibrate_rig_decoded`] for views decoded elsewhere.
+//! - [`measure_response`] / [`fit_response`]: grey-ramp capture → monotone
+//!   [`rig_calibration::ResponseCurve`] with a [`ResponseReport`].
 
 pub mod board;
 pub mod camera;
@@ -24,6 +26,7 @@ mod lm;
 mod projector;
 mod raster;
 pub mod report;
+pub mod response;
 pub mod rig;
 
 pub use board::{BoardSpec, BoardSpecError};
@@ -37,6 +40,8 @@ pub use report::{
     CalibrateError, CoverageSummary, DeviceReport, ParameterEstimate, RejectReason, RejectedView,
     ViewError,
 };
+pub use response::{ResponseFit, ResponseOptions, ResponseReport, fit_response, measure_response};
 pub use rig::{
-    DecodedView, JointRefinement, RigCalibration, RigOptions, RigReport, calibrate_rig, calibrate_rig_decoded,
+    DecodedView, JointRefinement, RigCalibration, RigOptions, RigReport, calibrate_rig,
+    calibrate_rig_decoded,
 };

@@ -137,7 +137,12 @@ fn all_residuals_seq<M: BlockModel>(m: &M, p: &[f64], off: &[usize]) -> Vec<f64>
     let shared = &p[..m.shared_len()];
     let mut out = vec![0.0; off[m.view_count()]];
     for v in 0..m.view_count() {
-        m.residuals(shared, view_params(m, p, v), v, &mut out[off[v]..off[v + 1]]);
+        m.residuals(
+            shared,
+            view_params(m, p, v),
+            v,
+            &mut out[off[v]..off[v + 1]],
+        );
     }
     out
 }
@@ -219,9 +224,7 @@ pub(crate) fn standard_deviations(sol: &LmSolution, count: usize) -> Vec<Option<
     }
     let sigma2 = cost(&sol.residuals) / (m - n) as f64;
     // Scale to unit diagonal for a well-conditioned inverse.
-    let d: Vec<f64> = (0..n)
-        .map(|i| sol.jtj[(i, i)].max(1e-300).sqrt())
-        .collect();
+    let d: Vec<f64> = (0..n).map(|i| sol.jtj[(i, i)].max(1e-300).sqrt()).collect();
     let scaled = DMatrix::from_fn(n, n, |i, j| sol.jtj[(i, j)] / (d[i] * d[j]));
     let Some(inv) = scaled.cholesky().map(|c| c.inverse()) else {
         return vec![None; count];
@@ -238,9 +241,7 @@ pub(crate) fn standard_deviations(sol: &LmSolution, count: usize) -> Vec<Option<
 /// parameter combination is not determined by the data, e.g. parallel board poses).
 pub(crate) fn reciprocal_condition(sol: &LmSolution) -> f64 {
     let n = sol.params.len();
-    let d: Vec<f64> = (0..n)
-        .map(|i| sol.jtj[(i, i)].max(1e-300).sqrt())
-        .collect();
+    let d: Vec<f64> = (0..n).map(|i| sol.jtj[(i, i)].max(1e-300).sqrt()).collect();
     let scaled = DMatrix::from_fn(n, n, |i, j| sol.jtj[(i, j)] / (d[i] * d[j]));
     let eig = nalgebra::SymmetricEigen::new(scaled);
     let max = eig.eigenvalues.iter().fold(0.0f64, |a, v| a.max(*v));

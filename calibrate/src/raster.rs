@@ -26,7 +26,11 @@ impl Raster {
         Self {
             width: w as usize,
             height: h as usize,
-            data: image.as_raw().iter().map(|&v| f32::from(v) / 255.0).collect(),
+            data: image
+                .as_raw()
+                .iter()
+                .map(|&v| f32::from(v) / 255.0)
+                .collect(),
         }
     }
 

@@ -16,9 +16,7 @@ use crate::lens::{LensConstraints, LensParameterisation};
 use crate::lm::{BlockModel, reciprocal_condition, solve, standard_deviations};
 use crate::projector::{ProjectorMaps, fit_corner};
 use crate::raster::Raster;
-use crate::report::{
-    CalibrateError, DeviceReport, ParameterEstimate, RejectReason, RejectedView,
-};
+use crate::report::{CalibrateError, DeviceReport, ParameterEstimate, RejectReason, RejectedView};
 use image::RgbImage;
 use nalgebra::{Point2, Point3};
 use rayon::prelude::*;
@@ -483,8 +481,8 @@ fn calibrate_rig_views(
     };
     let mut init = Vec::new();
     if lenses_free {
-        init.extend(cam_param.to_params(&cam_fit.lens));
-        init.extend(proj_param.to_params(&proj_fit.lens));
+        init.extend(cam_param.params_of(&cam_fit.lens));
+        init.extend(proj_param.params_of(&proj_fit.lens));
     }
     init.extend_from_slice(&pose_to_params(&pfc0));
     for p in &init_poses {
@@ -499,8 +497,8 @@ fn calibrate_rig_views(
     let ns = nc + np + 6;
     let (camera, projector) = if lenses_free {
         (
-            cam_param.from_params(&sol.params[..nc]),
-            proj_param.from_params(&sol.params[nc..nc + np]),
+            cam_param.lens_from(&sol.params[..nc]),
+            proj_param.lens_from(&sol.params[nc..nc + np]),
         )
     } else {
         (cam_fit.lens, proj_fit.lens)
@@ -510,7 +508,7 @@ fn calibrate_rig_views(
         .map(|v| pose_from_params(&sol.params[ns + 6 * v..ns + 6 * v + 6]))
         .collect();
     let rcond = reciprocal_condition(&sol);
-    if !(rcond > 1e-16) {
+    if rcond.is_nan() || rcond <= 1e-16 {
         return Err(CalibrateError::Degenerate(format!(
             "the joint refinement is under-determined (reciprocal condition {rcond:.1e})"
         )));
@@ -548,7 +546,11 @@ fn calibrate_rig_views(
     let (cam_params, proj_params) = if lenses_free {
         (
             estimates(cam_param.names(), &sol.params[..nc], &sd[..nc]),
-            estimates(proj_param.names(), &sol.params[nc..nc + np], &sd[nc..nc + np]),
+            estimates(
+                proj_param.names(),
+                &sol.params[nc..nc + np],
+                &sd[nc..nc + np],
+            ),
         )
     } else {
         (cam_fit.parameters.clone(), proj_fit.parameters.clone())
@@ -701,8 +703,8 @@ impl BlockModel for Stereo<'_> {
         let (cam, proj, nc, np) = if self.lenses_free {
             let (nc, np) = (self.cam.len(), self.proj.len());
             (
-                self.cam.from_params(&shared[..nc]),
-                self.proj.from_params(&shared[nc..nc + np]),
+                self.cam.lens_from(&shared[..nc]),
+                self.proj.lens_from(&shared[nc..nc + np]),
                 nc,
                 np,
             )
@@ -715,7 +717,13 @@ impl BlockModel for Stereo<'_> {
         let v = &self.views[view];
         let split = 2 * v.camera.board_points.len();
         let (a, b) = out.split_at_mut(split);
-        reprojection_residuals(&cam, &cfb, &v.camera.board_points, &v.camera.image_points, a);
+        reprojection_residuals(
+            &cam,
+            &cfb,
+            &v.camera.board_points,
+            &v.camera.image_points,
+            a,
+        );
         reprojection_residuals(
             &proj,
             &pfb,

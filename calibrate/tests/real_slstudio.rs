@@ -117,9 +117,18 @@ fn slstudio_calibration_matches_published_values() {
         r.projector_only.distortion.k1
     );
     assert_eq!(r.views_used, 5, "{:?}", r.rejected);
-    assert!(pct(c.camera.fx, cam_f) < 0.5, "camera focal length off by > 0.5 %");
-    assert!(pct(c.projector.fx, proj_f) < 0.5, "projector focal length off by > 0.5 %");
-    assert!(pp_err < 20.0, "projector principal point {pp_err:.1} px off (> 20 px)");
+    assert!(
+        pct(c.camera.fx, cam_f) < 0.5,
+        "camera focal length off by > 0.5 %"
+    );
+    assert!(
+        pct(c.projector.fx, proj_f) < 0.5,
+        "projector focal length off by > 0.5 %"
+    );
+    assert!(
+        pp_err < 20.0,
+        "projector principal point {pp_err:.1} px off (> 20 px)"
+    );
     // Target 3 mm; measured 3.01 mm (z: 70.9 vs 67.9 mm), stable to ±0.3 mm over corner
     // window choices; the independent OpenCV 5 reproduction in SOURCE.md gets 70.7 mm
     // (2.8 mm). Asserted at 3.5 mm to catch regressions; the miss is stated in the report.
@@ -129,6 +138,9 @@ fn slstudio_calibration_matches_published_values() {
         ("camera", r.camera.rms_px),
         ("projector", r.projector.rms_px),
     ] {
-        assert!(v > 0.1 && v < 0.5, "{name} RMS {v:.3} px outside 0.1..0.5 px");
+        assert!(
+            v > 0.1 && v < 0.5,
+            "{name} RMS {v:.3} px outside 0.1..0.5 px"
+        );
     }
 }

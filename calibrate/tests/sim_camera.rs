@@ -57,7 +57,10 @@ fn check_case(name: &str, c: &Case, f_tol_pct: f64, c_tol_px: f64, rms_tol_px: f
             .unwrap_or_else(|e| panic!("{name} view {i}: {e}"));
         let (rms, max) = detection_error(&d.corners_px, t);
         worst_det = worst_det.max(rms);
-        assert!(max < 0.5, "{name} view {i}: corner error max {max:.3} px (rms {rms:.3})");
+        assert!(
+            max < 0.5,
+            "{name} view {i}: corner error max {max:.3} px (rms {rms:.3})"
+        );
     }
     let cal = calibrate_camera(&imgs, &c.board, &CameraOptions::default()).unwrap();
     let k = cal.intrinsics;
@@ -80,17 +83,33 @@ fn check_case(name: &str, c: &Case, f_tol_pct: f64, c_tol_px: f64, rms_tol_px: f
         t.distortion.k2,
         cal.report.rejected.len()
     );
-    assert!(fx_err < f_tol_pct && fy_err < f_tol_pct, "{name}: focal error {fx_err} / {fy_err} %");
-    assert!(pp_err < c_tol_px, "{name}: principal point error {pp_err} px");
+    assert!(
+        fx_err < f_tol_pct && fy_err < f_tol_pct,
+        "{name}: focal error {fx_err} / {fy_err} %"
+    );
+    assert!(
+        pp_err < c_tol_px,
+        "{name}: principal point error {pp_err} px"
+    );
     assert!(rms < rms_tol_px, "{name}: RMS {rms} px");
     // Distortion: compare the distortion displacement at the image corner, px.
     let corner = t.normalized_from_pixel(Point2::new(0.0, 0.0)).unwrap();
     let d_true = t.distortion.distort(corner) - corner;
     let d_est = k.distortion.distort(corner) - corner;
     let disp_err = (d_true - d_est).norm() * t.fx;
-    println!("{name}: distortion displacement at image corner: true {:.2} px, error {disp_err:.3} px", d_true.norm() * t.fx);
-    assert!(disp_err < 1.0, "{name}: distortion at the image corner off by {disp_err} px");
-    assert!(cal.report.rejected.is_empty(), "{name}: {:?}", cal.report.rejected);
+    println!(
+        "{name}: distortion displacement at image corner: true {:.2} px, error {disp_err:.3} px",
+        d_true.norm() * t.fx
+    );
+    assert!(
+        disp_err < 1.0,
+        "{name}: distortion at the image corner off by {disp_err} px"
+    );
+    assert!(
+        cal.report.rejected.is_empty(),
+        "{name}: {:?}",
+        cal.report.rejected
+    );
     // The report must serialise.
     let json = serde_json::to_string(&cal.report).unwrap();
     assert!(json.contains("rms_px"));
@@ -137,7 +156,13 @@ fn other_board_strong_distortion_uneven_light() {
         distance: (450.0, 800.0),
         seed: 23,
     };
-    check_case("9x6@30mm strong distortion, uneven light", &c, 0.2, 1.0, 0.1);
+    check_case(
+        "9x6@30mm strong distortion, uneven light",
+        &c,
+        0.2,
+        1.0,
+        0.1,
+    );
 }
 
 #[test]
@@ -192,7 +217,10 @@ fn ordering_is_consistent_and_parity_decides_for_asymmetric_boards() {
         let truth = true_corners(&board, &cam, &pose);
         let det = detect_board_u8(&img, &board, &DetectOptions::default()).unwrap();
         let (rms, _) = detection_error(&det.corners_px, &truth);
-        assert!(rms < 0.1, "roll {roll}: corners not in board order (rms {rms:.2} px)");
+        assert!(
+            rms < 0.1,
+            "roll {roll}: corners not in board order (rms {rms:.2} px)"
+        );
     }
 }
 
@@ -284,7 +312,10 @@ fn outlier_view_is_rejected_with_reason() {
             .unwrap();
     assert_eq!(cal.report.rejected.len(), 1, "{:?}", cal.report.rejected);
     assert_eq!(cal.report.rejected[0].view, 5);
-    assert!(matches!(cal.report.rejected[0].reason, RejectReason::Outlier { .. }));
+    assert!(matches!(
+        cal.report.rejected[0].reason,
+        RejectReason::Outlier { .. }
+    ));
     assert!(cal.camera_from_board[5].is_none());
     assert!(cal.report.camera.rms_px < 0.1);
 }

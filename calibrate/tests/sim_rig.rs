@@ -34,7 +34,12 @@ fn pattern(white_frame: bool) -> PatternDescription {
     )
 }
 
-fn render_views(n: usize, seed: u64, white_frame: bool, look: Look) -> (Vec<Vec<GrayF32>>, Vec<RigidTransform>) {
+fn render_views(
+    n: usize,
+    seed: u64,
+    white_frame: bool,
+    look: Look,
+) -> (Vec<Vec<GrayF32>>, Vec<RigidTransform>) {
     let cam = camera_1280();
     let proj = projector_1280();
     let pfc = projector_from_camera();
@@ -45,12 +50,26 @@ fn render_views(n: usize, seed: u64, white_frame: bool, look: Look) -> (Vec<Vec<
     if white_frame {
         groups.push((true, 0.0, 1));
     }
-    groups.extend([(true, 32.0, 4), (true, 1.0, 4), (false, 20.0, 4), (false, 1.0, 4)]);
+    groups.extend([
+        (true, 32.0, 4),
+        (true, 1.0, 4),
+        (false, 20.0, 4),
+        (false, 1.0, 4),
+    ]);
     let mut views = Vec::new();
     let mut poses = Vec::new();
     for _ in 0..n {
-        let pose = random_pose(&mut rng, &board, &cam, Some((&proj, &pfc)), (450.0, 750.0), 35.0);
-        views.push(render_rig_view(&grid, &board, &cam, &proj, &pfc, &pose, &look, &groups, 1.0, &mut rng));
+        let pose = random_pose(
+            &mut rng,
+            &board,
+            &cam,
+            Some((&proj, &pfc)),
+            (450.0, 750.0),
+            35.0,
+        );
+        views.push(render_rig_view(
+            &grid, &board, &cam, &proj, &pfc, &pose, &look, &groups, 1.0, &mut rng,
+        ));
         poses.push(pose);
     }
     (views, poses)
@@ -68,7 +87,9 @@ fn twelve_simulated_views_recover_camera_projector_and_transform() {
     let r = &cal.report;
     let pct = |a: f64, b: f64| 100.0 * (a - b).abs() / b;
     let t_err = (c.projector_from_camera.translation_mm - pfc.translation_mm).norm();
-    let r_err = (c.projector_from_camera.rotation.inverse() * pfc.rotation).angle().to_degrees();
+    let r_err = (c.projector_from_camera.rotation.inverse() * pfc.rotation)
+        .angle()
+        .to_degrees();
     let cpp = ((c.camera.cx - cam.cx).powi(2) + (c.camera.cy - cam.cy).powi(2)).sqrt();
     let ppp = ((c.projector.cx - proj.cx).powi(2) + (c.projector.cy - proj.cy).powi(2)).sqrt();
     println!(
@@ -117,7 +138,10 @@ fn rig_without_white_frame_detects_in_modulation_under_uneven_light() {
     let c = &cal.calibration;
     let pfc = projector_from_camera();
     let t_err = (c.projector_from_camera.translation_mm - pfc.translation_mm).norm();
-    println!("6 views, no white frame: t {t_err:.3} mm, cam f {:.2}, proj f {:.2}, rejected {:?}", c.camera.fx, c.projector.fx, cal.report.rejected);
+    println!(
+        "6 views, no white frame: t {t_err:.3} mm, cam f {:.2}, proj f {:.2}, rejected {:?}",
+        c.camera.fx, c.projector.fx, cal.report.rejected
+    );
     assert_eq!(cal.report.views_used, 6);
     assert!(t_err < 1.0, "translation {t_err} mm off");
 }
@@ -135,7 +159,9 @@ fn rig_bad_input_gives_typed_errors() {
     let nan = GrayF32::from_pixel(64, 48, image::Luma([f32::NAN]));
     let views = vec![vec![nan.clone(); 3], vec![nan.clone(); 16], vec![nan; 16]];
     match calibrate_rig(&p, &views, &board, &RigOptions::default()) {
-        Err(CalibrateError::TooFewViews { usable, rejected, .. }) => {
+        Err(CalibrateError::TooFewViews {
+            usable, rejected, ..
+        }) => {
             assert_eq!(usable, 0);
             assert_eq!(rejected.len(), 3);
         }

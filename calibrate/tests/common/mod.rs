@@ -1,7 +1,13 @@
 //! Test bench: a minimal synthetic rig (area-sampled checkerboard through the full lens model,
 //! projector phase-shift slides lit onto the board, noise and 8-bit quantisation), random
 //! board poses, and a plain phase-shift decoder for test input.
-#![allow(dead_code, clippy::unwrap_used, clippy::expect_used, missing_docs)]
+#![allow(
+    dead_code,
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::too_many_arguments,
+    missing_docs
+)]
 
 use nalgebra::{Point2, Point3, Rotation3, Vector2, Vector3};
 use rig_calibrate::BoardSpec;
@@ -140,7 +146,11 @@ fn albedo(board: &BoardSpec, look: &Look, bx: f64, by: f64) -> f64 {
     let j = (by / s).floor() as i64 + 1;
     let (c, r) = (i64::from(board.cols), i64::from(board.rows));
     if (0..=c).contains(&i) && (0..=r).contains(&j) {
-        if (i + j) % 2 == 0 { look.black } else { look.white }
+        if (i + j) % 2 == 0 {
+            look.black
+        } else {
+            look.white
+        }
     } else {
         let m = look.margin_squares * s;
         if bx >= -s - m && bx <= c as f64 * s + m && by >= -s - m && by <= r as f64 * s + m {
@@ -251,19 +261,20 @@ pub fn random_pose(
         let x = rng.range(-0.3, 0.3) * z * f64::from(cam.width) / cam.fx;
         let y = rng.range(-0.3, 0.3) * z * f64::from(cam.height) / cam.fy;
         let t = max_tilt_deg.to_radians();
-        let rot = Rotation3::from_euler_angles(
-            rng.range(-t, t),
-            rng.range(-t, t),
-            rng.range(-0.3, 0.3),
-        );
+        let rot =
+            Rotation3::from_euler_angles(rng.range(-t, t), rng.range(-t, t), rng.range(-0.3, 0.3));
         let p = Vector3::new(x, y, z);
         let pose = RigidTransform {
             rotation: rot,
             translation_mm: p - rot * centre,
         };
         let in_cam = outline.iter().all(|c| {
-            cam.project(&pose.apply(c))
-                .is_some_and(|px| px.x > 5.0 && px.y > 5.0 && px.x < f64::from(cam.width) - 6.0 && px.y < f64::from(cam.height) - 6.0)
+            cam.project(&pose.apply(c)).is_some_and(|px| {
+                px.x > 5.0
+                    && px.y > 5.0
+                    && px.x < f64::from(cam.width) - 6.0
+                    && px.y < f64::from(cam.height) - 6.0
+            })
         });
         let in_proj = projector.is_none_or(|(pl, pfc)| {
             outline.iter().all(|c| {
@@ -279,7 +290,11 @@ pub fn random_pose(
 }
 
 /// True corners (px) of a pose.
-pub fn true_corners(board: &BoardSpec, cam: &Intrinsics, pose: &RigidTransform) -> Vec<Point2<f64>> {
+pub fn true_corners(
+    board: &BoardSpec,
+    cam: &Intrinsics,
+    pose: &RigidTransform,
+) -> Vec<Point2<f64>> {
     board
         .corners_in_board()
         .iter()
@@ -361,7 +376,12 @@ pub fn render_rig_view(
 /// A plain N-step phase-shift decoder with temporal unwrapping (for test input while the
 /// project's decoder is being written). Frames: per axis, the high frequency's N steps, then
 /// the 1-period cue's N steps. Returns (coordinate map, modulation) per axis.
-pub fn decode_axis(frames: &[GrayF32], periods: f64, steps: u32, extent: f64) -> (Vec<f32>, Vec<f32>) {
+pub fn decode_axis(
+    frames: &[GrayF32],
+    periods: f64,
+    steps: u32,
+    extent: f64,
+) -> (Vec<f32>, Vec<f32>) {
     let n = steps as usize;
     let (w, h) = frames[0].dimensions();
     let len = (w * h) as usize;
@@ -373,7 +393,10 @@ pub fn decode_axis(frames: &[GrayF32], periods: f64, steps: u32, extent: f64) ->
             s += v * a.sin();
             c += v * a.cos();
         }
-        (s.atan2(c).rem_euclid(std::f64::consts::TAU), 2.0 / n as f64 * (s * s + c * c).sqrt())
+        (
+            s.atan2(c).rem_euclid(std::f64::consts::TAU),
+            2.0 / n as f64 * (s * s + c * c).sqrt(),
+        )
     };
     let mut coord = vec![f32::NAN; len];
     let mut modulation = vec![0.0f32; len];
