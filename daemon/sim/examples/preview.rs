@@ -5,6 +5,21 @@ use rig_fringe::{PatternDescription, ProjectorSize, slides};
 use rig_sim::{Scene, SimRig, capture::RawFrame};
 use std::time::Instant;
 
+/// CPU time of this process so far (user + system), seconds; 0 where /proc is not there.
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the parenthesised command name; utime and stime are the 12th and 13th.
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let fields: Vec<&str> = after.split_whitespace().collect();
+    let ticks: f64 = fields
+        .get(11..13)
+        .map(|f| f.iter().filter_map(|v| v.parse::<f64>().ok()).sum())
+        .unwrap_or(0.0);
+    ticks / 100.0
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = std::env::args()
         .nth(1)
@@ -38,19 +53,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ),
     ];
     for (name, scene) in scenes {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), cpu_seconds());
         let geometry = rig.trace(&scene)?;
-        let traced = t0.elapsed();
-        let t1 = Instant::now();
+        let (traced, trace_cpu) = (t0.elapsed(), cpu_seconds() - c0);
+        let (t1, c1) = (Instant::now(), cpu_seconds());
         let structure = geometry.capture(&slides[1].image, 1);
-        let captured = t1.elapsed();
+        let (captured, capture_cpu) = (t1.elapsed(), cpu_seconds() - c1);
         let texture = geometry.capture(&slides[0].image, 2);
         let lit = geometry.capture(&white, 3);
         let gt = geometry.ground_truth();
         println!(
-            "{name}: trace {:.0} ms, capture {:.1} ms, both_see {} px, lit subsamples {}",
+            "{name}: trace {:.0} ms wall / {:.0} ms CPU, capture {:.1} ms wall / {:.0} ms CPU, \
+             both_see {} px, lit subsamples {}",
             traced.as_secs_f64() * 1e3,
+            trace_cpu * 1e3,
             captured.as_secs_f64() * 1e3,
+            capture_cpu * 1e3,
             gt.both_see_count(),
             geometry.lit_subsample_count()
         );

@@ -18,10 +18,21 @@ const MEDIAN_DEPTH: usize = 90;
 
 /// One triangle, stored as a vertex and two edge vectors for Möller–Trumbore.
 #[derive(Debug, Clone, Copy)]
-struct PackedTriangle {
+pub(crate) struct PackedTriangle {
     v0: Vector3<f64>,
     e1: Vector3<f64>,
     e2: Vector3<f64>,
+}
+
+impl PackedTriangle {
+    /// Packs a triangle given by its vertices.
+    pub(crate) fn new(t: &[Point3<f64>; 3]) -> Self {
+        Self {
+            v0: t[0].coords,
+            e1: t[1] - t[0],
+            e2: t[2] - t[0],
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -127,14 +138,7 @@ impl Bvh {
         let order: Vec<u32> = items.iter().map(|it| it.index).collect();
         let packed = order
             .iter()
-            .map(|&i| {
-                let [a, b, c] = triangles[i as usize];
-                PackedTriangle {
-                    v0: a.coords,
-                    e1: b - a,
-                    e2: c - a,
-                }
-            })
+            .map(|&i| PackedTriangle::new(&triangles[i as usize]))
             .collect();
         Self {
             nodes,
@@ -264,23 +268,25 @@ fn slab(node: &Node, o: &[f64; 3], inv: &[f64; 3], t_min: f64, t_max: f64) -> Op
     let mut t0 = t_min;
     let mut t1 = t_max;
     for k in 0..3 {
+        if inv[k].is_infinite() {
+            // The ray runs parallel to this slab: inside it (boundary included) or never.
+            if o[k] < node.min[k] || o[k] > node.max[k] {
+                return None;
+            }
+            continue;
+        }
         let a = (node.min[k] - o[k]) * inv[k];
         let b = (node.max[k] - o[k]) * inv[k];
         let (near, far) = if a <= b { (a, b) } else { (b, a) };
-        // NaN (0 · ∞ for a ray in the slab's plane) must not shrink the interval.
-        if near > t0 {
-            t0 = near;
-        }
-        if far < t1 {
-            t1 = far;
-        }
+        t0 = t0.max(near);
+        t1 = t1.min(far);
     }
     (t0 <= t1).then_some(t0)
 }
 
 /// Möller–Trumbore: `(t, u, v)` if the ray hits the triangle with `t_min < t < t_max`.
 #[inline]
-fn intersect(
+pub(crate) fn intersect(
     tri: &PackedTriangle,
     origin: &Point3<f64>,
     direction: &Vector3<f64>,

@@ -7,7 +7,7 @@
 //! up, z out of the face; the nose tip is the vertex with the largest z.
 
 use crate::SimError;
-use crate::bvh::Bvh;
+use crate::bvh::{Bvh, PackedTriangle};
 use nalgebra::{Point3, Vector3};
 use std::io::BufReader;
 use std::sync::OnceLock;
@@ -31,6 +31,10 @@ pub struct FaceMesh {
     /// The vertex nearest the camera when the face looks at it (largest mesh z).
     pub nose_tip: Point3<f64>,
     pub(crate) bvh: Bvh,
+    /// The triangles' vertices, in `triangles` order (for building projection grids).
+    pub(crate) corners: Vec<[Point3<f64>; 3]>,
+    /// The triangles packed for intersection tests, in `triangles` order.
+    pub(crate) packed: Vec<PackedTriangle>,
 }
 
 impl FaceMesh {
@@ -105,6 +109,7 @@ impl FaceMesh {
             .max_by(|a, b| a.z.total_cmp(&b.z))
             .unwrap_or_else(Point3::origin);
         let bvh = Bvh::build(&corners);
+        let packed = corners.iter().map(PackedTriangle::new).collect();
         Ok(FaceMesh {
             positions,
             normals,
@@ -112,6 +117,8 @@ impl FaceMesh {
             triangle_normals,
             nose_tip,
             bvh,
+            corners,
+            packed,
         })
     }
 

@@ -23,6 +23,7 @@
 pub mod bvh;
 pub mod capture;
 pub mod face;
+mod grid;
 pub mod rig;
 pub mod scene;
 pub mod trace;

@@ -6,7 +6,9 @@
 //! plane, board and sphere; Möller–Trumbore over the BVH for the face mesh.
 
 use crate::SimError;
+use crate::bvh::TriangleHit;
 use crate::face::FaceMesh;
+use crate::grid::CentralGrid;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rig_calibration::RigidTransform;
 
@@ -298,7 +300,8 @@ impl Scene {
     }
 
     /// A checkerboard with `inner_cols × inner_rows` inner corners of `square_mm`, a margin of
-    /// one square, black 0.05 / white 0.8, at `camera_from_board`.
+    /// one square, black 0.04 / white 0.7 (white stays below saturation with the default
+    /// projector gain at the usual distances), at `camera_from_board`.
     pub fn board(
         inner_cols: u32,
         inner_rows: u32,
@@ -310,8 +313,8 @@ impl Scene {
             inner_rows,
             square_mm,
             margin_mm: square_mm,
-            black: 0.05,
-            white: 0.8,
+            black: 0.04,
+            white: 0.7,
             camera_from_board,
         })
     }
@@ -337,7 +340,11 @@ impl Scene {
     }
 
     /// Checks parameters and resolves the mesh; the result is what rays are cast against.
-    pub(crate) fn prepare(&self) -> Result<Prepared<'_>, SimError> {
+    /// `projector_from_camera` places the projector, whose centre shadow rays end at.
+    pub(crate) fn prepare(
+        &self,
+        projector_from_camera: &RigidTransform,
+    ) -> Result<Prepared<'_>, SimError> {
         match self {
             Scene::Plane {
                 camera_from_plane,
@@ -391,11 +398,16 @@ impl Scene {
                 if !(albedo.variation.is_finite() && (0.0..0.5).contains(&albedo.variation)) {
                     return Err(invalid("face albedo", "variation outside 0..0.5".into()));
                 }
+                let mesh = FaceMesh::embedded()?;
+                let projector_from_mesh = projector_from_camera.compose(camera_from_mesh);
                 Ok(Prepared::Face {
-                    mesh: FaceMesh::embedded()?,
+                    mesh,
                     camera_from_mesh: *camera_from_mesh,
                     mesh_from_camera: camera_from_mesh.inverse(),
                     albedo: *albedo,
+                    camera_grid: CentralGrid::build(&mesh.corners, camera_from_mesh).map(Box::new),
+                    projector_grid: CentralGrid::build(&mesh.corners, &projector_from_mesh)
+                        .map(Box::new),
                 })
             }
             Scene::Board(board) => {
@@ -478,7 +490,7 @@ impl PlanarTarget {
 }
 
 /// A scene ready for ray casting.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub(crate) enum Prepared<'a> {
     Plane(PlanarTarget),
     Sphere {
@@ -491,6 +503,11 @@ pub(crate) enum Prepared<'a> {
         camera_from_mesh: RigidTransform,
         mesh_from_camera: RigidTransform,
         albedo: FaceAlbedo,
+        /// Triangles binned as seen from the camera centre (`None`: some vertex is not in
+        /// front of the camera; the BVH is used).
+        camera_grid: Option<Box<CentralGrid>>,
+        /// Triangles binned as seen from the projector centre, for shadow rays.
+        projector_grid: Option<Box<CentralGrid>>,
     },
 }
 
@@ -571,30 +588,98 @@ impl Prepared<'_> {
             }
             Prepared::Face {
                 mesh,
-                camera_from_mesh,
                 mesh_from_camera,
-                albedo,
+                ..
             } => {
                 let o = mesh_from_camera.apply(origin);
                 let d = mesh_from_camera.apply_vector(direction);
                 let hit = mesh.bvh.closest_hit(&o, &d, t_min, f64::INFINITY)?;
-                let local = o + d * hit.t;
-                let geometric = mesh.triangle_normals[hit.triangle as usize];
-                let smooth = mesh.smooth_normal(hit.triangle, hit.u, hit.v);
-                let outer = geometric.dot(&d) < 0.0;
-                let side = if outer { 1.0 } else { -1.0 };
-                Some(SurfaceHit {
-                    point: origin + direction * hit.t,
-                    geometric_normal: camera_from_mesh.apply_vector(&geometric) * side,
-                    shading_normal: camera_from_mesh.apply_vector(&smooth) * side,
-                    albedo: if outer {
-                        albedo.at(&local)
-                    } else {
-                        albedo.cavity
-                    },
-                    outer_side: outer,
-                })
+                Some(self.face_hit(origin, direction, &o, &d, &hit))
             }
+        }
+    }
+
+    /// The first surface along a ray from the camera centre (the origin) with `direction`
+    /// (camera frame); the same result as [`Prepared::intersect`] from the origin, faster for
+    /// the mesh.
+    pub fn intersect_from_camera(&self, direction: &Vector3<f64>) -> Option<SurfaceHit> {
+        match self {
+            Prepared::Face {
+                mesh,
+                mesh_from_camera,
+                camera_grid: Some(grid),
+                ..
+            } => {
+                let origin = Point3::origin();
+                let o = mesh_from_camera.apply(&origin);
+                let d = mesh_from_camera.apply_vector(direction);
+                // The camera frame is the grid's device frame; the direction is a point of
+                // the ray there.
+                let hit = grid.closest_hit(&mesh.packed, direction, &o, &d, 0.0, f64::INFINITY)?;
+                Some(self.face_hit(&origin, direction, &o, &d, &hit))
+            }
+            _ => self.intersect(&Point3::origin(), direction, 0.0),
+        }
+    }
+
+    /// Completes a mesh hit: point, normals on the side the ray came from, albedo.
+    fn face_hit(
+        &self,
+        origin: &Point3<f64>,
+        direction: &Vector3<f64>,
+        o_mesh: &Point3<f64>,
+        d_mesh: &Vector3<f64>,
+        hit: &TriangleHit,
+    ) -> SurfaceHit {
+        let Prepared::Face {
+            mesh,
+            camera_from_mesh,
+            albedo,
+            ..
+        } = self
+        else {
+            unreachable!("face_hit is only called for the face")
+        };
+        let local = o_mesh + d_mesh * hit.t;
+        let geometric = mesh.triangle_normals[hit.triangle as usize];
+        let smooth = mesh.smooth_normal(hit.triangle, hit.u, hit.v);
+        let outer = geometric.dot(d_mesh) < 0.0;
+        let side = if outer { 1.0 } else { -1.0 };
+        SurfaceHit {
+            point: origin + direction * hit.t,
+            geometric_normal: camera_from_mesh.apply_vector(&geometric) * side,
+            shading_normal: camera_from_mesh.apply_vector(&smooth) * side,
+            albedo: if outer {
+                albedo.at(&local)
+            } else {
+                albedo.cavity
+            },
+            outer_side: outer,
+        }
+    }
+
+    /// True if something blocks the segment from `point` (camera frame) to the projector
+    /// centre, `point + t · to_projector` for `t_min < t < t_max` (`to_projector` reaches the
+    /// centre at t = 1). Same result as [`Prepared::occluded`], faster for the mesh.
+    pub fn occluded_towards_projector(
+        &self,
+        point: &Point3<f64>,
+        to_projector: &Vector3<f64>,
+        t_min: f64,
+        t_max: f64,
+    ) -> bool {
+        match self {
+            Prepared::Face {
+                mesh,
+                mesh_from_camera,
+                projector_grid: Some(grid),
+                ..
+            } => {
+                let o = mesh_from_camera.apply(point);
+                let d = mesh_from_camera.apply_vector(to_projector);
+                grid.any_hit(&mesh.packed, &grid.to_device(&o), &o, &d, t_min, t_max)
+            }
+            _ => self.occluded(point, to_projector, t_min, t_max),
         }
     }
 
@@ -646,3 +731,70 @@ impl Prepared<'_> {
 pub const MESH_TANGENT_TOLERANCE_MM: f64 = 0.15;
 /// Mesh continuity test: largest distance between a subsample's hit and the centre hit (mm).
 pub const MESH_FOOTPRINT_LIMIT_MM: f64 = 3.0;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rig::default_booth;
+
+    #[test]
+    fn projection_grids_give_the_bvh_results_on_the_face() {
+        let calibration = default_booth();
+        let scene = Scene::default_face().expect("face");
+        let prepared = scene
+            .prepare(&calibration.projector_from_camera)
+            .expect("prepare");
+        assert!(matches!(
+            &prepared,
+            Prepared::Face {
+                camera_grid: Some(_),
+                projector_grid: Some(_),
+                ..
+            }
+        ));
+        let projector_centre = calibration
+            .projector_from_camera
+            .inverse()
+            .origin_in_target();
+        let (mut hits, mut shadowed) = (0, 0);
+        for j in 0..200 {
+            for i in 0..200 {
+                let d = Vector3::new(
+                    -0.16 + 0.0016 * f64::from(i),
+                    -0.14 + 0.0014 * f64::from(j),
+                    1.0,
+                );
+                let fast = prepared.intersect_from_camera(&d);
+                let slow = prepared.intersect(&Point3::origin(), &d, 0.0);
+                match (fast, slow) {
+                    (Some(a), Some(b)) => {
+                        assert!(
+                            (a.point - b.point).norm() < 1e-9,
+                            "{} vs {}",
+                            a.point,
+                            b.point
+                        );
+                        hits += 1;
+                        let to_projector = projector_centre - a.point;
+                        let t_min = 1e-8;
+                        let fast = prepared.occluded_towards_projector(
+                            &a.point,
+                            &to_projector,
+                            t_min,
+                            1.0 - t_min,
+                        );
+                        let slow = prepared.occluded(&a.point, &to_projector, t_min, 1.0 - t_min);
+                        assert_eq!(fast, slow, "shadow of {}", a.point);
+                        shadowed += usize::from(fast);
+                    }
+                    (None, None) => {}
+                    other => panic!("grid and BVH disagree for {d}: {other:?}"),
+                }
+            }
+        }
+        assert!(
+            hits > 10_000 && shadowed > 100,
+            "{hits} hits, {shadowed} shadowed"
+        );
+    }
+}

@@ -201,7 +201,7 @@ impl Geometry<'_> {
     fn sample(&self, px: Point2<f64>, guess: &mut Option<Vector2<f64>>) -> Subsample {
         let hit = self
             .camera_ray_near(px, guess)
-            .and_then(|d| self.scene.intersect(&Point3::origin(), &d, 0.0));
+            .and_then(|d| self.scene.intersect_from_camera(&d));
         let lit = hit.as_ref().and_then(|h| self.light(h));
         Subsample { hit, lit }
     }
@@ -221,7 +221,7 @@ impl Geometry<'_> {
         let t_min = SHADOW_OFFSET_MM / distance;
         if self
             .scene
-            .occluded(&hit.point, &to_projector, t_min, 1.0 - t_min)
+            .occluded_towards_projector(&hit.point, &to_projector, t_min, 1.0 - t_min)
         {
             return None;
         }
@@ -253,7 +253,7 @@ impl SimRig {
     pub fn trace(&self, scene: &Scene) -> Result<GeometryBuffer, SimError> {
         self.camera.validate()?;
         self.projector.validate()?;
-        let prepared = scene.prepare()?;
+        let prepared = scene.prepare(&self.calibration.projector_from_camera)?;
         let geometry = Geometry {
             scene: prepared,
             calibration: &self.calibration,
@@ -385,7 +385,7 @@ fn trace_row(geometry: &Geometry<'_>, y: u32, width: u32, n: u32) -> RowTrace {
         } else {
             geometry
                 .camera_ray(Point2::new(f64::from(x), f64::from(y)))
-                .and_then(|d| geometry.scene.intersect(&Point3::origin(), &d, 0.0))
+                .and_then(|d| geometry.scene.intersect_from_camera(&d))
         }
         .filter(|c| c.outer_side);
 
