@@ -9,7 +9,9 @@ use libfuzzer_sys::fuzz_target;
 use rig_protocol::{DeviceMessage, FrameDecoder, HostMessage, Link, LinkConfig, MAX_FRAME_LEN};
 
 fuzz_target!(|data: &[u8]| {
-    let Some((&chunk_seed, stream)) = data.split_first() else { return };
+    let Some((&chunk_seed, stream)) = data.split_first() else {
+        return;
+    };
     let chunk_len = usize::from(chunk_seed % 64) + 1;
 
     let mut decoder = FrameDecoder::new();
@@ -24,7 +26,9 @@ fuzz_target!(|data: &[u8]| {
                     let again = message.encode();
                     let mut check = FrameDecoder::new();
                     let (_, round) = check.feed(again.as_bytes());
-                    let round = round.and_then(Result::ok).map(|f| DeviceMessage::decode(&f));
+                    let round = round
+                        .and_then(Result::ok)
+                        .map(|f| DeviceMessage::decode(&f));
                     assert_eq!(round, Some(Ok(message)));
                 }
                 let _ = HostMessage::decode(&frame);

@@ -373,6 +373,28 @@ pub fn spawn(config: PedalConfig) -> Result<(PedalHandle, mpsc::Receiver<PedalEv
     Ok((handle, events_rx))
 }
 
+/// Finds a serial device link in `dir` (normally `/dev/serial/by-id`) whose file name contains
+/// `needle` (for example the USB serial number or `"rigd-pedal"`). Returns the link itself, not
+/// its target, so the driver follows the link again on every reconnect. `Ok(None)` when no entry
+/// matches or the directory does not exist (no USB serial device plugged in); when several match,
+/// the alphabetically first.
+pub fn find_by_id(dir: &std::path::Path, needle: &str) -> io::Result<Option<PathBuf>> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(error) if error.kind() == io::ErrorKind::NotFound => return Ok(None),
+        Err(error) => return Err(error),
+    };
+    let mut matches = Vec::new();
+    for entry in entries {
+        let entry = entry?;
+        if entry.file_name().to_string_lossy().contains(needle) {
+            matches.push(entry.path());
+        }
+    }
+    matches.sort();
+    Ok(matches.into_iter().next())
+}
+
 /// A source of raw control-line samples (the serial port, or a fake in tests).
 pub(crate) trait LineSampler {
     /// Reads the line: `true` = asserted.
@@ -694,6 +716,21 @@ mod tests {
                 .find(|(at, _)| *at <= t)
                 .is_some_and(|(_, level)| *level))
         }
+    }
+
+    #[test]
+    fn find_by_id_matches_link_names() {
+        let dir = tempfile::tempdir().unwrap();
+        std::os::unix::fs::symlink("/dev/null", dir.path().join("usb-Acme_Pedal_B-if00")).unwrap();
+        std::os::unix::fs::symlink("/dev/null", dir.path().join("usb-Acme_Pedal_A-if00")).unwrap();
+        std::os::unix::fs::symlink("/dev/null", dir.path().join("usb-Other-if00")).unwrap();
+        let found = find_by_id(dir.path(), "Pedal").unwrap().unwrap();
+        assert_eq!(found, dir.path().join("usb-Acme_Pedal_A-if00"));
+        assert_eq!(find_by_id(dir.path(), "Camera").unwrap(), None);
+        assert_eq!(
+            find_by_id(&dir.path().join("absent"), "Pedal").unwrap(),
+            None
+        );
     }
 
     #[test]

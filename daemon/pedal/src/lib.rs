@@ -15,7 +15,7 @@ pub mod driver;
 pub mod sim;
 
 pub use driver::{
-    Backoff, CommandError, ControlLine, DeviceIdentity, LinkStatus, ModemLineConfig, PedalConfig,
-    PedalEdge, PedalError, PedalEvent, PedalHandle, PedalMode, spawn,
+    Backoff, CommandError, ControlLine, DeviceIdentity, DownCause, LinkStatus, ModemLineConfig,
+    PedalConfig, PedalEdge, PedalError, PedalEvent, PedalHandle, PedalMode, find_by_id, spawn,
 };
 pub use rig_protocol::{BuzzCommand, LedCommand, LedPattern};

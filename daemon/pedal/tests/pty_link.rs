@@ -18,6 +18,8 @@ use rig_pedal::{
 use rig_protocol::{Capabilities, DownReason, FaultCode};
 use tokio::sync::mpsc;
 
+/// Heartbeat period of the stall test (the others use the simulator's default of 500 ms, which
+/// leaves more room for scheduling delays on a loaded machine).
 const HEARTBEAT: Duration = Duration::from_millis(200);
 
 struct Rig {
@@ -32,7 +34,6 @@ fn start(config: SimConfig) -> Rig {
     let link = dir.path().join("pedal");
     let sim = SimPedal::start(SimConfig {
         link_path: Some(link.clone()),
-        heartbeat_period: HEARTBEAT,
         ..config
     })
     .unwrap();
@@ -98,7 +99,7 @@ async fn handshake_events_and_press_latency() {
         panic!("not protocol")
     };
     assert_eq!(hello.firmware, SimConfig::default().firmware);
-    assert_eq!(hello.heartbeat_period_ms, 200);
+    assert_eq!(hello.heartbeat_period_ms, 500);
     assert!(hello.capabilities.contains(Capabilities::BUZZER));
 
     const PRESSES: usize = 200;
@@ -230,7 +231,10 @@ async fn unplug_is_noticed_and_replug_reconnects() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stalled_device_is_lost_within_two_heartbeats_and_recovers() {
-    let mut rig = start(SimConfig::default());
+    let mut rig = start(SimConfig {
+        heartbeat_period: HEARTBEAT,
+        ..SimConfig::default()
+    });
     wait_up(&mut rig).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
     rig.sim.stall(Duration::from_secs(2));
@@ -387,7 +391,6 @@ async fn absent_device_is_reported_and_found_when_it_appears() {
     tokio::time::sleep(Duration::from_millis(1500)).await;
     let _sim = SimPedal::start(SimConfig {
         link_path: Some(link),
-        heartbeat_period: HEARTBEAT,
         ..SimConfig::default()
     })
     .unwrap();
@@ -399,5 +402,72 @@ async fn absent_device_is_reported_and_found_when_it_appears() {
         after.as_secs_f64() * 1e3
     );
     assert!(after < Duration::from_secs(2), "{after:?}");
+    handle.stop();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn run_pedal_sim_serves_a_scripted_click_at_the_link_path() {
+    use rig_pedal::sim::{SimAction, SimInput, SimOptions, run_pedal_sim};
+    let dir = tempfile::tempdir().unwrap();
+    let link = dir.path().join("pedal");
+    let script = SimAction::parse_script("wait 1s\nclick 0 50ms\nwait 300ms\nquit\n").unwrap();
+    let options = SimOptions {
+        device: SimConfig {
+            link_path: Some(link.clone()),
+            ..SimConfig::default()
+        },
+        input: SimInput::Script(script),
+        verbose: false,
+    };
+    let sim_thread = std::thread::spawn(move || run_pedal_sim(options));
+    let (handle, mut events) = rig_pedal::spawn(PedalConfig::protocol(&link)).unwrap();
+    wait_for(&mut events, Duration::from_secs(5), is_up)
+        .await
+        .expect("up");
+    let edges: Vec<bool> = {
+        let mut edges = Vec::new();
+        while edges.len() < 2 {
+            match wait_for(&mut events, Duration::from_secs(5), |e| {
+                matches!(e, PedalEvent::Edge(_))
+            })
+            .await
+            {
+                Some((PedalEvent::Edge(edge), _)) => edges.push(edge.pressed),
+                other => panic!("{other:?}"),
+            }
+        }
+        edges
+    };
+    assert_eq!(edges, [true, false]);
+    sim_thread.join().unwrap().unwrap();
+    // The simulator removed its link and closed the pty: the driver notices.
+    wait_for(&mut events, Duration::from_secs(5), is_down)
+        .await
+        .expect("down after quit");
+    assert!(!link.exists());
+    handle.stop();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn modem_line_mode_on_a_pty_reports_that_lines_cannot_be_read() {
+    // A pty has no modem control lines (TIOCMGET fails with ENOTTY), so modem-line mode must
+    // report the failure as an I/O cause and keep retrying rather than pretend a state.
+    let sim = SimPedal::start(SimConfig::default()).unwrap();
+    let path = sim.slave_path().unwrap();
+    let config = PedalConfig::modem_line(&path, rig_pedal::ModemLineConfig::default());
+    let (handle, mut events) = rig_pedal::spawn(config).unwrap();
+    let (event, _) = wait_for(&mut events, Duration::from_secs(3), is_down)
+        .await
+        .unwrap();
+    let PedalEvent::Link(LinkStatus::Down(rig_pedal::DownCause::Io(message))) = event else {
+        panic!("{event:?}")
+    };
+    assert!(message.contains("Cts"), "{message}");
+    let led = LedCommand {
+        pattern: LedPattern::Solid,
+        rgb: [1, 1, 1],
+        period_ms: 0,
+    };
+    assert_eq!(handle.set_led(led).await, Err(CommandError::NotConnected));
     handle.stop();
 }
