@@ -12,10 +12,13 @@
 //! `z = (f'_x t_x + s' t_y + c'_x t_z − x' t_z) / ((x' − c'_x) q_z − f'_x q_x − s' q_y)`.
 //! Rows use `m = (0, f'_y, c'_y − y')`.
 //!
-//! With projector distortion the surface is curved: the plane solution is the start of a Newton
-//! iteration on `z` along the camera ray until the distorted projection of the point lands on
-//! `x'` (to 1e-6 px). Intersections behind either device, at a grazing angle (camera ray almost
-//! inside the column plane), or outside the projector lens's valid field are rejected (NaN).
+//! With projector distortion the surface is curved. The camera ray projects onto one line of the
+//! projector's normalized plane (its epipolar line); along it, a secant iteration finds the
+//! undistorted column `w` whose point distorts onto `x'` (to 1e-6 px in maps, 1e-9 px in
+//! [`Triangulator::depth_at`]), starting from the previous pixel's solution; the depth is then
+//! the closed form for `w`. Intersections behind either device, at a grazing angle (camera ray
+//! within 1° of the column plane by default), or beyond the projector lens's valid field (1.25 ×
+//! the corners' radius) are rejected (NaN).
 
 use nalgebra::{Matrix3, Point2, Vector2, Vector3};
 use rayon::prelude::*;
