@@ -5,7 +5,7 @@
 //!   (projection, distortion, undistortion, pixel rays),
 //! - [`Calibration`]: a calibrated camera–projector pair with `projector_from_camera`,
 //! - [`validate`]: checks of a calibration with typed errors naming the field,
-//! - [`file`]: the rigd calibration file (JSON, versioned) with its metadata,
+//! - [`file`](mod@file): the rigd calibration file (JSON, versioned) with its metadata,
 //! - [`response`]: the radiometric response curve,
 //! - [`opencv`]: OpenCV FileStorage XML/YAML import and export, and format detection
 //!   ([`load_calibration_text`], what `--calib` reads),

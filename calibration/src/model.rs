@@ -123,7 +123,7 @@ pub struct Intrinsics {
     pub cx: f64,
     /// Principal point y, in pixels.
     pub cy: f64,
-    /// Skew: the camera-matrix entry K[0][1], in pixels (0 for square pixels).
+    /// Skew: the camera-matrix entry `K[0][1]`, in pixels (0 for square pixels).
     #[serde(default)]
     pub skew: f64,
     /// Lens distortion `[k1, k2, p1, p2, k3]`.

@@ -62,7 +62,7 @@ pub struct Names {
     pub stereo_error: &'static [&'static str],
 }
 
-/// The names [`import`] understands.
+/// The names the importers ([`import_xml`], [`import_yaml`]) understand.
 pub const NAMES: Names = Names {
     camera_matrix: &[
         "Kc",
