@@ -95,3 +95,58 @@ fn reference_cloud_triangulates_back_within_1e_6_mm_on_the_real_rig() {
     assert!(worst_row_px < 0.01, "row offset {worst_row_px} px");
     assert!(worst_mm <= 1e-6, "max |dz| = {worst_mm} mm");
 }
+
+#[test]
+fn full_depth_map_of_a_plane_on_the_real_rig_matches_ground_truth() {
+    let Ok(xml) = std::fs::read_to_string(format!("{DATA}/calibration/calibration.xml")) else {
+        eprintln!("SKIPPED: SLStudio data not found under {DATA}");
+        return;
+    };
+    let calibration = load_calibration_text(&xml, ImportHint::default())
+        .expect("imports")
+        .calibration;
+    let triangulator = Triangulator::new(&calibration).expect("valid");
+    let (w, h) = triangulator.camera_size();
+    assert_eq!((w, h), (1688, 1352));
+    // A tilted plane through (0, 0, 400) mm, like the skull's distance.
+    let normal = nalgebra::Vector3::new(0.2, -0.1, -1.0).normalize();
+    let through = nalgebra::Vector3::new(0.0, 0.0, 400.0);
+    let n = (w * h) as usize;
+    let (mut columns, mut depth_true) = (vec![f32::NAN; n], vec![f64::NAN; n]);
+    for y in 0..h {
+        for x in 0..w {
+            let ray = triangulator.camera_ray(x, y).expect("ray");
+            let z = normal.dot(&through) / normal.dot(&ray);
+            let in_projector = calibration
+                .projector_from_camera
+                .apply(&Point3::from(ray * z));
+            let px = calibration
+                .projector
+                .project(&in_projector)
+                .expect("in front");
+            if calibration.projector.contains(px) {
+                let i = (y * w + x) as usize;
+                columns[i] = px.x as f32;
+                depth_true[i] = z;
+            }
+        }
+    }
+    let depth = triangulator
+        .depth_from_columns(&columns)
+        .expect("lengths match");
+    // Bound: f32 rounding of the column (≤ 6.1e-5 px at 1824 px, × ∂z/∂x' ≈ 0.4 mm/px here)
+    // plus f32 rounding of z (≤ 2.5e-5 mm at 400 mm): 2e-4 mm leaves a factor of 3.
+    let (mut compared, mut worst) = (0usize, 0.0_f64);
+    for (z, z_true) in depth.iter().zip(&depth_true) {
+        if z_true.is_nan() {
+            assert!(z.is_nan());
+            continue;
+        }
+        let error = (f64::from(*z) - z_true).abs();
+        worst = worst.max(error);
+        compared += 1;
+    }
+    eprintln!("{compared} pixels: max |dz| = {worst:.2e} mm");
+    assert!(compared > 1_000_000, "{compared}");
+    assert!(worst <= 2e-4, "max |dz| = {worst} mm");
+}
