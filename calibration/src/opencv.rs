@@ -171,7 +171,11 @@ impl TextFormat {
             Some(TextFormat::OpenCvXml)
         } else if trimmed.starts_with("%YAML")
             || trimmed.starts_with("---")
-            || trimmed.lines().next().is_some_and(|l| l.contains(':'))
+            || trimmed
+                .lines()
+                .map(str::trim)
+                .find(|l| !l.is_empty() && !l.starts_with('#'))
+                .is_some_and(|l| l.contains(':'))
         {
             Some(TextFormat::OpenCvYaml)
         } else {

@@ -339,6 +339,11 @@ fn stereo_calibrate_yaml_needs_sizes_and_reads_rodrigues() {
         TextFormat::detect(STEREO_YAML),
         Some(TextFormat::OpenCvYaml)
     );
+    let without_directive = STEREO_YAML.replace("%YAML:1.0\n---\n", "# stereo rig\n\n");
+    assert_eq!(
+        TextFormat::detect(&without_directive),
+        Some(TextFormat::OpenCvYaml)
+    );
     let e = load_calibration_text(STEREO_YAML, ImportHint::default()).expect_err("no sizes");
     assert!(
         matches!(
@@ -355,6 +360,10 @@ fn stereo_calibrate_yaml_needs_sizes_and_reads_rodrigues() {
         projector_size: Some((1280, 800)),
     };
     let file = load_calibration_text(STEREO_YAML, hint).expect("imports");
+    assert_eq!(
+        load_calibration_text(&without_directive, hint).as_ref(),
+        Ok(&file)
+    );
     let c = &file.calibration;
     assert_eq!((c.camera.width, c.projector.height), (1280, 800));
     assert_eq!(c.camera.cx, 639.5);
