@@ -26,12 +26,10 @@ fn config(root: &Path) -> StoreConfig {
 }
 
 fn fast_tempdir() -> tempfile::TempDir {
-    if Path::new("/dev/shm").is_dir()
-        && let Ok(d) = tempfile::tempdir_in("/dev/shm")
-    {
-        return d;
+    match tempfile::tempdir_in("/dev/shm") {
+        Ok(d) => d,
+        Err(_) => tempfile::tempdir().unwrap(),
     }
-    tempfile::tempdir().unwrap()
 }
 
 /// Fills `store` with `n` small captures of 40 subjects, one per minute.

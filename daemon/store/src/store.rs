@@ -241,6 +241,23 @@ impl Store {
         ))
     }
 
+    /// Stores a capture given as named byte buffers in one call: stages, writes each
+    /// `(name, bytes)` (content type from the extension) and commits with `metadata`.
+    pub fn store_capture<'a>(
+        &self,
+        subject: SubjectId,
+        session: SessionId,
+        created: Timestamp,
+        files: impl IntoIterator<Item = (&'a str, &'a [u8])>,
+        metadata: serde_json::Value,
+    ) -> Result<CaptureId, StoreError> {
+        let mut staged = self.stage(subject, session, created)?;
+        for (name, bytes) in files {
+            staged.write_file(name, bytes)?;
+        }
+        staged.commit(metadata)
+    }
+
     /// Makes a staged folder the capture `record.id`: writes `capture.json`, fsyncs the files'
     /// folders, renames the folder to its final name, fsyncs the captures folder, then indexes it.
     pub(crate) fn commit_staged(
@@ -444,6 +461,17 @@ impl Store {
         for entry in &record.files {
             let path = dir.join(entry.name.to_relative_path());
             let file = File::open(&path).map_err(|e| StoreError::io(&path, e))?;
+            let actual = file.metadata().map_err(|e| StoreError::io(&path, e))?.len();
+            if actual != entry.size {
+                return Err(StoreError::Corrupt {
+                    id: id.clone(),
+                    defect: Defect::SizeMismatch {
+                        name: entry.name.to_string(),
+                        expected: entry.size,
+                        actual,
+                    },
+                });
+            }
             let mut reader = HashingReader {
                 inner: file.take(entry.size),
                 hasher: Sha256::new(),

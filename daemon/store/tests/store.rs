@@ -210,6 +210,39 @@ fn listing_filters_and_pages() {
 }
 
 #[test]
+fn store_capture_commits_named_buffers() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = open(dir.path());
+    let id = store
+        .store_capture(
+            subject("anna"),
+            session("v"),
+            ts(T0),
+            [
+                ("mask.png", b"m".as_slice()),
+                ("truth/depth.tiff", b"dd".as_slice()),
+            ],
+            json!({"codec": "seed"}),
+        )
+        .unwrap();
+    let record = store.verify(&id).unwrap();
+    assert_eq!(record.files.len(), 2);
+    assert_eq!(record.total_bytes(), 3);
+    assert!(
+        store
+            .store_capture(
+                subject("anna"),
+                session("v"),
+                ts(T0),
+                [("../x.png", b"m".as_slice())],
+                json!({}),
+            )
+            .is_err()
+    );
+    assert_eq!(capture_dirs(dir.path()), [id.to_string()]);
+}
+
+#[test]
 fn delete_removes_folder_and_row() {
     let dir = tempfile::tempdir().unwrap();
     let store = open(dir.path());
@@ -273,6 +306,16 @@ fn export_is_a_tar_with_every_file() {
         ]
     );
 
+    // A grown file is caught before streaming it.
+    let path = store.capture_dir(&id).join("depth.tiff");
+    fs::write(&path, b"depth data and more").unwrap();
+    assert!(matches!(
+        store.export_tar(&id, Vec::new()),
+        Err(StoreError::Corrupt {
+            defect: Defect::SizeMismatch { .. },
+            ..
+        })
+    ));
     // A flipped byte is caught while exporting.
     let path = store.capture_dir(&id).join("depth.tiff");
     fs::write(&path, b"depth DATA").unwrap();
