@@ -134,8 +134,10 @@ fn one_million_inputs() {
     assert!(std::mem::size_of::<FrameDecoder>() <= 2 * MAX_FRAME_LEN);
     println!(
         "{INPUTS} inputs, {bytes_total} bytes, {embedded} embedded frames all recovered; \
-         decode {:.1} MB/s",
-        bytes_total as f64 / decode_time.as_secs_f64() / 1e6
+         decode {:.1} MB/s; FrameDecoder {} bytes, Link {} bytes (fixed size, no heap)",
+        bytes_total as f64 / decode_time.as_secs_f64() / 1e6,
+        std::mem::size_of::<FrameDecoder>(),
+        std::mem::size_of::<Link>()
     );
 }
 

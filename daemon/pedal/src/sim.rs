@@ -617,13 +617,16 @@ impl SimAction {
     /// `unplug` · `replug` · `quit`. Durations are `250ms` or `1.5s`; HOLD defaults to 100ms.
     /// Returns `Ok(None)` for a comment line.
     pub fn parse(line: &str) -> Result<Option<Self>, String> {
-        let line = line.split('#').next().unwrap_or("").trim();
-        let words: Vec<&str> = line.split_whitespace().collect();
+        let content = line.split('#').next().unwrap_or("").trim();
+        let words: Vec<&str> = content.split_whitespace().collect();
         let Some((&verb, args)) = words.split_first() else {
-            return Ok(Some(Self::Click {
-                pedal: 0,
-                hold: Duration::from_millis(100),
-            }));
+            if line.trim().is_empty() {
+                return Ok(Some(Self::Click {
+                    pedal: 0,
+                    hold: Duration::from_millis(100),
+                }));
+            }
+            return Ok(None);
         };
         let number = |i: usize| -> Result<u64, String> {
             let word = args
@@ -839,24 +842,23 @@ fn perform(sim: &SimPedal, action: &SimAction, out: &mut impl Write) -> Result<b
     Ok(true)
 }
 
-/// Reads everything the host writes to the device, for tests that want the raw bytes.
-#[doc(hidden)]
-pub fn read_available(port: &mut TTYPort) -> io::Result<Vec<u8>> {
-    let mut out = Vec::new();
-    let mut buf = [0u8; 256];
-    loop {
-        match port.read(&mut buf) {
-            Ok(0) => return Ok(out),
-            Ok(n) => out.extend_from_slice(&buf[..n]),
-            Err(e) if e.kind() == io::ErrorKind::TimedOut => return Ok(out),
-            Err(e) => return Err(e),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Reads everything available from `port` until a read times out.
+    fn read_available(port: &mut TTYPort) -> io::Result<Vec<u8>> {
+        let mut out = Vec::new();
+        let mut buf = [0u8; 256];
+        loop {
+            match port.read(&mut buf) {
+                Ok(0) => return Ok(out),
+                Ok(n) => out.extend_from_slice(&buf[..n]),
+                Err(e) if e.kind() == io::ErrorKind::TimedOut => return Ok(out),
+                Err(e) => return Err(e),
+            }
+        }
+    }
 
     #[test]
     fn script_parses() {
@@ -881,6 +883,11 @@ mod tests {
                 pedal: 0,
                 hold: Duration::from_millis(100)
             })
+        );
+        assert_eq!(SimAction::parse("  # just a comment").unwrap(), None);
+        assert_eq!(
+            SimAction::parse("press 1 # left pedal").unwrap(),
+            Some(SimAction::Press(1))
         );
     }
 
