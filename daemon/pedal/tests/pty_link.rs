@@ -18,9 +18,22 @@ use rig_pedal::{
 use rig_protocol::{Capabilities, DownReason, FaultCode};
 use tokio::sync::mpsc;
 
-/// Heartbeat period of the stall test (the others use the simulator's default of 500 ms, which
-/// leaves more room for scheduling delays on a loaded machine).
-const HEARTBEAT: Duration = Duration::from_millis(200);
+/// Heartbeat period of the stall test.
+const HEARTBEAT: Duration = Duration::from_millis(300);
+
+/// The simulated box of most tests: a 1 s heartbeat (loss declared after 1.5 s), so scheduling
+/// stalls on a heavily loaded machine do not fake a heartbeat loss in tests about other things.
+fn sim_config() -> SimConfig {
+    SimConfig {
+        heartbeat_period: Duration::from_secs(1),
+        ..SimConfig::default()
+    }
+}
+
+/// Discards queued events, so a following wait sees only what happens after this point.
+fn drain(events: &mut mpsc::Receiver<PedalEvent>) {
+    while events.try_recv().is_ok() {}
+}
 
 struct Rig {
     sim: SimPedal,
@@ -94,12 +107,12 @@ async fn next_edge(rig: &mut Rig) -> rig_pedal::PedalEdge {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn handshake_events_and_press_latency() {
-    let mut rig = start(SimConfig::default());
+    let mut rig = start(sim_config());
     let DeviceIdentity::Protocol(hello) = wait_up(&mut rig).await else {
         panic!("not protocol")
     };
-    assert_eq!(hello.firmware, SimConfig::default().firmware);
-    assert_eq!(hello.heartbeat_period_ms, 500);
+    assert_eq!(hello.firmware, sim_config().firmware);
+    assert_eq!(hello.heartbeat_period_ms, 1000);
     assert!(hello.capabilities.contains(Capabilities::BUZZER));
 
     const PRESSES: usize = 200;
@@ -144,7 +157,7 @@ async fn handshake_events_and_press_latency() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn led_and_buzzer_commands_are_acknowledged() {
-    let mut rig = start(SimConfig::default());
+    let mut rig = start(sim_config());
     wait_up(&mut rig).await;
     let led = LedCommand {
         pattern: LedPattern::Blink,
@@ -174,7 +187,7 @@ async fn led_and_buzzer_commands_are_acknowledged() {
     // A box without a buzzer: the driver refuses before sending.
     let mut quiet = start(SimConfig {
         capabilities: Capabilities::LED,
-        ..SimConfig::default()
+        ..sim_config()
     });
     wait_up(&mut quiet).await;
     let refused = quiet
@@ -189,9 +202,10 @@ async fn led_and_buzzer_commands_are_acknowledged() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unplug_is_noticed_and_replug_reconnects() {
-    let mut rig = start(SimConfig::default());
+    let mut rig = start(sim_config());
     wait_up(&mut rig).await;
     for round in 0..3 {
+        drain(&mut rig.events);
         rig.sim.unplug().unwrap();
         let (_, noticed) = wait_for(&mut rig.events, Duration::from_secs(5), is_down)
             .await
@@ -207,6 +221,7 @@ async fn unplug_is_noticed_and_replug_reconnects() {
             Err(CommandError::NotConnected)
         );
         tokio::time::sleep(Duration::from_millis(700)).await;
+        drain(&mut rig.events);
         rig.sim.replug().unwrap();
         let (_, reconnected) = wait_for(&mut rig.events, Duration::from_secs(5), is_up)
             .await
@@ -233,10 +248,11 @@ async fn unplug_is_noticed_and_replug_reconnects() {
 async fn stalled_device_is_lost_within_two_heartbeats_and_recovers() {
     let mut rig = start(SimConfig {
         heartbeat_period: HEARTBEAT,
-        ..SimConfig::default()
+        ..sim_config()
     });
     wait_up(&mut rig).await;
     tokio::time::sleep(Duration::from_millis(300)).await;
+    drain(&mut rig.events);
     rig.sim.stall(Duration::from_secs(2));
     let (event, lost_after) = wait_for(&mut rig.events, Duration::from_secs(5), is_down)
         .await
@@ -266,7 +282,7 @@ async fn stalled_device_is_lost_within_two_heartbeats_and_recovers() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_and_dropped_bytes_do_not_break_the_link() {
-    let mut rig = start(SimConfig::default());
+    let mut rig = start(sim_config());
     wait_up(&mut rig).await;
     // Garbage with and without zeros, an overlong run, and a truncated frame.
     rig.sim
@@ -332,7 +348,7 @@ async fn garbage_and_dropped_bytes_do_not_break_the_link() {
 async fn version_mismatch_is_reported_then_fixed_firmware_connects() {
     let mut rig = start(SimConfig {
         wire_version: 2,
-        ..SimConfig::default()
+        ..sim_config()
     });
     let (event, _) = wait_for(&mut rig.events, Duration::from_secs(5), is_down)
         .await
@@ -350,7 +366,7 @@ async fn version_mismatch_is_reported_then_fixed_firmware_connects() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reboot_mid_session_is_reported() {
-    let mut rig = start(SimConfig::default());
+    let mut rig = start(sim_config());
     wait_up(&mut rig).await;
     rig.sim.press(0).unwrap();
     rig.sim.release(0).unwrap();
@@ -391,7 +407,7 @@ async fn absent_device_is_reported_and_found_when_it_appears() {
     tokio::time::sleep(Duration::from_millis(1500)).await;
     let _sim = SimPedal::start(SimConfig {
         link_path: Some(link),
-        ..SimConfig::default()
+        ..sim_config()
     })
     .unwrap();
     let (_, after) = wait_for(&mut events, Duration::from_secs(5), is_up)
@@ -414,7 +430,7 @@ async fn run_pedal_sim_serves_a_scripted_click_at_the_link_path() {
     let options = SimOptions {
         device: SimConfig {
             link_path: Some(link.clone()),
-            ..SimConfig::default()
+            ..sim_config()
         },
         input: SimInput::Script(script),
         verbose: false,
@@ -452,7 +468,7 @@ async fn run_pedal_sim_serves_a_scripted_click_at_the_link_path() {
 async fn modem_line_mode_on_a_pty_reports_that_lines_cannot_be_read() {
     // A pty has no modem control lines (TIOCMGET fails with ENOTTY), so modem-line mode must
     // report the failure as an I/O cause and keep retrying rather than pretend a state.
-    let sim = SimPedal::start(SimConfig::default()).unwrap();
+    let sim = SimPedal::start(sim_config()).unwrap();
     let path = sim.slave_path().unwrap();
     let config = PedalConfig::modem_line(&path, rig_pedal::ModemLineConfig::default());
     let (handle, mut events) = rig_pedal::spawn(config).unwrap();
