@@ -581,8 +581,9 @@ fn tangent(
         (Some(p), Some(n)) => {
             let backward = centre - p;
             let forward = n - centre;
-            let (lb, lf) = (backward.norm(), forward.norm());
-            if lb.max(lf) <= 2.0 * lb.min(lf) {
+            // Compare squared lengths: |longer| ≤ 2 |shorter| ⇔ |longer|² ≤ 4 |shorter|².
+            let (lb, lf) = (backward.norm_squared(), forward.norm_squared());
+            if lb.max(lf) <= 4.0 * lb.min(lf) {
                 Some((n - p) * 0.5)
             } else if lb < lf {
                 Some(backward)
