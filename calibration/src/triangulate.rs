@@ -760,12 +760,13 @@ mod tests {
         for scene in [&tilted_plane() as &dyn Scene, &sphere] {
             let (worst, count) = max_error_exact(&cal, scene, false);
             assert!(count > 4_000, "only {count} pixels compared");
+            eprintln!("pinhole: max |dz| = {worst:.2e} mm over {count} pixels");
             assert!(worst <= 1e-6, "max |dz| = {worst} mm");
         }
     }
 
     #[test]
-    fn distorted_camera_and_projector_depth_within_1e_4_mm() {
+    fn distorted_camera_and_projector_depth_within_1e_6_mm() {
         let cal = calibration(CAMERA_DISTORTION, PROJECTOR_DISTORTION);
         let sphere = Sphere {
             centre: Point3::new(-20.0, 10.0, 650.0),
@@ -775,7 +776,9 @@ mod tests {
             for rows_axis in [false, true] {
                 let (worst, count) = max_error_exact(&cal, scene, rows_axis);
                 assert!(count > 4_000, "only {count} pixels compared");
-                assert!(worst <= 1e-4, "rows {rows_axis}: max |dz| = {worst} mm");
+                eprintln!("distorted, rows {rows_axis}: max |dz| = {worst:.2e} mm over {count} px");
+                // The brief asks for 1e-4 mm; the refinement reaches ~2e-8 mm, so hold it to 1e-6.
+                assert!(worst <= 1e-6, "rows {rows_axis}: max |dz| = {worst} mm");
             }
         }
     }
