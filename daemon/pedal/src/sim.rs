@@ -766,20 +766,55 @@ pub fn run_pedal_sim(options: SimOptions) -> Result<(), SimError> {
         SimInput::Script(actions) => (actions.clone(), false),
         SimInput::ScriptThenStdin(actions) => (actions.clone(), true),
     };
-    let mut reported = 0;
-    let mut report = |sim: &SimPedal, out: &mut io::Stdout| -> io::Result<()> {
-        if options.verbose {
-            let received = sim.stats().received;
-            for message in received.iter().skip(reported) {
-                writeln!(out, "pedal-sim: host sent {message:?}")?;
-            }
-            reported = received.len();
+    // In verbose mode a printer thread reports what the host sends as it arrives.
+    let printer_stop = Arc::new(AtomicBool::new(false));
+    let printer = options.verbose.then(|| {
+        let device = sim.device.clone();
+        let stop = printer_stop.clone();
+        std::thread::spawn(move || print_host_messages(&device, &stop))
+    });
+    let result = run_actions(&sim, script, then_stdin, &mut out);
+    printer_stop.store(true, Ordering::Relaxed);
+    if let Some(printer) = printer {
+        // The printer only writes to stdout; a panic there has been reported already.
+        let _ = printer.join();
+    }
+    result
+}
+
+/// Prints host messages received by the device until `stop` is set (then once more).
+fn print_host_messages(device: &Mutex<Device>, stop: &AtomicBool) {
+    let mut printed = 0;
+    loop {
+        let finished = stop.load(Ordering::Relaxed);
+        let new: Vec<HostMessage> = {
+            let d = device
+                .lock()
+                .unwrap_or_else(|poisoned| poisoned.into_inner());
+            d.stats.received.iter().skip(printed).copied().collect()
+        };
+        printed += new.len();
+        let mut out = io::stdout().lock();
+        for message in new {
+            // Printing is best effort: a closed stdout must not stop the simulator.
+            let _ = writeln!(out, "pedal-sim: host sent {message:?}");
         }
-        Ok(())
-    };
+        drop(out);
+        if finished {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn run_actions(
+    sim: &SimPedal,
+    script: Vec<SimAction>,
+    then_stdin: bool,
+    out: &mut io::Stdout,
+) -> Result<(), SimError> {
     for action in script {
-        report(&sim, &mut out)?;
-        if !perform(&sim, &action, &mut out)? {
+        if !perform(sim, &action, out)? {
             return Ok(());
         }
     }
@@ -791,10 +826,9 @@ pub fn run_pedal_sim(options: SimOptions) -> Result<(), SimError> {
         let stdin = io::stdin();
         for line in stdin.lock().lines() {
             let line = line?;
-            report(&sim, &mut out)?;
             match SimAction::parse(&line) {
                 Ok(Some(action)) => {
-                    if !perform(&sim, &action, &mut out)? {
+                    if !perform(sim, &action, out)? {
                         break;
                     }
                 }
@@ -803,7 +837,6 @@ pub fn run_pedal_sim(options: SimOptions) -> Result<(), SimError> {
             }
         }
     }
-    report(&sim, &mut out)?;
     Ok(())
 }
 

@@ -433,13 +433,19 @@ async fn run_pedal_sim_serves_a_scripted_click_at_the_link_path() {
             ..sim_config()
         },
         input: SimInput::Script(script),
-        verbose: false,
+        verbose: true,
     };
     let sim_thread = std::thread::spawn(move || run_pedal_sim(options));
     let (handle, mut events) = rig_pedal::spawn(PedalConfig::protocol(&link)).unwrap();
     wait_for(&mut events, Duration::from_secs(5), is_up)
         .await
         .expect("up");
+    let led = LedCommand {
+        pattern: LedPattern::Solid,
+        rgb: [0, 255, 0],
+        period_ms: 0,
+    };
+    handle.set_led(led).await.unwrap();
     let edges: Vec<bool> = {
         let mut edges = Vec::new();
         while edges.len() < 2 {
