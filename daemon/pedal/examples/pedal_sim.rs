@@ -8,7 +8,10 @@ use rig_pedal::sim::{SimConfig, SimOptions, run_pedal_sim};
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let link_path = std::env::args_os().nth(1).map(Into::into);
     let options = SimOptions {
-        device: SimConfig { link_path, ..SimConfig::default() },
+        device: SimConfig {
+            link_path,
+            ..SimConfig::default()
+        },
         ..SimOptions::default()
     };
     run_pedal_sim(options)?;
