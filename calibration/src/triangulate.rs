@@ -359,7 +359,7 @@ impl Triangulator {
     /// the end.
     ///
     /// `g` is the identity plus the lens's small, smooth distortion. The start is
-    /// `w = coordinate + hint.offset_px` with slope `hint.slope`; along a row of a depth map the
+    /// `w = coordinate + hint.offset_px` with slope `1 / hint.inverse_slope`; along a row of a depth map the
     /// hint is the previous pixel's solution, which usually leaves 2 evaluations. A failure from
     /// a neighbour's hint is retried from the plain start.
     #[inline]
@@ -407,7 +407,7 @@ impl Triangulator {
 
     /// Secant iteration on `w` along `line`; returns the converged start for the next pixel
     /// (its `offset_px` is the solution `w − coordinate`).
-    #[inline]
+    #[inline(always)]
     fn secant(
         &self,
         line: &EpipolarLine,
@@ -431,22 +431,23 @@ impl Triangulator {
         if g_previous.abs() < tolerance_px {
             return Some(start);
         }
-        let mut slope = start.slope;
-        let mut w = w_previous - g_previous / slope;
+        // dw/dg, so each secant step costs one division.
+        let mut inverse_slope = start.inverse_slope;
+        let mut w = w_previous - g_previous * inverse_slope;
         for _ in 0..MAX_REFINE_ITERATIONS {
             let g = residual(w)?;
             if g.abs() < tolerance_px {
                 return Some(RefineHint {
                     offset_px: w - coordinate,
-                    slope,
+                    inverse_slope,
                 });
             }
-            slope = (g - g_previous) / (w - w_previous);
-            if slope == 0.0 || !slope.is_finite() {
+            inverse_slope = (w - w_previous) / (g - g_previous);
+            if inverse_slope == 0.0 || !inverse_slope.is_finite() {
                 return None;
             }
             (w_previous, g_previous) = (w, g);
-            w -= g / slope;
+            w -= g * inverse_slope;
         }
         None
     }
@@ -459,18 +460,19 @@ struct EpipolarLine {
     per_w: Vector2<f64>,
 }
 
-/// Where the secant refinement starts: `w = coordinate + offset_px`, first step with `slope`.
+/// Where the secant refinement starts: `w = coordinate + offset_px`, first step with
+/// `inverse_slope` (dw/dg).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct RefineHint {
     offset_px: f64,
-    slope: f64,
+    inverse_slope: f64,
 }
 
 impl RefineHint {
     /// The plain start: the pinhole plane of the coordinate itself, slope 1.
     const START: RefineHint = RefineHint {
         offset_px: 0.0,
-        slope: 1.0,
+        inverse_slope: 1.0,
     };
 }
 
