@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+pub mod ply;
+
 /// The shared data folder (`../shared/data` from the repository root), if present.
 ///
 /// Tests that need it print that they were skipped when it is absent, and must pass when it

@@ -50,8 +50,6 @@ struct Level {
     frequency: usize,
     /// Index of the frame of step 0 in the capture.
     first_frame: usize,
-    /// Periods across the axis.
-    periods_across: f64,
     /// Grating pitch in projector px.
     pitch_px: f64,
     /// `sin δ_k` per step.
@@ -60,6 +58,8 @@ struct Level {
     cos: Vec<f32>,
     /// Phase offset of the pattern in turns, removed from the wrapped phase.
     offset_turns: f32,
+    /// `periods_across` over that of the next coarser level (unused for the coarsest).
+    ratio_to_coarser: f32,
 }
 
 /// One coded axis: its levels ordered coarse → fine.
@@ -88,10 +88,11 @@ fn plan(pattern: &PatternDescription, ps: &PhaseShiftPattern) -> Vec<AxisPlan> {
         .zip(ps.axis_first_frames())
         .map(|(a, axis_first)| {
             let extent_px = a.extent_px(pattern.projector);
-            let levels = a
-                .coarse_to_fine()
-                .into_iter()
-                .map(|frequency| {
+            let order = a.coarse_to_fine();
+            let levels = order
+                .iter()
+                .enumerate()
+                .map(|(i, &frequency)| {
                     let periods_across = a.periods_across[frequency];
                     let shifts: Vec<f64> = (0..a.steps)
                         .map(|k| ps.step_shift_rad(k, a.steps))
@@ -99,11 +100,16 @@ fn plan(pattern: &PatternDescription, ps: &PhaseShiftPattern) -> Vec<AxisPlan> {
                     Level {
                         frequency,
                         first_frame: axis_first + frequency * a.steps as usize,
-                        periods_across,
                         pitch_px: extent_px / periods_across,
                         sin: shifts.iter().map(|d| d.sin() as f32).collect(),
                         cos: shifts.iter().map(|d| d.cos() as f32).collect(),
                         offset_turns,
+                        ratio_to_coarser: match i.checked_sub(1) {
+                            Some(coarser) => {
+                                (periods_across / a.periods_across[order[coarser]]) as f32
+                            }
+                            None => 1.0,
+                        },
                     }
                 })
                 .collect();
@@ -201,43 +207,86 @@ pub fn decode(
             let (disagreement_band, coord_band) = rest.split_at_mut(axis_count);
             let (mask_band, rest) = head.split_at_mut(1);
             let (min_mod_band, failed_band) = rest.split_at_mut(1);
-            let start = first_row * w;
+            let rows = mask_band[0].len() / w;
+            let mut turns = vec![0.0f32; w];
+            let mut worst = vec![0.0f32; w];
+            let mut strong = vec![0.0f32; w];
+            let mut consistent = vec![0.0f32; w];
             let mut valid = 0usize;
             let mut failures = 0usize;
-            for i in 0..mask_band[0].len() {
-                let p = start + i;
-                let m = modulation
-                    .iter()
-                    .map(|plane| plane[p])
-                    .fold(f32::INFINITY, f32::min);
-                // `f32::min` ignores NaN: check the modulations themselves.
-                let strong = modulation.iter().all(|plane| plane[p] >= min_modulation);
-                min_mod_band[0][i] = if modulation.iter().any(|plane| plane[p].is_nan()) {
-                    f32::NAN
-                } else {
-                    m
-                };
-                let mut consistent = true;
+            for row in 0..rows {
+                let local = row * w..(row + 1) * w;
+                let global = (first_row + row) * w..(first_row + row + 1) * w;
+                // Weakest modulation over all levels (NaN if any is NaN) and its test.
+                let min_row = &mut min_mod_band[0][local.clone()];
+                min_row.fill(f32::INFINITY);
+                strong.fill(1.0);
+                for plane in modulation.iter() {
+                    for ((m, st), &v) in min_row
+                        .iter_mut()
+                        .zip(&mut strong)
+                        .zip(&plane[global.clone()])
+                    {
+                        *m = if v < *m || v.is_nan() { v } else { *m };
+                        *st = if v >= min_modulation { *st } else { 0.0 };
+                    }
+                }
+                consistent.fill(1.0);
                 let mut level_index = 0;
                 for (ai, axis) in axes.iter().enumerate() {
-                    let unwrap = unwrap_pixel(axis, &wrapped[level_index..], p);
+                    let axis_planes = &wrapped[level_index..level_index + axis.levels.len()];
                     level_index += axis.levels.len();
-                    unwrapped_band[ai][i] = unwrap.turns * std::f32::consts::TAU;
-                    disagreement_band[ai][i] = unwrap.disagreement;
-                    coord_band[ai][i] = unwrap.coordinate;
-                    let on_projector = unwrap.coordinate >= -0.5
-                        && f64::from(unwrap.coordinate) <= axis.extent_px - 0.5;
-                    consistent &= unwrap.disagreement <= max_disagreement && on_projector;
+                    unwrap_row(axis, axis_planes, global.clone(), &mut turns, &mut worst);
+                    let (Some(coarsest), Some(finest)) = (axis.levels.first(), axis.levels.last())
+                    else {
+                        continue;
+                    };
+                    // The coarsest phase is absolute but wraps at its pitch: a pixel near
+                    // coordinate 0 whose cue phase came out just below a full turn lands one
+                    // cue pitch too far. No projector coordinate exceeds extent − 0.5 ≤
+                    // cue pitch − 0.5, so such coordinates move back by one cue pitch.
+                    let cue_pitch = coarsest.pitch_px as f32;
+                    let pitch = finest.pitch_px as f32;
+                    let last = (axis.extent_px - 0.5) as f32;
+                    for (((((t, &d), coord), unwrapped), disagreement), cons) in turns
+                        .iter()
+                        .zip(&worst)
+                        .zip(&mut coord_band[ai][local.clone()])
+                        .zip(&mut unwrapped_band[ai][local.clone()])
+                        .zip(&mut disagreement_band[ai][local.clone()])
+                        .zip(&mut consistent)
+                    {
+                        let mut c = t * pitch;
+                        if c >= cue_pitch - 0.5 {
+                            c -= cue_pitch;
+                        }
+                        *coord = c;
+                        *unwrapped = c * (std::f32::consts::TAU / pitch);
+                        *disagreement = d;
+                        let good = d <= max_disagreement && c >= -0.5 && c <= last;
+                        *cons = if good { *cons } else { 0.0 };
+                    }
                 }
-                let ok = strong && consistent;
-                let failure = strong && !consistent;
-                mask_band[0][i] = if ok { 1.0 } else { 0.0 };
-                failed_band[0][i] = if failure { 1.0 } else { 0.0 };
-                valid += usize::from(ok);
-                failures += usize::from(failure);
-                if !ok {
-                    for plane in coord_band.iter_mut() {
-                        plane[i] = f32::NAN;
+                for (((&st, &cons), (m, f)), x) in strong
+                    .iter()
+                    .zip(&consistent)
+                    .zip(
+                        mask_band[0][local.clone()]
+                            .iter_mut()
+                            .zip(&mut failed_band[0][local.clone()]),
+                    )
+                    .zip(0..w)
+                {
+                    let ok = st > 0.0 && cons > 0.0;
+                    let failure = st > 0.0 && cons == 0.0;
+                    *m = if ok { 1.0 } else { 0.0 };
+                    *f = if failure { 1.0 } else { 0.0 };
+                    valid += usize::from(ok);
+                    failures += usize::from(failure);
+                    if !ok {
+                        for plane in coord_band.iter_mut() {
+                            plane[row * w + x] = f32::NAN;
+                        }
                     }
                 }
             }
@@ -292,8 +341,7 @@ pub fn decode(
                     image: img,
                 });
             }
-            let phase: Vec<f32> = t.into_iter().map(|t| t * std::f32::consts::TAU).collect();
-            if let Some(img) = image(phase) {
+            if let Some(img) = image(t) {
                 intermediates.push(Intermediate {
                     name: names.wrapped[level.frequency],
                     kind: IntermediateKind::Phase,
@@ -423,7 +471,7 @@ const INTERMEDIATE_NAMES: [AxisNames; 2] = [
     },
 ];
 
-/// Wrapped phase (turns, `[0, 1)`, offset removed) and modulation of one level over one row.
+/// Wrapped phase (rad, `[0, 2π)`, offset removed) and modulation of one level over one row.
 /// `s` and `c` are scratch rows.
 fn wrapped_phase_row(
     level: &Level,
@@ -453,69 +501,62 @@ fn wrapped_phase_row(
         .zip(&*c)
     {
         *m = scale * (s * s + c * c).sqrt();
-        *t = wrap_turns(atan2_turns(-s, c) - offset);
+        *t = wrap_turns(atan2_turns(-s, c) - offset) * std::f32::consts::TAU;
     }
 }
 
-/// Result of temporally unwrapping one pixel on one axis.
-struct PixelUnwrap {
-    /// Unwrapped phase of the finest level, in turns.
-    turns: f32,
-    /// Largest |disagreement| between consecutive levels, in fine periods (NaN if undefined).
-    disagreement: f32,
-    /// Projector coordinate (px).
-    coordinate: f32,
-}
-
-/// Unwraps one pixel of one axis; `wrapped` starts at this axis's coarsest level.
-fn unwrap_pixel(axis: &AxisPlan, wrapped: &[Vec<f32>], p: usize) -> PixelUnwrap {
-    let mut levels = axis.levels.iter().zip(wrapped);
-    let Some((coarsest, plane)) = levels.next() else {
-        return PixelUnwrap {
-            turns: f32::NAN,
-            disagreement: f32::NAN,
-            coordinate: f32::NAN,
-        };
+/// Temporally unwraps one row of one axis: `planes` are the axis's wrapped phases (rad),
+/// coarse → fine, `range` the row's samples in them. Leaves the finest level's unwrapped phase
+/// in `turns` and the largest |disagreement| over levels (fine periods, NaN if undefined) in
+/// `worst`.
+fn unwrap_row(
+    axis: &AxisPlan,
+    planes: &[Vec<f32>],
+    range: std::ops::Range<usize>,
+    turns: &mut [f32],
+    worst: &mut [f32],
+) {
+    const INV_TAU: f32 = 1.0 / std::f32::consts::TAU;
+    worst.fill(0.0);
+    let mut levels = axis.levels.iter().zip(planes);
+    let Some((_, coarsest)) = levels.next() else {
+        turns.fill(f32::NAN);
+        return;
     };
-    let mut turns = plane[p];
-    let mut periods = coarsest.periods_across;
-    let mut pitch = coarsest.pitch_px;
-    let mut worst = 0.0f32;
-    // The coarsest phase is absolute but wraps at its pitch: a pixel near coordinate 0 whose
-    // cue phase came out just below a full turn would land one cue pitch too far. No projector
-    // coordinate exceeds extent − 0.5 ≤ pitch − 0.5, so such values are moved back by one turn
-    // once the finer levels have located the pixel precisely (see below).
-    let cue_pitch = coarsest.pitch_px as f32;
+    for (t, &phase) in turns.iter_mut().zip(&coarsest[range.clone()]) {
+        *t = phase * INV_TAU;
+    }
     for (level, plane) in levels {
-        let ratio = (level.periods_across / periods) as f32;
-        let predicted = turns * ratio;
-        let t = plane[p];
-        let unwrapped = t + (predicted - t).round();
-        worst = worst.max((predicted - unwrapped).abs());
-        if (predicted - unwrapped).is_nan() {
-            worst = f32::NAN;
+        let ratio = level.ratio_to_coarser;
+        for ((t, wst), &phase) in turns
+            .iter_mut()
+            .zip(worst.iter_mut())
+            .zip(&plane[range.clone()])
+        {
+            let fine = phase * INV_TAU;
+            let predicted = *t * ratio;
+            let unwrapped = fine + round_nearest(predicted - fine);
+            let d = (predicted - unwrapped).abs();
+            *wst = if d > *wst || d.is_nan() { d } else { *wst };
+            *t = unwrapped;
         }
-        turns = unwrapped;
-        periods = level.periods_across;
-        pitch = level.pitch_px;
     }
-    let pitch = pitch as f32;
-    let mut coordinate = turns * pitch;
-    if coordinate >= cue_pitch - 0.5 {
-        coordinate -= cue_pitch;
-        turns = coordinate / pitch;
-    }
-    PixelUnwrap {
-        turns,
-        disagreement: worst,
-        coordinate,
-    }
+}
+
+/// Rounds to the nearest integer (ties to even) for |x| < 2²²; NaN stays NaN. Unlike
+/// `f32::round` this compiles to two additions on baseline x86-64, so loops vectorise.
+#[inline]
+fn round_nearest(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³
+    (x + MAGIC) - MAGIC
 }
 
 /// Wraps a phase in turns into `[0, 1)`.
 #[inline]
 fn wrap_turns(t: f32) -> f32 {
-    let r = t - t.floor();
+    let nearest = round_nearest(t);
+    let floor = if nearest > t { nearest - 1.0 } else { nearest };
+    let r = t - floor;
     // `t - floor(t)` can round up to exactly 1.0 for tiny negative t.
     if r >= 1.0 { 0.0 } else { r }
 }
@@ -554,10 +595,13 @@ fn atan2_turns(y: f32, x: f32) -> f32 {
     if y < 0.0 {
         r = 1.0 - r;
     }
+    let r = if r >= 1.0 { 0.0 } else { r };
+    // Written as a select, not an early return, so that the caller's loop vectorises.
     if x.is_nan() || y.is_nan() {
-        return f32::NAN;
+        f32::NAN
+    } else {
+        r
     }
-    if r >= 1.0 { 0.0 } else { r }
 }
 
 /// Mean of all frames, pixel by pixel.
@@ -606,4 +650,373 @@ where
         .enumerate()
         .map(|(b, mut band)| f(b * BAND_ROWS, &mut band))
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{
+        Codec, PhaseShiftAxis, PhaseStepSign, ProjectorSize, SlideQuantization, decode, slides,
+    };
+
+    fn pattern(width: u32, height: u32, ps: PhaseShiftPattern) -> PatternDescription {
+        PatternDescription::new(ProjectorSize { width, height }, Codec::PhaseShift(ps))
+    }
+
+    fn axis(axis: Axis, steps: u32, periods_across: &[f64]) -> PhaseShiftAxis {
+        PhaseShiftAxis {
+            axis,
+            steps,
+            periods_across: periods_across.to_vec(),
+        }
+    }
+
+    /// The camera sees the slides exactly (identity camera), scaled to `bias + gain · slide`.
+    fn identity_frames(p: &PatternDescription, bias: f32, gain: f32) -> Vec<GrayF32> {
+        slides(p)
+            .into_iter()
+            .map(|s| {
+                let mut img = s.image;
+                img.pixels_mut().for_each(|v| v[0] = bias + gain * v[0]);
+                img
+            })
+            .collect()
+    }
+
+    fn options() -> DecodeOptions {
+        DecodeOptions {
+            min_modulation: 0.05,
+            ..DecodeOptions::default()
+        }
+    }
+
+    /// Largest |decoded − expected| (projector px) over the image; panics on masked pixels.
+    fn max_error(coords: &GrayF32, mask: &GrayF32, expected: impl Fn(u32, u32) -> f64) -> f64 {
+        let mut worst = 0.0f64;
+        for (x, y, v) in coords.enumerate_pixels() {
+            assert_eq!(mask.get_pixel(x, y)[0], 1.0, "pixel ({x}, {y}) masked");
+            worst = worst.max((f64::from(v[0]) - expected(x, y)).abs());
+        }
+        worst
+    }
+
+    #[derive(Default)]
+    struct Stages(Vec<&'static str>);
+    impl StageObserver for Stages {
+        fn stage_done(&mut self, stage: &'static str) {
+            self.0.push(stage);
+        }
+    }
+
+    #[test]
+    fn atan2_turns_matches_std_everywhere() {
+        let mut worst = 0.0f64;
+        for i in 0..20_000 {
+            let a = f64::from(i) / 20_000.0 * std::f64::consts::TAU;
+            for r in [1e-3f64, 0.3, 7.0] {
+                let (y, x) = ((a.sin() * r) as f32, (a.cos() * r) as f32);
+                let exact = f64::from(y)
+                    .atan2(f64::from(x))
+                    .rem_euclid(std::f64::consts::TAU)
+                    / std::f64::consts::TAU;
+                let got = f64::from(atan2_turns(y, x));
+                assert!((0.0..1.0).contains(&got));
+                let mut d = (got - exact).abs();
+                d = d.min(1.0 - d);
+                worst = worst.max(d);
+            }
+        }
+        // Tolerance in turns: 2e-7 turns = 1.3e-6 rad.
+        assert!(worst < 2e-7, "worst {worst} turns");
+        assert_eq!(atan2_turns(0.0, 0.0), 0.0);
+        assert!(atan2_turns(f32::NAN, 1.0).is_nan());
+    }
+
+    #[test]
+    fn three_step_two_frequencies_recover_columns_exactly() {
+        // SLStudio's 2x3 on its 1824-column projector (pitch 114 px), camera = projector.
+        let p = pattern(
+            1824,
+            24,
+            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+        );
+        let frames = identity_frames(&p, 0.1, 0.6);
+        let mut stages = Stages::default();
+        let d = decode(&p, &frames, &options(), &mut stages).unwrap();
+        let px = d.projector_x.as_ref().unwrap();
+        assert!(d.projector_y.is_none());
+        // Tolerance 1e-3 projector px, noise-free f32 input.
+        let err = max_error(px, &d.mask, |x, _| f64::from(x));
+        assert!(err < 1e-3, "max error {err} px");
+        // Modulation is the fringe amplitude: gain × 0.5 (normalised grey levels).
+        assert!(d.modulation.pixels().all(|m| (m[0] - 0.3).abs() < 1e-5));
+        // Texture is the mean of the frames: bias + gain × 0.5.
+        assert!(d.texture.pixels().all(|t| (t[0] - 0.4).abs() < 1e-5));
+        assert_eq!(d.report.codec, "phase-shift");
+        assert_eq!(d.report.valid_fraction, 1.0);
+        assert_eq!(unwrap_failure_count(&d), Some(0));
+        assert_eq!(
+            stages.0,
+            ["wrapped_phase", "temporal_unwrap", "texture", "outputs"]
+        );
+        let names: Vec<&str> = d.intermediates.iter().map(|i| i.name).collect();
+        assert_eq!(
+            names,
+            [
+                "modulation_columns_1",
+                "wrapped_phase_columns_1",
+                "modulation_columns_0",
+                "wrapped_phase_columns_0",
+                "unwrapped_phase_columns",
+                "unwrap_disagreement_columns",
+                "unwrap_failures",
+            ]
+        );
+        // Wrapped phase of the 16-period level is 2π x / 114 mod 2π (rad).
+        let wrapped = &d.intermediates[3].image;
+        for x in [0u32, 50, 113, 114, 1000, 1823] {
+            let expected =
+                (std::f64::consts::TAU * f64::from(x) / 114.0).rem_euclid(std::f64::consts::TAU);
+            let got = f64::from(wrapped.get_pixel(x, 3)[0]);
+            let diff = (got - expected).abs();
+            assert!(
+                diff.min(std::f64::consts::TAU - diff) < 1e-4,
+                "x {x}: {got} vs {expected} rad"
+            );
+        }
+    }
+
+    #[test]
+    fn three_levels_unwrap_across_every_period_in_any_capture_order() {
+        // 1 → 5 → 40 periods across 1600 columns (pitch 40 px), captured fine first.
+        let p = pattern(
+            1600,
+            16,
+            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[40.0, 1.0, 5.0])]),
+        );
+        let d = decode(&p, &identity_frames(&p, 0.0, 1.0), &options(), &mut ()).unwrap();
+        let err = max_error(d.projector_x.as_ref().unwrap(), &d.mask, |x, _| {
+            f64::from(x)
+        });
+        assert!(err < 1e-3, "max error {err} px");
+    }
+
+    #[test]
+    fn rows_both_axes_four_and_five_steps() {
+        let ps = PhaseShiftPattern {
+            white_frame: true,
+            ..PhaseShiftPattern::new(vec![
+                axis(Axis::Rows, 4, &[1.0, 12.0]),
+                axis(Axis::Columns, 5, &[1.0, 8.0, 32.0]),
+            ])
+        };
+        let p = pattern(640, 480, ps);
+        let frames = identity_frames(&p, 0.05, 0.8);
+        let d = decode(&p, &frames, &options(), &mut ()).unwrap();
+        let ex = max_error(d.projector_x.as_ref().unwrap(), &d.mask, |x, _| {
+            f64::from(x)
+        });
+        let ey = max_error(d.projector_y.as_ref().unwrap(), &d.mask, |_, y| {
+            f64::from(y)
+        });
+        assert!(ex < 1e-3 && ey < 1e-3, "max error x {ex} px, y {ey} px");
+        // With a white frame the texture is that frame.
+        assert!(d.texture.pixels().all(|t| (t[0] - 0.85).abs() < 1e-6));
+        assert!(
+            d.intermediates
+                .iter()
+                .any(|i| i.name == "unwrapped_phase_rows")
+        );
+    }
+
+    #[test]
+    fn positive_steps_phase_offset_and_8_bit_slides() {
+        let ps = PhaseShiftPattern {
+            step_sign: PhaseStepSign::Positive,
+            phase_offset_rad: 1.0,
+            quantization: SlideQuantization::EightBit,
+            ..PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])])
+        };
+        let p = pattern(1824, 16, ps);
+        let d = decode(&p, &identity_frames(&p, 0.0, 1.0), &options(), &mut ()).unwrap();
+        let err = max_error(d.projector_x.as_ref().unwrap(), &d.mask, |x, _| {
+            f64::from(x)
+        });
+        // 8-bit slides: intensity error ≤ 1/510 gives a phase error of about 1/255 rad at
+        // most, i.e. 114 / 2π / 255 ≈ 0.07 px; measured well below.
+        assert!(err < 0.05, "max error {err} px");
+    }
+
+    #[test]
+    fn wrong_sign_in_the_description_mirrors_the_coordinates() {
+        // Slides made with positive steps, decoded as negative: the phase comes out negated,
+        // so the decode must not agree with the truth (the sign convention matters).
+        let truth = pattern(
+            1824,
+            16,
+            PhaseShiftPattern {
+                step_sign: PhaseStepSign::Positive,
+                ..PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])])
+            },
+        );
+        let assumed = pattern(
+            1824,
+            16,
+            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+        );
+        let d = decode(
+            &assumed,
+            &identity_frames(&truth, 0.0, 1.0),
+            &options(),
+            &mut (),
+        )
+        .unwrap();
+        let px = d.projector_x.unwrap();
+        let v = px.get_pixel(300, 4)[0];
+        assert!((v - (1824.0 - 300.0)).abs() < 1e-2, "got {v}");
+    }
+
+    #[test]
+    fn low_modulation_and_inconsistent_levels_are_masked_and_counted() {
+        let p = pattern(
+            1824,
+            16,
+            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+        );
+        let mut frames = identity_frames(&p, 0.0, 1.0);
+        // Rows 0..4: the fringe amplitude is 0.02 < 0.05.
+        for f in &mut frames {
+            for y in 0..4 {
+                for x in 0..1824 {
+                    let v = f.get_pixel(x, y)[0];
+                    f.put_pixel(x, y, image::Luma([0.5 + (v - 0.5) * 0.04]));
+                }
+            }
+        }
+        // Row 8, columns 600..700: the cue is shifted by 0.4 fine periods (45.6 px), so the
+        // levels disagree by 0.4 periods > 0.25.
+        let cue = slides(&pattern(
+            1824,
+            16,
+            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+        ));
+        for k in 0..3 {
+            for x in 600..700u32 {
+                let shifted = (f64::from(x) + 0.4 * 114.0) as u32;
+                let v = cue[3 + k].image.get_pixel(shifted, 8)[0];
+                frames[3 + k].put_pixel(x, 8, image::Luma([v]));
+            }
+        }
+        let d = decode(&p, &frames, &options(), &mut ()).unwrap();
+        let px = d.projector_x.as_ref().unwrap();
+        for x in 0..1824 {
+            for y in 0..4 {
+                assert_eq!(d.mask.get_pixel(x, y)[0], 0.0);
+                assert!(px.get_pixel(x, y)[0].is_nan());
+                assert!((d.modulation.get_pixel(x, y)[0] - 0.02).abs() < 1e-5);
+            }
+            let bad = (600..700).contains(&x);
+            assert_eq!(
+                d.mask.get_pixel(x, 8)[0],
+                if bad { 0.0 } else { 1.0 },
+                "x {x}"
+            );
+        }
+        assert_eq!(unwrap_failure_count(&d), Some(100));
+        let expected_valid = (16 * 1824 - 4 * 1824 - 100) as f64 / (16.0 * 1824.0);
+        assert!((d.report.valid_fraction - expected_valid).abs() < 1e-12);
+        // A looser threshold accepts them (0.4 ≤ 0.45) — and then they decode one period off
+        // or not, but they are no longer counted.
+        let loose = DecodeOptions {
+            max_unwrap_disagreement: 0.45,
+            ..options()
+        };
+        let d = decode(&p, &frames, &loose, &mut ()).unwrap();
+        assert_eq!(unwrap_failure_count(&d), Some(0));
+    }
+
+    #[test]
+    fn nan_pixels_are_masked_and_all_nan_is_no_signal() {
+        let p = pattern(
+            256,
+            32,
+            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[8.0, 1.0])]),
+        );
+        let mut frames = identity_frames(&p, 0.0, 1.0);
+        frames[4].put_pixel(10, 10, image::Luma([f32::NAN]));
+        let d = decode(&p, &frames, &options(), &mut ()).unwrap();
+        assert_eq!(d.mask.get_pixel(10, 10)[0], 0.0);
+        assert!(d.projector_x.as_ref().unwrap().get_pixel(10, 10)[0].is_nan());
+        assert_eq!(d.mask.get_pixel(11, 10)[0], 1.0);
+        assert_eq!(unwrap_failure_count(&d), Some(0));
+
+        for f in &mut frames {
+            f.pixels_mut().for_each(|v| v[0] = f32::NAN);
+        }
+        assert!(matches!(
+            decode(&p, &frames, &options(), &mut ()),
+            Err(DecodeError::NoFringeSignal(_))
+        ));
+        // Flat frames: no fringe at all.
+        for f in &mut frames {
+            f.pixels_mut().for_each(|v| v[0] = 0.5);
+        }
+        assert!(matches!(
+            decode(&p, &frames, &options(), &mut ()),
+            Err(DecodeError::NoFringeSignal(_))
+        ));
+    }
+
+    #[test]
+    fn bad_frame_count_size_and_options_are_typed_errors() {
+        let p = pattern(
+            256,
+            32,
+            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[8.0, 1.0])]),
+        );
+        let frames = identity_frames(&p, 0.0, 1.0);
+        assert_eq!(
+            decode(&p, &frames[..5], &options(), &mut ()).unwrap_err(),
+            DecodeError::FrameCount {
+                codec: "phase-shift",
+                expected: 6,
+                got: 5
+            }
+        );
+        let Codec::PhaseShift(ps) = &p.codec else {
+            unreachable!()
+        };
+        // The codec's own entry point checks too.
+        assert!(matches!(
+            super::decode(&p, ps, &[], &options(), &mut ()),
+            Err(DecodeError::FrameCount { .. })
+        ));
+        let mut odd = frames.clone();
+        odd[2] = GrayF32::new(255, 32);
+        assert!(matches!(
+            decode(&p, &odd, &options(), &mut ()),
+            Err(DecodeError::SizeMismatch { index: 2, .. })
+        ));
+        let tiny: Vec<GrayF32> = (0..6).map(|_| GrayF32::new(8, 8)).collect();
+        assert!(matches!(
+            decode(&p, &tiny, &options(), &mut ()),
+            Err(DecodeError::TooSmall { .. })
+        ));
+        let bad = DecodeOptions {
+            max_unwrap_disagreement: 0.7,
+            ..options()
+        };
+        assert!(matches!(
+            decode(&p, &frames, &bad, &mut ()),
+            Err(DecodeError::InvalidOption { .. })
+        ));
+        let mut invalid = p.clone();
+        if let Codec::PhaseShift(ps) = &mut invalid.codec {
+            ps.axes[0].steps = 2;
+        }
+        assert!(matches!(
+            decode(&invalid, &frames, &options(), &mut ()),
+            Err(DecodeError::Pattern(_))
+        ));
+    }
 }
