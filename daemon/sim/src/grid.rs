@@ -31,10 +31,17 @@ pub(crate) struct CentralGrid {
     inv_cell: f64,
     nx: usize,
     ny: usize,
-    /// `items[cell_start[c]..cell_start[c + 1]]` are the triangles overlapping cell `c`.
+    /// `items[cell_start[c]..cell_start[c + 1]]` are the triangles overlapping cell `c`,
+    /// nearest first (by `min_depth`).
     cell_start: Vec<u32>,
     items: Vec<u32>,
+    /// Per triangle: the smallest device-frame z of its vertices (mm), a lower bound of the
+    /// depth of any point on it.
+    min_depth: Vec<f64>,
 }
+
+/// Slack on depth bounds (mm) against rounding between frames.
+const DEPTH_SLACK_MM: f64 = 1e-6;
 
 impl CentralGrid {
     /// Bins `triangles` (in their own frame) as seen from the device at `device_from_frame`.
@@ -44,11 +51,14 @@ impl CentralGrid {
         device_from_frame: &RigidTransform,
     ) -> Option<Self> {
         let mut boxes = Vec::with_capacity(triangles.len());
+        let mut min_depth = Vec::with_capacity(triangles.len());
         for t in triangles {
             let mut lo = [f64::INFINITY; 2];
             let mut hi = [f64::NEG_INFINITY; 2];
+            let mut nearest = f64::INFINITY;
             for p in t {
                 let q = device_from_frame.apply(p);
+                nearest = nearest.min(q.z);
                 if q.z.is_nan() || q.z < MIN_DEPTH_MM {
                     return None;
                 }
@@ -59,6 +69,7 @@ impl CentralGrid {
                 }
             }
             boxes.push((lo, hi));
+            min_depth.push(nearest);
         }
         if boxes.is_empty() {
             return None;
@@ -75,8 +86,9 @@ impl CentralGrid {
         }
         extents.sort_by(f64::total_cmp);
         let span = (max[0] - min[0]).max(max[1] - min[1]);
-        // Cells about the size of a typical triangle: each triangle touches ~4 cells.
-        let cell = extents[extents.len() / 2]
+        // Cells a third of a typical triangle: each triangle touches ~16 cells, a cell holds
+        // few more triangles than the depth complexity.
+        let cell = (extents[extents.len() / 2] / 3.0)
             .max(span / MAX_CELLS_PER_SIDE as f64)
             .max(1e-12);
         let nx = (((max[0] - min[0]) / cell).ceil() as usize).clamp(1, MAX_CELLS_PER_SIDE);
@@ -117,6 +129,10 @@ impl CentralGrid {
                 }
             }
         }
+        for c in 0..nx * ny {
+            let cell_items = &mut items[cell_start[c] as usize..cell_start[c + 1] as usize];
+            cell_items.sort_by(|&a, &b| min_depth[a as usize].total_cmp(&min_depth[b as usize]));
+        }
         Some(Self {
             device_from_frame: *device_from_frame,
             min,
@@ -125,6 +141,7 @@ impl CentralGrid {
             ny,
             cell_start,
             items,
+            min_depth,
         })
     }
 
@@ -148,12 +165,12 @@ impl CentralGrid {
     }
 
     /// Nearest hit of `origin + t · direction` (triangles' frame) with `t_min < t < t_max`,
-    /// for a ray that passes through the centre; `through_in_device` is any point of the ray
-    /// other than the centre, in the device frame.
+    /// for a ray that starts at the centre with a device-frame direction `direction_in_device`
+    /// of z = 1 (so `t` is the device depth of the point, which bounds the search).
     pub fn closest_hit(
         &self,
         triangles: &[PackedTriangle],
-        through_in_device: &Vector3<f64>,
+        direction_in_device: &Vector3<f64>,
         origin: &Point3<f64>,
         direction: &Vector3<f64>,
         t_min: f64,
@@ -161,7 +178,11 @@ impl CentralGrid {
     ) -> Option<TriangleHit> {
         let mut best: Option<TriangleHit> = None;
         let mut limit = t_max;
-        for &i in self.candidates(through_in_device) {
+        for &i in self.candidates(direction_in_device) {
+            if self.min_depth[i as usize] > limit + DEPTH_SLACK_MM {
+                // Sorted nearest first: nothing further in this cell can be closer.
+                break;
+            }
             if let Some((t, u, v)) =
                 intersect(&triangles[i as usize], origin, direction, t_min, limit)
             {
@@ -177,19 +198,28 @@ impl CentralGrid {
         best
     }
 
-    /// True if a triangle is hit with `t_min < t < t_max` (same ray convention).
+    /// True if a triangle is hit with `t_min < t < t_max` on a segment from a point towards
+    /// the centre; `point_in_device` is the segment's far end (the point, device frame): no
+    /// triangle wholly deeper than it can be in the way.
     pub fn any_hit(
         &self,
         triangles: &[PackedTriangle],
-        through_in_device: &Vector3<f64>,
+        point_in_device: &Vector3<f64>,
         origin: &Point3<f64>,
         direction: &Vector3<f64>,
         t_min: f64,
         t_max: f64,
     ) -> bool {
-        self.candidates(through_in_device)
-            .iter()
-            .any(|&i| intersect(&triangles[i as usize], origin, direction, t_min, t_max).is_some())
+        let deepest = point_in_device.z + DEPTH_SLACK_MM;
+        for &i in self.candidates(point_in_device) {
+            if self.min_depth[i as usize] > deepest {
+                return false;
+            }
+            if intersect(&triangles[i as usize], origin, direction, t_min, t_max).is_some() {
+                return true;
+            }
+        }
+        false
     }
 
     /// The device-frame coordinates of a point given in the triangles' frame.

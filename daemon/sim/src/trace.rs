@@ -24,7 +24,7 @@ use crate::capture::LitSample;
 use crate::rig::{CameraSettings, FALLOFF_REFERENCE_MM, ProjectorSettings, SimRig};
 use crate::scene::{Prepared, Scene, SurfaceHit};
 use crate::{Board, SimError};
-use nalgebra::{Point2, Point3, Vector2, Vector3};
+use nalgebra::{Matrix2, Point2, Point3, Vector2, Vector3};
 use rayon::prelude::*;
 use rig_calibration::{Calibration, Intrinsics};
 
@@ -152,35 +152,34 @@ impl Geometry<'_> {
         self.calibration.camera.ray(px)
     }
 
-    /// The camera ray through `px` like [`Intrinsics::ray`] (same Newton iteration and
-    /// stopping rule), warm-started from the undistorted coordinates of a nearby pixel in
-    /// `guess`, which is updated. Neighbouring subsamples converge in one or two steps.
-    fn camera_ray_near(
+    /// Undistorted normalised coordinates of pixel `px`, like [`Intrinsics::normalized_from_pixel`]
+    /// (same Newton iteration and stopping rule, |residual| < 1e-13), warm-started from
+    /// `guess` (a nearby pixel's answer), which is updated.
+    fn undistort_near(
         &self,
         px: Point2<f64>,
         guess: &mut Option<Vector2<f64>>,
-    ) -> Option<Vector3<f64>> {
+    ) -> Option<Vector2<f64>> {
         let lens = &self.calibration.camera;
         let distorted = lens.distorted_from_pixel(px);
         let distortion = &lens.distortion;
+        if distortion.is_none() {
+            return Some(distorted);
+        }
         let mut p = guess.unwrap_or(distorted);
-        let mut converged = distortion.is_none();
-        if converged {
-            p = distorted;
-        } else {
-            for _ in 0..30 {
-                let f = distortion.distort(p) - distorted;
-                if f.norm() < 1e-13 {
-                    converged = true;
-                    break;
-                }
-                let Some(inverse) = distortion.jacobian(p).try_inverse() else {
-                    break;
-                };
-                p -= inverse * f;
-                if !(p.x.is_finite() && p.y.is_finite()) {
-                    break;
-                }
+        let mut converged = false;
+        for _ in 0..30 {
+            let f = distortion.distort(p) - distorted;
+            if f.norm() < 1e-13 {
+                converged = true;
+                break;
+            }
+            let Some(inverse) = distortion.jacobian(p).try_inverse() else {
+                break;
+            };
+            p -= inverse * f;
+            if !(p.x.is_finite() && p.y.is_finite()) {
+                break;
             }
         }
         let normalized = if converged {
@@ -190,20 +189,28 @@ impl Geometry<'_> {
             lens.normalized_from_pixel(px)?
         };
         *guess = Some(normalized);
-        Some(Vector3::new(normalized.x, normalized.y, 1.0))
+        Some(normalized)
+    }
+
+    /// `∂(undistorted normalised)/∂(pixel)` at undistorted normalised coordinates `n`: maps a
+    /// small pixel offset inside a pixel to the offset of its ray (first order; the second-
+    /// order term over a third of a pixel is ~1e-5 px for the booth's lenses).
+    fn pixel_to_normalized_jacobian(&self, n: &Vector2<f64>) -> Option<Matrix2<f64>> {
+        let lens = &self.calibration.camera;
+        // pixel = K_2x2 · distort(n) + c, so ∂n/∂pixel = (K_2x2 · J_distort)⁻¹.
+        let k = Matrix2::new(lens.fx, lens.skew, 0.0, lens.fy);
+        (k * lens.distortion.jacobian(*n)).try_inverse()
+    }
+
+    fn sample_ray(&self, direction: Vector3<f64>) -> Subsample {
+        let hit = self.scene.intersect_from_camera(&direction);
+        let lit = hit.as_ref().and_then(|h| self.light(h));
+        Subsample { hit, lit }
     }
 
     fn projector_px(&self, p: &Point3<f64>) -> Option<Point2<f64>> {
         let in_projector = self.calibration.projector_from_camera.apply(p);
         self.calibration.projector.project(&in_projector)
-    }
-
-    fn sample(&self, px: Point2<f64>, guess: &mut Option<Vector2<f64>>) -> Subsample {
-        let hit = self
-            .camera_ray_near(px, guess)
-            .and_then(|d| self.scene.intersect_from_camera(&d));
-        let lit = hit.as_ref().and_then(|h| self.light(h));
-        Subsample { hit, lit }
     }
 
     fn light(&self, hit: &SurfaceHit) -> Option<([f64; 2], f64)> {
@@ -365,27 +372,48 @@ fn trace_row(geometry: &Geometry<'_>, y: u32, width: u32, n: u32) -> RowTrace {
     let weight = 1.0 / count as f64;
     let step = 1.0 / f64::from(n);
     let mut subsamples: Vec<Subsample> = Vec::with_capacity(count);
-    // Warm starts for the undistortion, one per subsample row of the pixel.
-    let mut guesses: Vec<Option<Vector2<f64>>> = vec![None; n as usize];
+    // Subsample offsets from the pixel centre (px); for odd n the middle one is exactly 0.
+    let offsets: Vec<Vector2<f64>> = (0..n)
+        .flat_map(|j| {
+            (0..n).map(move |i| {
+                Vector2::new(
+                    (f64::from(i) + 0.5) * step - 0.5,
+                    (f64::from(j) + 0.5) * step - 0.5,
+                )
+            })
+        })
+        .collect();
+    let mut guess: Option<Vector2<f64>> = None;
     for x in 0..width {
         subsamples.clear();
-        for j in 0..n {
-            let guess = &mut guesses[j as usize];
-            for i in 0..n {
-                let px = Point2::new(
-                    f64::from(x) - 0.5 + (f64::from(i) + 0.5) * step,
-                    f64::from(y) - 0.5 + (f64::from(j) + 0.5) * step,
-                );
-                subsamples.push(geometry.sample(px, guess));
-            }
+        // The pixel-centre ray is solved exactly (it carries the ground truth); the
+        // subsamples' rays follow from the local Jacobian of the undistortion.
+        let centre_px = Point2::new(f64::from(x), f64::from(y));
+        let centre_normalized = geometry.undistort_near(centre_px, &mut guess);
+        let jacobian = centre_normalized
+            .as_ref()
+            .and_then(|c| geometry.pixel_to_normalized_jacobian(c));
+        let centre_ray = centre_normalized.map(|c| Vector3::new(c.x, c.y, 1.0));
+        for offset in &offsets {
+            let ray = match (centre_normalized, jacobian) {
+                (Some(c), Some(j)) => {
+                    let n = c + j * offset;
+                    Some(Vector3::new(n.x, n.y, 1.0))
+                }
+                _ => geometry.camera_ray(centre_px + offset),
+            };
+            subsamples.push(match ray {
+                Some(d) => geometry.sample_ray(d),
+                None => Subsample {
+                    hit: None,
+                    lit: None,
+                },
+            });
         }
-        // The pixel-centre ray: the middle subsample for odd n (its offset is exactly 0).
         let centre = if n % 2 == 1 {
             subsamples[count / 2].hit
         } else {
-            geometry
-                .camera_ray(Point2::new(f64::from(x), f64::from(y)))
-                .and_then(|d| geometry.scene.intersect_from_camera(&d))
+            centre_ray.and_then(|d| geometry.scene.intersect_from_camera(&d))
         }
         .filter(|c| c.outer_side);
 
