@@ -140,39 +140,50 @@ fn render(
     });
     let full = camera.bit_depth.full_scale();
     let sigma = camera.noise_dn;
-    let wu = w as usize;
-    let dn: Vec<f64> = signal
-        .par_chunks(wu.max(1))
+    let wu = (w as usize).max(1);
+    let inv_full = (1.0 / full) as f32;
+    let pixels = signal.len();
+    let mut dn = vec![0u16; pixels];
+    let mut normalized = vec![0.0f32; pixels];
+    let mut clean = vec![0.0f32; pixels];
+    dn.par_chunks_mut(wu)
+        .zip(normalized.par_chunks_mut(wu))
+        .zip(clean.par_chunks_mut(wu))
+        .zip(signal.par_chunks(wu))
         .enumerate()
-        .flat_map_iter(|(y, row)| {
+        .for_each(|(y, (((dn_row, norm_row), clean_row), signal_row))| {
             let mut rng = ChaCha8Rng::seed_from_u64(noise_seed);
             // One independent stream per row: the result does not depend on scheduling.
             rng.set_stream(y as u64);
-            row.iter()
-                .map(|&v| {
-                    let noise: f64 = if sigma > 0.0 {
-                        StandardNormal.sample(&mut rng)
-                    } else {
-                        0.0
-                    };
-                    (f64::from(v) * full + sigma * noise)
-                        .round()
-                        .clamp(0.0, full)
-                })
-                .collect::<Vec<_>>()
-        })
-        .collect();
-    let inv_full = (1.0 / full) as f32;
-    let normalized = GrayF32::from_vec(w, h, dn.iter().map(|&d| d as f32 * inv_full).collect());
-    let clean = GrayF32::from_vec(w, h, signal.iter().map(|v| v.clamp(0.0, 1.0)).collect());
+            for (((d, n), c), &v) in dn_row
+                .iter_mut()
+                .zip(norm_row.iter_mut())
+                .zip(clean_row.iter_mut())
+                .zip(signal_row)
+            {
+                let noise: f64 = if sigma > 0.0 {
+                    StandardNormal.sample(&mut rng)
+                } else {
+                    0.0
+                };
+                let value = (f64::from(v) * full + sigma * noise)
+                    .round()
+                    .clamp(0.0, full);
+                // Rounded and clamped to 0..=full ≤ 65535: the cast is exact.
+                *d = value as u16;
+                *n = value as f32 * inv_full;
+                *c = v.clamp(0.0, 1.0);
+            }
+        });
     let raw = match camera.bit_depth {
-        // Values are rounded and clamped to 0..=255 / 0..=65535 above, so the casts are exact.
+        // 8-bit values are at most 255: the cast is exact.
         BitDepth::Eight => {
             GrayImage::from_vec(w, h, dn.iter().map(|&d| d as u8).collect()).map(RawFrame::Gray8)
         }
-        BitDepth::Sixteen => ImageBuffer::from_vec(w, h, dn.iter().map(|&d| d as u16).collect())
-            .map(RawFrame::Gray16),
+        BitDepth::Sixteen => ImageBuffer::from_vec(w, h, dn).map(RawFrame::Gray16),
     };
+    let normalized = GrayF32::from_vec(w, h, normalized);
+    let clean = GrayF32::from_vec(w, h, clean);
     // The buffers are built with exactly w·h samples, so `from_vec` cannot fail.
     let (Some(normalized), Some(clean), Some(raw)) = (normalized, clean, raw) else {
         unreachable!("buffers have w·h samples")
@@ -209,7 +220,8 @@ fn bilinear(image: &[f32], w: usize, h: usize, p: [f32; 2]) -> f32 {
     }
     let xc = x.clamp(0.0, (w - 1) as f32);
     let yc = y.clamp(0.0, (h - 1) as f32);
-    let (x0, y0) = (xc.floor() as usize, yc.floor() as usize);
+    // Non-negative after the clamp, so truncation is the floor (and no libm call).
+    let (x0, y0) = (xc as usize, yc as usize);
     let (fx, fy) = (xc - x0 as f32, yc - y0 as f32);
     let x1 = (x0 + 1).min(w - 1);
     let y1 = (y0 + 1).min(h - 1);
