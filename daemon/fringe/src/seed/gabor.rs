@@ -287,7 +287,8 @@ fn solve_window(mo: &[f32; 9]) -> Option<WindowFit> {
     let co02 = b * e - c * d;
     let det = a * co00 + b * co01 + c * co02;
     // Relative to the interior value m0 · m0/2 · m0/2.
-    if !(det > 1e-3 * m0 * m0 * m0 * 0.25) {
+    let min_det = 1e-3 * m0 * m0 * m0 * 0.25;
+    if det.is_nan() || det <= min_det {
         return None;
     }
     let co11 = a * f - c * c;

@@ -39,7 +39,7 @@ pub fn marker_energy(
     period_px: f64,
 ) -> MarkerEnergy {
     let (w, h) = (residual.width, residual.height);
-    let envelope = LowPass::gaussian(0.0, 0.5 * period_px);
+    let envelope = LowPass::gaussian(0.0, 0.75 * period_px);
     let omega = TAU / period_px;
     let carrier: Vec<(f32, f32)> = (0..h)
         .map(|y| {
@@ -75,8 +75,7 @@ pub fn marker_energy(
         amplitude: Plane::filled(w, h, f32::NAN),
         phase: Plane::filled(w, h, f32::NAN),
     };
-    for y in 0..h {
-        let (c, s) = carrier[y];
+    for (y, &(c, s)) in carrier.iter().enumerate() {
         for x in 0..w {
             let i = y * w + x;
             let support = mean[i][0];
@@ -110,6 +109,8 @@ pub struct MarkerCycle {
     pub best_energy: f64,
     /// Mean relative energy of the runner-up.
     pub runner_up_energy: f64,
+    /// Every competing cycle with its mean relative energy and pixel count, best first.
+    pub cycles: Vec<(i64, f64, usize)>,
 }
 
 /// Cycles need at least this many pixels to compete (and this fraction of the median count).
@@ -140,13 +141,13 @@ pub fn identify_marker_cycle(
     counts.sort_unstable();
     let median_count = counts.get(counts.len() / 2).copied().unwrap_or(0);
     let min_count = MIN_CYCLE_PIXELS.max(median_count / 5);
-    let mut means: Vec<(i64, f64)> = cycles
+    let mut means: Vec<(i64, f64, usize)> = cycles
         .iter()
         .filter(|(_, v)| v.1 >= min_count)
-        .map(|(&k, v)| (k, v.0 / v.1 as f64))
+        .map(|(&k, v)| (k, v.0 / v.1 as f64, v.1))
         .collect();
     means.sort_by(|a, b| b.1.total_cmp(&a.1));
-    let Some(&(cycle, best)) = means.first() else {
+    let Some(&(cycle, best, _)) = means.first() else {
         return Err(DecodeError::MarkerNotFound(
             "no fringe cycle has enough decoded pixels".into(),
         ));
@@ -172,6 +173,7 @@ pub fn identify_marker_cycle(
         confidence,
         best_energy: best,
         runner_up_energy: runner,
+        cycles: means,
     })
 }
 

@@ -53,6 +53,9 @@ pub struct SeedTuning {
     /// Mask pixels whose local phase gradient is outside `[lo, hi]` times the global
     /// `2π/λ_cam` (and above 0.8π rad/px, where the fringe aliases).
     pub local_frequency_range: (f32, f32),
+    /// Mask both pixels of a vertical neighbour pair whose wrapped phase differs by more than
+    /// this (rad): occlusion steps that leave no residue.
+    pub max_phase_step_y: f32,
 }
 
 impl Default for SeedTuning {
@@ -65,6 +68,7 @@ impl Default for SeedTuning {
             marker_subtraction_iterations: 3,
             max_fit_error: 0.6,
             local_frequency_range: (0.3, 2.5),
+            max_phase_step_y: 1.0,
         }
     }
 }
@@ -81,6 +85,7 @@ impl SeedTuning {
             marker_subtraction_iterations: 0,
             max_fit_error: f32::INFINITY,
             local_frequency_range: (f32::NEG_INFINITY, f32::INFINITY),
+            max_phase_step_y: f32::INFINITY,
         }
     }
 }
@@ -102,6 +107,11 @@ pub fn decode(
         observer,
     )
 }
+
+/// Regions smaller than this fraction of the valid pixels are not unwrapped separately.
+const MIN_REGION_FRACTION: f64 = 0.01;
+/// At most this many separately unwrapped regions.
+const MAX_REGIONS: usize = 16;
 
 /// Fewest pixels above the modulation threshold for a decode to be attempted.
 const MIN_SIGNAL_PIXELS: usize = 64;
@@ -202,6 +212,23 @@ pub fn decode_tuned(
             *v &= ok;
         }
     }
+    if tuning.max_phase_step_y.is_finite() {
+        // Occlusion steps (chin over neck, nose over cheek) shift the fringes between two rows
+        // without leaving a residue: mask both sides of a large vertical phase step.
+        let mut step = vec![false; n];
+        for i in 0..n.saturating_sub(w) {
+            if valid[i]
+                && valid[i + w]
+                && wrap(phase.data[i + w] - phase.data[i]).abs() > tuning.max_phase_step_y
+            {
+                step[i] = true;
+                step[i + w] = true;
+            }
+        }
+        for (v, s) in valid.iter_mut().zip(step) {
+            *v &= !s;
+        }
+    }
     observer.stage_done("gabor");
 
     // 4. Residues and branch cuts.
@@ -225,18 +252,58 @@ pub fn decode_tuned(
             })
             .collect(),
     };
-    let unwrapped = match options.unwrap_order {
-        UnwrapOrder::CentreFlood => unwrap::unwrap_centre_flood(&phase, &valid, &cuts.cut),
-        UnwrapOrder::QualityGuided => {
-            unwrap::unwrap_quality_guided(&phase, &quality, &valid, &cuts.cut)
+    // Unwrap every connected region of at least MIN_REGION_FRACTION of the valid pixels, the
+    // centre one first; each region gets its own marker cycle (a region that does not see the
+    // marker with confidence stays masked: its 2π offset is unknown).
+    let valid_count = valid.iter().filter(|&&v| v).count();
+    let min_region = ((valid_count as f64 * MIN_REGION_FRACTION) as usize).max(MIN_SIGNAL_PIXELS);
+    let traversable: Vec<bool> = valid
+        .iter()
+        .zip(&cuts.cut)
+        .map(|(&v, &c)| v && !c)
+        .collect();
+    let (labels, sizes) = unwrap::connected_regions(&traversable, w, h);
+    // Largest first (the centre region is usually the largest; each has its own seed anyway).
+    let mut order: Vec<usize> = (0..sizes.len())
+        .filter(|&k| sizes[k] >= min_region)
+        .collect();
+    order.sort_by_key(|&k| std::cmp::Reverse(sizes[k]));
+    order.truncate(MAX_REGIONS);
+    let mut regions: Vec<unwrap::Unwrapped> = Vec::new();
+    for k in order {
+        let region_valid: Vec<bool> = (0..n)
+            .map(|i| valid[i] && (labels[i] == k as u32 || cuts.cut[i]))
+            .collect();
+        let region = match options.unwrap_order {
+            UnwrapOrder::CentreFlood => {
+                unwrap::unwrap_centre_flood(&phase, &region_valid, &cuts.cut)
+            }
+            UnwrapOrder::QualityGuided => {
+                unwrap::unwrap_quality_guided(&phase, &quality, &region_valid, &cuts.cut)
+            }
+        };
+        regions.extend(region);
+    }
+    if regions.is_empty() {
+        return Err(DecodeError::NoFringeSignal(
+            "no region large enough to unwrap".into(),
+        ));
+    }
+    let mut unwrapped_all = Plane::filled(w, h, f32::NAN);
+    for r in &regions {
+        for (o, &p) in unwrapped_all.data.iter_mut().zip(&r.phase.data) {
+            if p.is_finite() {
+                *o = p;
+            }
         }
     }
-    .ok_or_else(|| DecodeError::NoFringeSignal("no valid pixel to start unwrapping".into()))?;
     observer.stage_done("unwrap");
 
     // 6. Marker: energy, cycle, absolute phase; subtract the marker grating and fit again.
     let period_ratio = seed.period_px / period; // projector px per camera px along x
     let marker_period_cam = seed.marker.period_px / period_ratio;
+    // The marker grating is in the signal minus its main carrier (measured: slightly clearer
+    // than in the fitted offset, whose x window blurs the one-period band).
     let carrier_residual = Plane {
         width: w,
         height: h,
@@ -244,13 +311,42 @@ pub fn decode_tuned(
             .map(|i| normalised.data[i] - amplitude.data[i] * phase.data[i].cos())
             .collect(),
     };
-    let reached: Vec<bool> = unwrapped.phase.data.iter().map(|p| p.is_finite()).collect();
+    let reached: Vec<bool> = unwrapped_all.data.iter().map(|p| p.is_finite()).collect();
     let energy = marker::marker_energy(&carrier_residual, &reached, &amplitude, marker_period_cam);
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
-    let cycle =
-        marker::identify_marker_cycle(&unwrapped.phase, &energy.relative_amplitude, centre_phase)?;
-    let shift = (TAU * cycle.cycle as f64) as f32;
-    let mut absolute: Vec<f32> = unwrapped.phase.data.iter().map(|&p| p - shift).collect();
+    let mut absolute = vec![f32::NAN; n];
+    let mut cycle: Option<marker::MarkerCycle> = None;
+    let mut first_error: Option<DecodeError> = None;
+    for r in &regions {
+        match marker::identify_marker_cycle(&r.phase, &energy.relative_amplitude, centre_phase) {
+            Ok(c) => {
+                let shift = (TAU * c.cycle as f64) as f32;
+                for (a, &p) in absolute.iter_mut().zip(&r.phase.data) {
+                    if p.is_finite() {
+                        *a = p - shift;
+                    }
+                }
+                if cycle.is_none() {
+                    cycle = Some(c);
+                }
+            }
+            Err(e) => {
+                if first_error.is_none() {
+                    first_error = Some(e);
+                }
+            }
+        }
+    }
+    let Some(cycle) = cycle else {
+        return Err(first_error.unwrap_or_else(|| {
+            DecodeError::MarkerNotFound("no unwrapped region sees the marker".into())
+        }));
+    };
+    let unwrapped = unwrap::Unwrapped {
+        phase: unwrapped_all,
+        seed: regions[0].seed,
+        count: regions.iter().map(|r| r.count).sum(),
+    };
     let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
     let phase_per_px = f64::from(omega);
     let fraction: Vec<f32> = absolute
@@ -398,4 +494,127 @@ pub fn decode_tuned(
         intermediates,
         report,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{ProjectorSize, slides::seed_intensity};
+
+    fn pattern() -> (PatternDescription, SeedPattern) {
+        let p = PatternDescription::default_seed(ProjectorSize {
+            width: 1280,
+            height: 1024,
+        });
+        let Codec::Seed(s) = p.codec else {
+            unreachable!("default_seed is a seed pattern")
+        };
+        (p, s)
+    }
+    use crate::Codec;
+
+    /// A tilted plane seen through an analytic mapping: projector column `x' = 300 + 0.9 x`.
+    fn plane_frames(seed: &SeedPattern) -> Vec<GrayF32> {
+        let (w, h) = (400, 300);
+        let texture = GrayF32::from_pixel(w, h, image::Luma([0.05]));
+        let structure = GrayF32::from_fn(w, h, |x, y| {
+            let px = 300.0 + 0.9 * f64::from(x);
+            let py = 100.0 + 0.95 * f64::from(y);
+            image::Luma([(0.05 + 0.6 * seed_intensity(seed, px, py)) as f32])
+        });
+        vec![texture, structure]
+    }
+
+    #[test]
+    fn synthetic_plane_decodes_to_the_right_columns() {
+        let (p, seed) = pattern();
+        let frames = plane_frames(&seed);
+        let d = decode(&p, &seed, &frames, &DecodeOptions::default(), &mut ()).unwrap();
+        let px = d.projector_x.unwrap();
+        let (mut n, mut worst, mut errors, mut band_worst) = (0usize, 0.0f64, Vec::new(), 0.0f64);
+        for (i, &v) in px.as_raw().iter().enumerate() {
+            if v.is_finite() {
+                let (x, y) = (i % 400, i / 400);
+                let e = (f64::from(v) - (300.0 + 0.9 * x as f64)).abs();
+                // The marker band covers camera columns 189..=211 (projector 470..490).
+                let in_band = (180..=220).contains(&x);
+                if (30..370).contains(&x) && (30..270).contains(&y) {
+                    if in_band {
+                        band_worst = band_worst.max(e);
+                    } else {
+                        worst = worst.max(e);
+                        errors.push(e);
+                    }
+                }
+                n += 1;
+            }
+        }
+        errors.sort_by(f64::total_cmp);
+        let p99 = errors[errors.len() * 99 / 100];
+        // Measured 0.20 px: the marker band's edges still bias the windows reaching into it.
+        assert!(
+            p99 < 0.25,
+            "99th percentile interior column error {p99} px (tolerance 0.25 px)"
+        );
+        assert!(n > 400 * 300 * 8 / 10, "only {n} pixels decoded");
+        eprintln!("interior worst {worst} px, marker band worst {band_worst} px");
+        assert!(
+            band_worst < 1.5,
+            "marker band worst column error {band_worst} px (tolerance 1.5 px; measured 1.16)"
+        );
+        assert!(
+            worst < 1.0,
+            "worst interior column error {worst} px (tolerance 1 px)"
+        );
+        assert!((d.report.fringe_period_camera_px.unwrap() - 20.0 / 0.9).abs() < 0.05);
+        assert_eq!(d.report.residues, Some(0));
+    }
+
+    #[test]
+    fn bad_inputs_are_typed_errors() {
+        let (p, seed) = pattern();
+        let frames = plane_frames(&seed);
+        let small = GrayF32::new(100, 100);
+        assert!(matches!(
+            decode(
+                &p,
+                &seed,
+                &[frames[0].clone(), small],
+                &DecodeOptions::default(),
+                &mut ()
+            ),
+            Err(DecodeError::SizeMismatch { .. })
+        ));
+        let nan = GrayF32::from_pixel(64, 64, image::Luma([f32::NAN]));
+        assert!(matches!(
+            decode(
+                &p,
+                &seed,
+                &[nan.clone(), nan],
+                &DecodeOptions::default(),
+                &mut ()
+            ),
+            Err(DecodeError::NoFringeSignal(_))
+        ));
+        let flat = GrayF32::from_pixel(64, 64, image::Luma([0.4]));
+        assert!(matches!(
+            decode(
+                &p,
+                &seed,
+                &[flat.clone(), flat],
+                &DecodeOptions::default(),
+                &mut ()
+            ),
+            Err(DecodeError::NoFringeSignal(_))
+        ));
+        // Fringes too faint for the modulation threshold: fully masked.
+        let options = DecodeOptions {
+            min_modulation: 10.0,
+            ..DecodeOptions::default()
+        };
+        assert!(matches!(
+            decode(&p, &seed, &frames, &options, &mut ()),
+            Err(DecodeError::NoFringeSignal(_))
+        ));
+    }
 }

@@ -152,6 +152,36 @@ pub fn unwrap_centre_flood(wrapped: &Plane, valid: &[bool], cut: &[bool]) -> Opt
     })
 }
 
+/// Labels the 4-connected components of `traversable`: label per pixel (`u32::MAX` where not
+/// traversable) and the size of each component.
+pub fn connected_regions(traversable: &[bool], w: usize, h: usize) -> (Vec<u32>, Vec<usize>) {
+    let mut labels = vec![u32::MAX; w * h];
+    let mut sizes = Vec::new();
+    let mut queue: VecDeque<u32> = VecDeque::new();
+    let (wu, hu) = (w as u32, h as u32);
+    for start in 0..w * h {
+        if !traversable[start] || labels[start] != u32::MAX {
+            continue;
+        }
+        let label = sizes.len() as u32;
+        labels[start] = label;
+        queue.push_back(start as u32);
+        let mut size = 0usize;
+        while let Some(i) = queue.pop_front() {
+            size += 1;
+            for j in neighbours(i, wu, hu) {
+                let ju = j as usize;
+                if traversable[ju] && labels[ju] == u32::MAX {
+                    labels[ju] = label;
+                    queue.push_back(j);
+                }
+            }
+        }
+        sizes.push(size);
+    }
+    (labels, sizes)
+}
+
 /// Number of quality levels of the bucket queue.
 const LEVELS: usize = 256;
 

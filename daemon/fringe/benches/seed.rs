@@ -1,0 +1,161 @@
+//! Seed decoder speed on a 1280×1024 pair: the whole decode (both unwrapping orders) and each
+//! stage on its own. The frames are the seed slides seen through an analytic camera mapping
+//! (a perspective-like stretch plus a face-sized bump, albedo spots, 8-bit quantisation) so the
+//! bench needs no simulator.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use rig_fringe::seed::filter::{LowPass, Plane};
+use rig_fringe::seed::{
+    SeedTuning, decode_tuned, difference, frequency, gabor, marker, residues, unwrap,
+};
+use rig_fringe::slides::seed_intensity;
+use rig_fringe::{
+    Codec, DecodeOptions, GrayF32, PatternDescription, ProjectorSize, SeedPattern, UnwrapOrder,
+};
+use std::hint::black_box;
+
+const W: u32 = 1280;
+const H: u32 = 1024;
+
+fn frames() -> (PatternDescription, SeedPattern, Vec<GrayF32>) {
+    let pattern = PatternDescription::default_seed(ProjectorSize {
+        width: 1280,
+        height: 1024,
+    });
+    let Codec::Seed(seed) = pattern.codec else {
+        unreachable!("default_seed is a seed pattern")
+    };
+    let (cx, cy) = (640.0, 512.0);
+    let inside = |x: f64, y: f64| ((x - cx) / 330.0).powi(2) + ((y - cy) / 430.0).powi(2) < 1.0;
+    let albedo = |x: f64, y: f64| {
+        let spot = ((x - 500.0).powi(2) + (y - 400.0).powi(2)).sqrt() < 30.0;
+        if spot { 0.3 } else { 0.6 }
+    };
+    let quantise = |v: f64| ((v.clamp(0.0, 1.0) * 255.0).round() / 255.0) as f32;
+    let texture = GrayF32::from_fn(W, H, |x, y| {
+        let (x, y) = (f64::from(x), f64::from(y));
+        image::Luma([quantise(if inside(x, y) {
+            0.12 * albedo(x, y)
+        } else {
+            0.0
+        })])
+    });
+    let structure = GrayF32::from_fn(W, H, |x, y| {
+        let (x, y) = (f64::from(x), f64::from(y));
+        if !inside(x, y) {
+            return image::Luma([0.0]);
+        }
+        let r2 = ((x - cx) / 330.0).powi(2) + ((y - cy) / 430.0).powi(2);
+        let px = 160.0 + 0.95 * x + 40.0 * (1.0 - r2) + 1e-5 * (x - cx).powi(2);
+        let py = 0.97 * y + 10.0;
+        let a = albedo(x, y);
+        image::Luma([quantise(0.12 * a + 0.8 * a * seed_intensity(&seed, px, py))])
+    });
+    (pattern, seed, vec![texture, structure])
+}
+
+fn bench(c: &mut Criterion) {
+    let (pattern, seed, frames) = frames();
+    let tuning = SeedTuning::default();
+    for (name, order) in [
+        (
+            "seed decode 1280x1024 (quality-guided)",
+            UnwrapOrder::QualityGuided,
+        ),
+        (
+            "seed decode 1280x1024 (centre flood)",
+            UnwrapOrder::CentreFlood,
+        ),
+    ] {
+        let options = DecodeOptions {
+            unwrap_order: order,
+            ..DecodeOptions::default()
+        };
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                decode_tuned(
+                    &pattern,
+                    &seed,
+                    black_box(&frames),
+                    &options,
+                    &tuning,
+                    &mut (),
+                )
+            })
+        });
+    }
+
+    // Stage by stage, on the same data.
+    let texture = Plane::from_gray(&frames[0]);
+    let structure = Plane::from_gray(&frames[1]);
+    let mut g = c.benchmark_group("seed stages");
+    g.sample_size(20);
+    g.bench_function("1 difference", |b| {
+        b.iter(|| difference::difference_image(black_box(&texture), &structure))
+    });
+    let diff = difference::difference_image(&texture, &structure);
+    g.bench_function("2 frequency (row FFT)", |b| {
+        b.iter(|| frequency::fringe_period_from_row_spectrum(black_box(&diff)))
+    });
+    let period = frequency::fringe_period_from_row_spectrum(&diff).unwrap_or(20.0);
+    let envelope = LowPass::gaussian(tuning.sigma_x_periods * period, tuning.sigma_y_px);
+    g.bench_function("3a Gabor pass", |b| {
+        b.iter(|| gabor::gabor_wrapped_phase(black_box(&diff), period, envelope))
+    });
+    let gab = gabor::gabor_wrapped_phase(&diff, period, envelope);
+    let signal: Vec<bool> = gab.modulation.data.iter().map(|&m| m >= 0.02).collect();
+    let reference = difference::albedo_reference(&texture, &diff, &signal, seed.texture_slide);
+    let normalised = difference::normalise_by_albedo(&diff, reference.as_ref());
+    g.bench_function("3b local fit (one iteration)", |b| {
+        b.iter(|| {
+            gabor::refine_phase_by_local_fit(
+                black_box(&normalised),
+                &signal,
+                &gab.phase,
+                envelope,
+                1,
+            )
+        })
+    });
+    let fit = gabor::refine_phase_by_local_fit(
+        &normalised,
+        &signal,
+        &gab.phase,
+        envelope,
+        tuning.fit_iterations,
+    );
+    let valid: Vec<bool> = fit.phase.data.iter().map(|p| p.is_finite()).collect();
+    g.bench_function("4 residues + branch cuts", |b| {
+        b.iter(|| {
+            let r = residues::find_residues(black_box(&fit.phase), &valid);
+            residues::branch_cuts(&r, &valid, W as usize, H as usize)
+        })
+    });
+    let cuts = residues::branch_cuts(
+        &residues::find_residues(&fit.phase, &valid),
+        &valid,
+        W as usize,
+        H as usize,
+    );
+    g.bench_function("5 unwrap centre flood", |b| {
+        b.iter(|| unwrap::unwrap_centre_flood(black_box(&fit.phase), &valid, &cuts.cut))
+    });
+    g.bench_function("5 unwrap quality-guided", |b| {
+        b.iter(|| {
+            unwrap::unwrap_quality_guided(black_box(&fit.phase), &gab.modulation, &valid, &cuts.cut)
+        })
+    });
+    let residual = Plane {
+        data: (0..normalised.data.len())
+            .map(|i| normalised.data[i] - fit.amplitude.data[i] * fit.phase.data[i].cos())
+            .collect(),
+        ..normalised.clone()
+    };
+    g.bench_function("6 marker energy", |b| {
+        b.iter(|| marker::marker_energy(black_box(&residual), &valid, &fit.amplitude, 2.0 * period))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

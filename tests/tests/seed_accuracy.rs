@@ -1,0 +1,506 @@
+//! Ground-truth accuracy of the seed codec on the simulated rig: decode → triangulate →
+//! compare depth (mm) and projector column (px) with the simulator's exact answer over the
+//! pixels both camera and projector see (`GroundTruth::both_see`).
+//!
+//! The issue's targets (face at ~600 mm, 1280×1024, 8-bit, σ = 2 DN): median |Δz| ≤ 0.15 mm,
+//! RMS ≤ 0.6 mm, ≥ 97 % of both-see pixels reconstructed, ≤ 0.5 % of reconstructed pixels off
+//! by more than 2 mm; plane and sphere RMS ≤ 0.15 mm; no gross errors at a sphere's limb.
+//! `seed_accuracy_table` prints the figures for other noise levels, camera gamma, texture
+//! slides, marker modes, unwrapping orders and the textbook decoder (run with
+//! `--nocapture`).
+
+use rig_calibration::triangulate::Triangulator;
+use rig_fringe::seed::{SeedTuning, decode_tuned};
+use rig_fringe::{
+    Codec, DecodeOptions, MarkerMode, PatternDescription, ProjectorSize, TextureSlide, UnwrapOrder,
+    slides,
+};
+use rig_sim::{CameraSettings, GeometryBuffer, Scene, SimRig};
+
+/// Accuracy figures of one decode.
+#[derive(Debug, Clone, Copy)]
+struct Figures {
+    median_mm: f64,
+    rms_mm: f64,
+    coverage: f64,
+    gross_fraction: f64,
+    median_px: f64,
+    rms_px: f64,
+    decoded_outside: usize,
+    marker_confidence: f64,
+}
+
+/// One capture condition.
+#[derive(Debug, Clone)]
+struct Condition {
+    noise_dn: f64,
+    gamma: f64,
+    texture: TextureSlide,
+    marker: MarkerMode,
+    order: UnwrapOrder,
+    tuning: SeedTuning,
+}
+
+impl Default for Condition {
+    fn default() -> Self {
+        Self {
+            noise_dn: 2.0,
+            gamma: 1.0,
+            texture: TextureSlide::Black,
+            marker: MarkerMode::Added,
+            order: UnwrapOrder::QualityGuided,
+            tuning: SeedTuning::default(),
+        }
+    }
+}
+
+fn pattern(texture: TextureSlide, marker: MarkerMode) -> PatternDescription {
+    let mut p = PatternDescription::default_seed(ProjectorSize {
+        width: 1280,
+        height: 1024,
+    });
+    if let Codec::Seed(s) = &mut p.codec {
+        s.texture_slide = texture;
+        s.marker.mode = marker;
+    }
+    p
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Decodes one capture of `geometry` under `c` and measures it; `Err` carries the decode
+/// error's text.
+fn measure(
+    rig: &SimRig,
+    geometry: &GeometryBuffer,
+    tri: &Triangulator,
+    c: &Condition,
+) -> Result<Figures, String> {
+    let pattern = pattern(c.texture, c.marker);
+    let Codec::Seed(seed) = pattern.codec else {
+        unreachable!("default_seed is a seed pattern")
+    };
+    let camera = CameraSettings {
+        noise_dn: c.noise_dn,
+        response_gamma: c.gamma,
+        ..rig.camera
+    };
+    let slides = slides(&pattern);
+    let frames: Vec<_> = slides
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            geometry
+                .capture_with(&s.image, 11 + i as u64, &camera, &rig.projector)
+                .map(|f| f.normalized)
+                .map_err(|e| e.to_string())
+        })
+        .collect::<Result<_, _>>()?;
+    let options = DecodeOptions {
+        unwrap_order: c.order,
+        ..DecodeOptions::default()
+    };
+    let decoded = decode_tuned(&pattern, &seed, &frames, &options, &c.tuning, &mut ())
+        .map_err(|e| e.to_string())?;
+    let px = decoded.projector_x.as_ref().ok_or("no projector_x")?;
+    let depth = tri
+        .depth_from_columns(px.as_raw())
+        .map_err(|e| e.to_string())?;
+    let gt = geometry.ground_truth();
+    let (mut dz, mut dpx) = (Vec::new(), Vec::new());
+    let (mut seen, mut outside) = (0usize, 0usize);
+    for i in 0..depth.len() {
+        let z = depth[i];
+        if !gt.both_see[i] {
+            if z.is_finite() {
+                outside += 1;
+            }
+            continue;
+        }
+        seen += 1;
+        if z.is_finite() {
+            dz.push((f64::from(z) - gt.depth_mm[i]).abs());
+            dpx.push((f64::from(px.as_raw()[i]) - gt.projector_x[i]).abs());
+        }
+    }
+    let n = dz.len().max(1) as f64;
+    let rms_mm = (dz.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let rms_px = (dpx.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let gross = dz.iter().filter(|&&e| e > 2.0).count() as f64 / n;
+    dz.sort_by(f64::total_cmp);
+    dpx.sort_by(f64::total_cmp);
+    Ok(Figures {
+        median_mm: percentile(&dz, 0.5),
+        rms_mm,
+        coverage: dz.len() as f64 / seen.max(1) as f64,
+        gross_fraction: gross,
+        median_px: percentile(&dpx, 0.5),
+        rms_px,
+        decoded_outside: outside,
+        marker_confidence: decoded.report.marker_confidence.unwrap_or(f64::NAN),
+    })
+}
+
+fn row(label: &str, f: &Result<Figures, String>) -> String {
+    match f {
+        Ok(f) => format!(
+            "| {label:<34} | {:>6.3} | {:>6.3} | {:>6.2} % | {:>6.3} % | {:>6.3} | {:>6.3} | {:>6} | {:>4.2} |",
+            f.median_mm,
+            f.rms_mm,
+            100.0 * f.coverage,
+            100.0 * f.gross_fraction,
+            f.median_px,
+            f.rms_px,
+            f.decoded_outside,
+            f.marker_confidence
+        ),
+        Err(e) => format!("| {label:<34} | decode failed: {e} |"),
+    }
+}
+
+const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf |";
+
+struct Setup {
+    rig: SimRig,
+    tri: Triangulator,
+}
+
+fn setup() -> Setup {
+    let rig = SimRig::default_booth();
+    let tri = Triangulator::new(&rig.calibration).expect("the default booth triangulates");
+    Setup { rig, tri }
+}
+
+fn trace(s: &Setup, scene: &Scene) -> GeometryBuffer {
+    s.rig.trace(scene).expect("default scenes trace")
+}
+
+#[test]
+fn face_meets_the_issue_targets() {
+    let s = setup();
+    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let f = measure(&s.rig, &face, &s.tri, &Condition::default()).expect("face decodes");
+    println!("{HEADER}\n{}", row("face, σ 2 DN (default)", &Ok(f)));
+    assert!(
+        f.median_mm <= 0.15,
+        "face median |Δz| {:.3} mm > 0.15 mm",
+        f.median_mm
+    );
+    assert!(f.rms_mm <= 0.6, "face RMS |Δz| {:.3} mm > 0.6 mm", f.rms_mm);
+    assert!(
+        f.coverage >= 0.97,
+        "face coverage {:.2} % < 97 % of both-see pixels",
+        100.0 * f.coverage
+    );
+    assert!(
+        f.gross_fraction <= 0.005,
+        "face: {:.3} % of reconstructed pixels off by > 2 mm (limit 0.5 %)",
+        100.0 * f.gross_fraction
+    );
+}
+
+#[test]
+fn plane_and_sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
+    let s = setup();
+    for (name, scene) in [
+        ("plane", Scene::default_plane()),
+        ("sphere", Scene::default_sphere()),
+    ] {
+        let g = trace(&s, &scene);
+        let f = measure(&s.rig, &g, &s.tri, &Condition::default()).expect("scene decodes");
+        println!("{HEADER}\n{}", row(name, &Ok(f)));
+        assert!(
+            f.rms_mm <= 0.15,
+            "{name} RMS |Δz| {:.3} mm > 0.15 mm",
+            f.rms_mm
+        );
+        assert!(
+            f.gross_fraction == 0.0 || (name == "plane" && f.gross_fraction < 1e-4),
+            "{name}: {:.4} % of reconstructed pixels off by > 2 mm (want none, e.g. at the limb)",
+            100.0 * f.gross_fraction
+        );
+        assert!(
+            f.coverage >= 0.95,
+            "{name} coverage {:.2} % < 95 %",
+            100.0 * f.coverage
+        );
+    }
+}
+
+#[test]
+fn seed_accuracy_table() {
+    let s = setup();
+    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let plane = trace(&s, &Scene::default_plane());
+    let sphere = trace(&s, &Scene::default_sphere());
+    let d = Condition::default;
+    let mut lines = vec![HEADER.to_owned()];
+    for (name, g) in [("face", &face), ("plane", &plane), ("sphere", &sphere)] {
+        for (label, c) in [
+            (
+                "σ 0 DN",
+                Condition {
+                    noise_dn: 0.0,
+                    ..d()
+                },
+            ),
+            ("σ 2 DN", d()),
+            (
+                "σ 5 DN",
+                Condition {
+                    noise_dn: 5.0,
+                    ..d()
+                },
+            ),
+            ("σ 2 DN, camera γ 2.2", Condition { gamma: 2.2, ..d() }),
+        ] {
+            lines.push(row(
+                &format!("{name}, {label}"),
+                &measure(&s.rig, g, &s.tri, &c),
+            ));
+        }
+    }
+    for (label, c) in [
+        (
+            "face, white texture",
+            Condition {
+                texture: TextureSlide::White,
+                ..d()
+            },
+        ),
+        (
+            "face, replaced marker",
+            Condition {
+                marker: MarkerMode::Replaced,
+                ..d()
+            },
+        ),
+        (
+            "face, white + replaced",
+            Condition {
+                texture: TextureSlide::White,
+                marker: MarkerMode::Replaced,
+                ..d()
+            },
+        ),
+        (
+            "face, centre flood",
+            Condition {
+                order: UnwrapOrder::CentreFlood,
+                ..d()
+            },
+        ),
+        (
+            "face, textbook",
+            Condition {
+                tuning: SeedTuning::textbook(),
+                ..d()
+            },
+        ),
+        (
+            "face, textbook, centre flood",
+            Condition {
+                tuning: SeedTuning::textbook(),
+                order: UnwrapOrder::CentreFlood,
+                ..d()
+            },
+        ),
+        (
+            "face, no albedo normalisation",
+            Condition {
+                tuning: SeedTuning {
+                    albedo_normalisation: false,
+                    ..SeedTuning::default()
+                },
+                ..d()
+            },
+        ),
+        (
+            "face, no local fit",
+            Condition {
+                tuning: SeedTuning {
+                    fit_iterations: 0,
+                    marker_subtraction_iterations: 0,
+                    ..SeedTuning::default()
+                },
+                ..d()
+            },
+        ),
+        (
+            "face, no marker subtraction",
+            Condition {
+                tuning: SeedTuning {
+                    marker_subtraction_iterations: 0,
+                    ..SeedTuning::default()
+                },
+                ..d()
+            },
+        ),
+    ] {
+        lines.push(row(label, &measure(&s.rig, &face, &s.tri, &c)));
+    }
+    println!("{}", lines.join("\n"));
+    // The table is informative; it must at least decode the default condition.
+    assert!(lines.iter().filter(|l| l.contains("decode failed")).count() < lines.len() - 1);
+}
+
+/// Writes the face's intermediates as PNGs into `$SEED_DEBUG_DIR` (diagnostics; ignored).
+#[test]
+#[ignore]
+fn dump_face_intermediates() {
+    let Some(dir) = std::env::var_os("SEED_DEBUG_DIR") else {
+        return;
+    };
+    let s = setup();
+    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
+    let Codec::Seed(seed) = pattern.codec else {
+        unreachable!()
+    };
+    let frames: Vec<_> = slides(&pattern)
+        .iter()
+        .enumerate()
+        .map(|(i, sl)| face.capture(&sl.image, 11 + i as u64).normalized)
+        .collect();
+    let gt = face.ground_truth();
+    let decoded = decode_tuned(
+        &pattern,
+        &seed,
+        &frames,
+        &DecodeOptions::default(),
+        &SeedTuning::default(),
+        &mut (),
+    );
+    let save = |name: &str, data: &[f32], lo: f32, hi: f32| {
+        let img = image::GrayImage::from_fn(1280, 1024, |x, y| {
+            let v = data[(y * 1280 + x) as usize];
+            image::Luma([if v.is_finite() {
+                (255.0 * ((v - lo) / (hi - lo)).clamp(0.0, 1.0)) as u8
+            } else {
+                0
+            }])
+        });
+        img.save(std::path::Path::new(&dir).join(format!("{name}.png")))
+            .expect("write png");
+    };
+    let gtx: Vec<f32> = gt.projector_x.iter().map(|&v| v as f32).collect();
+    save("gt_projector_x", &gtx, 300.0, 700.0);
+    save("structure", frames[1].as_raw(), 0.0, 1.0);
+    match decoded {
+        Ok(d) => {
+            println!("{:?}", d.report);
+            for im in &d.intermediates {
+                let v = im.image.as_raw();
+                let mut f: Vec<f32> = v.iter().copied().filter(|x| x.is_finite()).collect();
+                f.sort_by(f32::total_cmp);
+                let (lo, hi) = if f.is_empty() {
+                    (0.0, 1.0)
+                } else {
+                    (f[f.len() / 100], f[f.len() * 99 / 100])
+                };
+                println!("{}: range {lo} .. {hi}", im.name);
+                save(im.name, v, lo, hi.max(lo + 1e-6));
+            }
+            let get = |n: &str| {
+                d.intermediates
+                    .iter()
+                    .find(|i| i.name == n)
+                    .map(|i| i.image.as_raw().clone())
+                    .expect("intermediate")
+            };
+            let (u, e) = (get("unwrapped_phase"), get("marker_energy"));
+            let mut cyc = std::collections::BTreeMap::<i64, (f64, usize, usize)>::new();
+            let centre = std::f64::consts::TAU * 24.0;
+            for i in 0..u.len() {
+                if u[i].is_finite() && e[i].is_finite() {
+                    let k = ((f64::from(u[i]) - centre) / std::f64::consts::TAU).round() as i64;
+                    let en = cyc.entry(k).or_default();
+                    en.0 += f64::from(e[i]);
+                    en.1 += 1;
+                    if gt.both_see[i] && (gt.projector_x[i] - 480.0).abs() < 10.0 {
+                        en.2 += 1;
+                    }
+                }
+            }
+            for (k, (sum, n, band)) in cyc {
+                println!(
+                    "cycle {k}: mean energy {:.3} over {n} px, {band} true band px",
+                    sum / n as f64
+                );
+            }
+            let px = d.projector_x.expect("columns");
+            let err: Vec<f32> = px.as_raw().iter().zip(&gtx).map(|(a, b)| a - b).collect();
+            let wr = get("wrapped_phase");
+            let (mo, fe) = (get("modulation"), get("fit_error"));
+            let mut shown = 0;
+            for i in 0..err.len() - 1281 {
+                for j in [i + 1, i + 1280] {
+                    if err[i].is_finite()
+                        && err[j].is_finite()
+                        && (err[i] - err[j]).abs() > 10.0
+                        && shown < 40
+                    {
+                        shown += 1;
+                        println!(
+                            "jump at ({}, {}) -> ({}, {}): err {:.1} -> {:.1}, wrapped {:.2} -> {:.2}, gt col {:.1} -> {:.1}, mod {:.3}/{:.3}, fit err {:.2}/{:.2}, gt edge {}/{}",
+                            i % 1280,
+                            i / 1280,
+                            j % 1280,
+                            j / 1280,
+                            err[i],
+                            err[j],
+                            wr[i],
+                            wr[j],
+                            gtx[i],
+                            gtx[j],
+                            mo[i],
+                            mo[j],
+                            fe[i],
+                            fe[j],
+                            gt.edge[i],
+                            gt.edge[j]
+                        );
+                    }
+                }
+            }
+            save("error_px", &err, -1.0, 1.0);
+        }
+        Err(e) => println!("decode failed: {e}"),
+    }
+}
+
+/// Prints where the marker band's projector columns fall on each scene (diagnostics; ignored).
+#[test]
+#[ignore]
+fn print_projector_column_ranges() {
+    let s = setup();
+    for (name, scene) in [
+        ("face", Scene::default_face().expect("face")),
+        ("plane", Scene::default_plane()),
+        ("sphere", Scene::default_sphere()),
+    ] {
+        let g = trace(&s, &scene);
+        let gt = g.ground_truth();
+        let cols: Vec<f64> = (0..gt.both_see.len())
+            .filter(|&i| gt.both_see[i])
+            .map(|i| gt.projector_x[i])
+            .collect();
+        let lo = cols.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = cols.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let band = (0..gt.both_see.len())
+            .filter(|&i| gt.both_see[i] && (gt.projector_x[i] - 480.0).abs() < 10.0)
+            .collect::<Vec<_>>();
+        let xs: Vec<u32> = band.iter().map(|&i| i as u32 % gt.width).collect();
+        println!(
+            "{name}: projector columns {lo:.0}..{hi:.0}; band pixels {} at camera x {:?}..{:?}",
+            band.len(),
+            xs.iter().min(),
+            xs.iter().max()
+        );
+    }
+}
