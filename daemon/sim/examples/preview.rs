@@ -2,7 +2,7 @@
 //! depth preview) into a folder, with timings: `cargo run -p rig-sim --example preview -- DIR`.
 
 use rig_fringe::{PatternDescription, ProjectorSize, slides};
-use rig_sim::{Scene, SimRig, capture::RawFrame};
+use rig_sim::{RawFrame, Scene, SimRig};
 use std::time::Instant;
 
 /// CPU time of this process so far (user + system), seconds; 0 where /proc is not there.

@@ -77,6 +77,42 @@ impl GroundTruth {
         self.both_see.iter().filter(|&&b| b).count()
     }
 
+    /// `both_see` eroded by `radius` pixels: the pixels whose whole `(2r+1)²` neighbourhood is
+    /// in `both_see`. The camera PSF mixes light across a few pixels, so pixels next to a
+    /// shadow, silhouette or occlusion edge carry a (physical) bias no decoder can remove;
+    /// accuracy figures that should reflect the decoder alone can be taken over this mask.
+    pub fn both_see_interior(&self, radius: u32) -> Vec<bool> {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let r = radius as usize;
+        // Horizontal then vertical run test: separable erosion.
+        let mut rows = vec![false; w * h];
+        for y in 0..h {
+            let line = &self.both_see[y * w..(y + 1) * w];
+            let mut run = 0usize;
+            let mut run_end = vec![0usize; w];
+            for x in (0..w).rev() {
+                run = if line[x] { run + 1 } else { 0 };
+                run_end[x] = run;
+            }
+            for x in r..w.saturating_sub(r) {
+                rows[y * w + x] = run_end[x - r] > 2 * r;
+            }
+        }
+        let mut out = vec![false; w * h];
+        for x in 0..w {
+            let mut run = 0usize;
+            let mut run_end = vec![0usize; h];
+            for y in (0..h).rev() {
+                run = if rows[y * w + x] { run + 1 } else { 0 };
+                run_end[y] = run;
+            }
+            for y in r..h.saturating_sub(r) {
+                out[y * w + x] = run_end[y - r] > 2 * r;
+            }
+        }
+        out
+    }
+
     /// `depth_mm` as `f32` (NaN = none), e.g. for a float TIFF.
     pub fn depth_f32(&self) -> Vec<f32> {
         self.depth_mm.iter().map(|&z| z as f32).collect()
@@ -473,4 +509,58 @@ fn trace_row(geometry: &Geometry<'_>, y: u32, width: u32, n: u32) -> RowTrace {
         }
     }
     row
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn truth_with(both_see: Vec<bool>, width: u32, height: u32) -> GroundTruth {
+        let n = both_see.len();
+        GroundTruth {
+            width,
+            height,
+            depth_mm: vec![f64::NAN; n],
+            depth_mean_mm: vec![f64::NAN; n],
+            projector_x: vec![f64::NAN; n],
+            projector_y: vec![f64::NAN; n],
+            point_mm: vec![[f64::NAN; 3]; n],
+            camera_sees_surface: both_see.clone(),
+            projector_lights: both_see.clone(),
+            both_see,
+            edge: vec![false; n],
+            board_corners_px: None,
+            board_corners_projector_px: None,
+        }
+    }
+
+    #[test]
+    fn interior_is_the_brute_force_erosion() {
+        let (w, h) = (23u32, 17u32);
+        let both: Vec<bool> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as i32, (i / w) as i32);
+                (x - 11).pow(2) + (y - 8).pow(2) < 50 && !(x == 9 && y == 7)
+            })
+            .collect();
+        let truth = truth_with(both.clone(), w, h);
+        for r in 0..3i32 {
+            let fast = truth.both_see_interior(r as u32);
+            for y in 0..h as i32 {
+                for x in 0..w as i32 {
+                    let brute = (-r..=r).all(|dy| {
+                        (-r..=r).all(|dx| {
+                            let (u, v) = (x + dx, y + dy);
+                            u >= 0
+                                && v >= 0
+                                && u < w as i32
+                                && v < h as i32
+                                && both[(v * w as i32 + u) as usize]
+                        })
+                    });
+                    assert_eq!(fast[(y * w as i32 + x) as usize], brute, "r {r} ({x}, {y})");
+                }
+            }
+        }
+    }
 }
