@@ -3,7 +3,9 @@
 #![allow(clippy::expect_used)]
 
 use nalgebra::{Point2, Point3, Rotation3, Vector3};
-use rig_sim::{BitDepth, CameraSettings, FaceMesh, GrayF32, Scene, SimRig, capture::RawFrame};
+use rig_sim::{
+    BitDepth, CameraSettings, FaceMesh, GrayF32, ProjectorSettings, RawFrame, Scene, SimRig,
+};
 use std::f64::consts::TAU;
 
 /// A rig with a noiseless, blur-free, 16-bit camera (for exact comparisons).
@@ -476,4 +478,71 @@ fn raw_frame_matches_normalized_and_saturates_by_clipping() {
         raw.pixels().all(|p| p.0[0] == 255),
         "over-exposed plane clips at 255"
     );
+}
+
+#[test]
+fn camera_response_projector_gamma_and_black_level_follow_their_definitions() {
+    let rig = ideal_rig();
+    let geometry = rig.trace(&Scene::default_sphere()).expect("trace");
+    let (cam, proj) = (rig.camera, rig.projector);
+    // Camera response: the clean output is the linear output to the power 1/γ, pixel by
+    // pixel (the PSF acts on irradiance, before the response).
+    let blurred = CameraSettings {
+        psf_sigma_px: 0.7,
+        ..cam
+    };
+    let gamma_camera = CameraSettings {
+        response_gamma: 2.2,
+        ..blurred
+    };
+    let slide = uniform_slide(0.7);
+    let linear = geometry
+        .capture_with(&slide, 0, &blurred, &proj)
+        .expect("valid settings");
+    let encoded = geometry
+        .capture_with(&slide, 0, &gamma_camera, &proj)
+        .expect("valid settings");
+    let mut compared = 0;
+    for (l, e) in linear.clean.pixels().zip(encoded.clean.pixels()) {
+        let (l, e) = (f64::from(l.0[0]), f64::from(e.0[0]));
+        if l > 0.01 && l < 0.99 {
+            assert!((l.powf(1.0 / 2.2) - e).abs() < 1e-5, "{l} -> {e}");
+            compared += 1;
+        }
+    }
+    assert!(compared > 200_000, "{compared}");
+
+    // Projector gamma: slide v under gamma 2.2 emits what slide v^2.2 emits when linear.
+    let dark = CameraSettings {
+        ambient: 0.0,
+        ..cam
+    };
+    let gamma_projector = ProjectorSettings { gamma: 2.2, ..proj };
+    let a = geometry.irradiance(&uniform_slide(0.5), &dark, &gamma_projector);
+    let b = geometry.irradiance(&uniform_slide(0.5f32.powf(2.2)), &dark, &proj);
+    let white = geometry.irradiance(&uniform_slide(1.0), &dark, &proj);
+    let mut lit = 0;
+    for i in 0..a.len() {
+        assert!(
+            (a[i] - b[i]).abs() <= 1e-6 * white[i].max(1e-3),
+            "pixel {i}: {} vs {}",
+            a[i],
+            b[i]
+        );
+        lit += usize::from(white[i] > 0.0);
+    }
+    assert!(lit > 200_000, "{lit}");
+
+    // Black level: slide 0 emits `black` times full white.
+    let black_level = ProjectorSettings {
+        black_level: 0.03,
+        ..proj
+    };
+    let black = geometry.irradiance(&uniform_slide(0.0), &dark, &black_level);
+    for i in 0..black.len() {
+        assert!(
+            (black[i] - 0.03 * white[i]).abs() <= 1e-6 * white[i].max(1e-3),
+            "pixel {i}"
+        );
+    }
 }
