@@ -28,6 +28,8 @@ struct Figures {
     rms_px: f64,
     decoded_outside: usize,
     marker_confidence: f64,
+    /// Median |Δx'| after removing whole periods (px): the phase accuracy without cycle errors.
+    median_px_within_period: f64,
 }
 
 /// One capture condition.
@@ -112,7 +114,7 @@ fn measure(
         .depth_from_columns(px.as_raw())
         .map_err(|e| e.to_string())?;
     let gt = geometry.ground_truth();
-    let (mut dz, mut dpx) = (Vec::new(), Vec::new());
+    let (mut dz, mut dpx, mut dpx_mod) = (Vec::new(), Vec::new(), Vec::new());
     let (mut seen, mut outside) = (0usize, 0usize);
     for i in 0..depth.len() {
         let z = depth[i];
@@ -125,7 +127,9 @@ fn measure(
         seen += 1;
         if z.is_finite() {
             dz.push((f64::from(z) - gt.depth_mm[i]).abs());
-            dpx.push((f64::from(px.as_raw()[i]) - gt.projector_x[i]).abs());
+            let e = f64::from(px.as_raw()[i]) - gt.projector_x[i];
+            dpx.push(e.abs());
+            dpx_mod.push((e - 20.0 * (e / 20.0).round()).abs());
         }
     }
     let n = dz.len().max(1) as f64;
@@ -134,6 +138,7 @@ fn measure(
     let gross = dz.iter().filter(|&&e| e > 2.0).count() as f64 / n;
     dz.sort_by(f64::total_cmp);
     dpx.sort_by(f64::total_cmp);
+    dpx_mod.sort_by(f64::total_cmp);
     Ok(Figures {
         median_mm: percentile(&dz, 0.5),
         rms_mm,
@@ -143,13 +148,14 @@ fn measure(
         rms_px,
         decoded_outside: outside,
         marker_confidence: decoded.report.marker_confidence.unwrap_or(f64::NAN),
+        median_px_within_period: percentile(&dpx_mod, 0.5),
     })
 }
 
 fn row(label: &str, f: &Result<Figures, String>) -> String {
     match f {
         Ok(f) => format!(
-            "| {label:<34} | {:>6.3} | {:>6.3} | {:>6.2} % | {:>6.3} % | {:>6.3} | {:>6.3} | {:>6} | {:>4.2} |",
+            "| {label:<34} | {:>6.3} | {:>6.3} | {:>6.2} % | {:>6.3} % | {:>6.3} | {:>6.3} | {:>6} | {:>4.2} | {:>6.3} |",
             f.median_mm,
             f.rms_mm,
             100.0 * f.coverage,
@@ -157,13 +163,14 @@ fn row(label: &str, f: &Result<Figures, String>) -> String {
             f.median_px,
             f.rms_px,
             f.decoded_outside,
-            f.marker_confidence
+            f.marker_confidence,
+            f.median_px_within_period
         ),
         Err(e) => format!("| {label:<34} | decode failed: {e} |"),
     }
 }
 
-const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf |";
+const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf | med px mod λ |";
 
 struct Setup {
     rig: SimRig,
@@ -345,6 +352,37 @@ fn seed_accuracy_table() {
         lines.push(row(label, &measure(&s.rig, &face, &s.tri, &c)));
     }
     println!("{}", lines.join("\n"));
+    // Speed: decode + triangulation of the face pair, median of 7 (dev profile, opt-level 2).
+    let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
+    let Codec::Seed(seed) = pattern.codec else {
+        unreachable!("default_seed is a seed pattern")
+    };
+    let frames: Vec<_> = slides(&pattern)
+        .iter()
+        .enumerate()
+        .map(|(i, sl)| face.capture(&sl.image, 11 + i as u64).normalized)
+        .collect();
+    let mut times = Vec::new();
+    for _ in 0..7 {
+        let t0 = std::time::Instant::now();
+        let decoded = decode_tuned(
+            &pattern,
+            &seed,
+            &frames,
+            &DecodeOptions::default(),
+            &SeedTuning::default(),
+            &mut (),
+        );
+        let t1 = std::time::Instant::now();
+        if let Some(px) = decoded.ok().and_then(|d| d.projector_x) {
+            let _ = s.tri.depth_from_columns(px.as_raw());
+        }
+        let t2 = std::time::Instant::now();
+        times.push(((t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3));
+    }
+    times.sort_by(|a, b| (a.0 + a.1).total_cmp(&(b.0 + b.1)));
+    let (dec, tri) = times[times.len() / 2];
+    println!("face decode {dec:.1} ms + triangulation {tri:.1} ms (median of 7)");
     // The table is informative; it must at least decode the default condition.
     assert!(lines.iter().filter(|l| l.contains("decode failed")).count() < lines.len() - 1);
 }

@@ -105,11 +105,11 @@ pub struct MarkerCycle {
     pub cycle: i64,
     /// `1 − E_runner-up / E_best` in [0, 1].
     pub confidence: f64,
-    /// Mean relative energy of the winning cycle.
+    /// Median relative energy of the winning cycle.
     pub best_energy: f64,
-    /// Mean relative energy of the runner-up.
+    /// Median relative energy of the runner-up.
     pub runner_up_energy: f64,
-    /// Every competing cycle with its mean relative energy and pixel count, best first.
+    /// Every competing cycle with its median relative energy and pixel count, best first.
     pub cycles: Vec<(i64, f64, usize)>,
 }
 
@@ -127,24 +127,27 @@ pub fn identify_marker_cycle(
     band_centre_phase: f64,
 ) -> Result<MarkerCycle, DecodeError> {
     use std::collections::BTreeMap;
-    let mut cycles: BTreeMap<i64, (f64, usize)> = BTreeMap::new();
+    // Per cycle the median energy: a marker band is a strip of uniformly high energy, while
+    // spurious energy (an ear, eyebrows) is local and does not move the median.
+    let mut cycles: BTreeMap<i64, Vec<f32>> = BTreeMap::new();
     for (&p, &e) in unwrapped.data.iter().zip(&energy.data) {
         if !(p.is_finite() && e.is_finite()) {
             continue;
         }
         let k = ((f64::from(p) - band_centre_phase) / TAU).round() as i64;
-        let entry = cycles.entry(k).or_insert((0.0, 0));
-        entry.0 += f64::from(e);
-        entry.1 += 1;
+        cycles.entry(k).or_default().push(e);
     }
-    let mut counts: Vec<usize> = cycles.values().map(|v| v.1).collect();
+    let mut counts: Vec<usize> = cycles.values().map(Vec::len).collect();
     counts.sort_unstable();
     let median_count = counts.get(counts.len() / 2).copied().unwrap_or(0);
     let min_count = MIN_CYCLE_PIXELS.max(median_count / 5);
     let mut means: Vec<(i64, f64, usize)> = cycles
-        .iter()
-        .filter(|(_, v)| v.1 >= min_count)
-        .map(|(&k, v)| (k, v.0 / v.1 as f64, v.1))
+        .iter_mut()
+        .filter(|(_, v)| v.len() >= min_count)
+        .map(|(&k, v)| {
+            let n = v.len();
+            (k, f64::from(super::difference::median(v).unwrap_or(0.0)), n)
+        })
         .collect();
     means.sort_by(|a, b| b.1.total_cmp(&a.1));
     let Some(&(cycle, best, _)) = means.first() else {

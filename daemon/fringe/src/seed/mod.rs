@@ -26,7 +26,7 @@ pub mod unwrap;
 
 use crate::{
     DecodeError, DecodeOptions, DecodeReport, Decoded, GrayF32, Intermediate, IntermediateKind,
-    MarkerMode, PatternDescription, SeedPattern, StageObserver, UnwrapOrder,
+    MarkerMode, PatternDescription, SeedPattern, StageObserver, TextureSlide, UnwrapOrder,
 };
 use filter::{LowPass, Plane};
 use gabor::wrap;
@@ -41,12 +41,17 @@ pub struct SeedTuning {
     pub sigma_x_periods: f64,
     /// Gabor envelope σ along y, in camera pixels (0 = one row).
     pub sigma_y_px: f64,
-    /// Divide ΔI by the texture frame where it measures albedo.
+    /// Divide ΔI by the texture frame when the texture slide is white (then the texture frame
+    /// is ambient + projector light, both ∝ albedo, and the ratio is albedo-free). With the
+    /// black slide the texture frame is the dim ambient image, whose noise costs more than the
+    /// albedo edges (measured on the simulated face: median 0.140 px with, 0.104 px without), so
+    /// it is never used then.
     pub albedo_normalisation: bool,
     /// Backfitting iterations of the local fit before the marker stage (0 = Gabor phase only).
     pub fit_iterations: usize,
     /// Subtract the demodulated marker grating and fit again with this many iterations
-    /// (0 = off).
+    /// (0 = off, the default: measured on the simulated face it raised the median column error
+    /// from 0.118 to 0.140 px, the model of the grating being too crude at the band edges).
     pub marker_subtraction_iterations: usize,
     /// Mask pixels whose local fit error (residual RMS / carrier RMS) exceeds this.
     pub max_fit_error: f32,
@@ -65,7 +70,7 @@ impl Default for SeedTuning {
             sigma_y_px: 1.5,
             albedo_normalisation: true,
             fit_iterations: 4,
-            marker_subtraction_iterations: 3,
+            marker_subtraction_iterations: 0,
             max_fit_error: 0.6,
             local_frequency_range: (0.3, 2.5),
             max_phase_step_y: 1.0,
@@ -155,7 +160,7 @@ pub fn decode_tuned(
             "{signal_count} pixels have fringe modulation ≥ {min_mod}"
         )));
     }
-    let reference = if tuning.albedo_normalisation {
+    let reference = if tuning.albedo_normalisation && seed.texture_slide == TextureSlide::White {
         difference::albedo_reference(&texture, &diff, &signal, seed.texture_slide)
     } else {
         None
