@@ -1,0 +1,324 @@
+//! The textured triangle mesh built from the per-pixel point grid (DESIGN.md §2 step 9).
+//!
+//! Every camera pixel with a 3D point becomes a vertex. Each 2×2 cell of pixels whose four
+//! corners all have points gives two triangles, split along the diagonal with the smaller
+//! depth difference; a triangle whose depth range exceeds
+//! [`MeshOptions::max_relative_depth_jump`] × its nearest depth spans a depth jump (an
+//! occlusion edge, the silhouette against a far background) and is dropped.
+//!
+//! Geometry is in the camera frame (DESIGN.md §7): millimetres, x right, y down, z forward.
+//! Triangles are wound so that their geometric normal points towards the camera (−z), i.e.
+//! counter-clockwise as seen from the camera; vertex normals are oriented the same way.
+//! Texture coordinates are the camera pixel centres normalised to `[0, 1]` with the origin at
+//! the top-left corner of the texture image (glTF's convention; OBJ flips v on export).
+
+use rig_fringe::GrayF32;
+
+/// Knobs of mesh building.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeshOptions {
+    /// A triangle is dropped when `(z_max − z_min) > max_relative_depth_jump × z_min` over its
+    /// three vertices (dimensionless; 0.02 = 12 mm between neighbouring pixels at 600 mm).
+    pub max_relative_depth_jump: f32,
+}
+
+impl Default for MeshOptions {
+    fn default() -> Self {
+        Self {
+            max_relative_depth_jump: 0.02,
+        }
+    }
+}
+
+/// An indexed triangle mesh with per-vertex normals, texture coordinates and colours.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Mesh {
+    /// Vertex positions in the camera frame, mm.
+    pub positions_mm: Vec<[f32; 3]>,
+    /// Unit vertex normals in the camera frame, facing the camera.
+    pub normals: Vec<[f32; 3]>,
+    /// Texture coordinates `((x + 0.5) / width, (y + 0.5) / height)` of the vertex's camera
+    /// pixel, origin top-left.
+    pub texcoords: Vec<[f32; 2]>,
+    /// Vertex colour (sRGB 8-bit) from the texture frame.
+    pub colors: Vec<[u8; 3]>,
+    /// Camera pixel `(x, y)` each vertex comes from.
+    pub pixels: Vec<[u32; 2]>,
+    /// Triangles as vertex indices, counter-clockwise seen from the camera.
+    pub triangles: Vec<[u32; 3]>,
+    /// Size of the camera image (and texture) the mesh was built from, px.
+    pub image_size: [u32; 2],
+}
+
+/// Figures about one mesh build.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct MeshReport {
+    /// Vertices (camera pixels with a point).
+    pub vertices: usize,
+    /// Triangles kept.
+    pub triangles: usize,
+    /// Triangles dropped because they spanned a depth jump.
+    pub triangles_dropped: usize,
+}
+
+/// Why a mesh cannot be built from the given grids.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MeshError {
+    /// A grid does not have `width × height` entries, or the texture has another size.
+    #[error("{what} has {got} entries; the {width}x{height} grid needs {expected}")]
+    GridSize {
+        /// Which input.
+        what: &'static str,
+        /// Grid width.
+        width: u32,
+        /// Grid height.
+        height: u32,
+        /// Entries expected.
+        expected: usize,
+        /// Entries given.
+        got: usize,
+    },
+    /// More vertices than a `u32` index can address.
+    #[error("grid of {0} pixels is too large for 32-bit vertex indices")]
+    TooLarge(usize),
+}
+
+fn is_point(p: &[f32; 3]) -> bool {
+    p.iter().all(|c| c.is_finite()) && p[2] > 0.0
+}
+
+fn normalised(v: [f32; 3]) -> Option<[f32; 3]> {
+    let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    (len.is_finite() && len > 0.0).then(|| [v[0] / len, v[1] / len, v[2] / len])
+}
+
+/// Builds the mesh from the point grid (`width × height`, row-major, NaN = no point), the
+/// normal grid (same layout) and the texture frame (same size).
+///
+/// Normals that point away from the camera are flipped; a missing normal is replaced by the
+/// direction towards the camera.
+pub fn build_mesh(
+    width: u32,
+    height: u32,
+    points_mm: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    texture: &GrayF32,
+    options: &MeshOptions,
+) -> Result<(Mesh, MeshReport), MeshError> {
+    let n = width as usize * height as usize;
+    let check = |what: &'static str, got: usize| {
+        if got == n {
+            Ok(())
+        } else {
+            Err(MeshError::GridSize {
+                what,
+                width,
+                height,
+                expected: n,
+                got,
+            })
+        }
+    };
+    check("point grid", points_mm.len())?;
+    check("normal grid", normals.len())?;
+    check("texture", texture.as_raw().len())?;
+    if texture.dimensions() != (width, height) {
+        return Err(MeshError::GridSize {
+            what: "texture",
+            width,
+            height,
+            expected: n,
+            got: texture.as_raw().len(),
+        });
+    }
+    if n >= u32::MAX as usize {
+        return Err(MeshError::TooLarge(n));
+    }
+
+    let mut vertex_of = vec![u32::MAX; n];
+    let vertex_count = points_mm.iter().filter(|p| is_point(p)).count();
+    let mut mesh = Mesh {
+        positions_mm: Vec::with_capacity(vertex_count),
+        normals: Vec::with_capacity(vertex_count),
+        texcoords: Vec::with_capacity(vertex_count),
+        colors: Vec::with_capacity(vertex_count),
+        pixels: Vec::with_capacity(vertex_count),
+        triangles: Vec::new(),
+        image_size: [width, height],
+    };
+    let (w_f, h_f) = (width as f32, height as f32);
+    let grey = texture.as_raw();
+    for (i, p) in points_mm.iter().enumerate() {
+        if !is_point(p) {
+            continue;
+        }
+        let (x, y) = ((i % width as usize) as u32, (i / width as usize) as u32);
+        vertex_of[i] = mesh.positions_mm.len() as u32;
+        mesh.positions_mm.push(*p);
+        let towards_camera = normalised([-p[0], -p[1], -p[2]]).unwrap_or([0.0, 0.0, -1.0]);
+        let normal = match normalised(normals[i]) {
+            Some(nv) if nv[0] * p[0] + nv[1] * p[1] + nv[2] * p[2] > 0.0 => {
+                [-nv[0], -nv[1], -nv[2]]
+            }
+            Some(nv) => nv,
+            None => towards_camera,
+        };
+        mesh.normals.push(normal);
+        mesh.texcoords
+            .push([(x as f32 + 0.5) / w_f, (y as f32 + 0.5) / h_f]);
+        let level = grey[i];
+        let byte = if level.is_finite() {
+            (level.clamp(0.0, 1.0) * 255.0).round() as u8
+        } else {
+            0
+        };
+        mesh.colors.push([byte; 3]);
+        mesh.pixels.push([x, y]);
+    }
+
+    let mut report = MeshReport {
+        vertices: mesh.positions_mm.len(),
+        ..MeshReport::default()
+    };
+    let jump = options.max_relative_depth_jump;
+    let z_of = |v: u32| mesh.positions_mm[v as usize][2];
+    let mut triangles = Vec::with_capacity(2 * vertex_count);
+    let w = width as usize;
+    for y in 0..(height as usize).saturating_sub(1) {
+        for x in 0..w.saturating_sub(1) {
+            let i = y * w + x;
+            let (a, b, c, d) = (
+                vertex_of[i],
+                vertex_of[i + 1],
+                vertex_of[i + w],
+                vertex_of[i + w + 1],
+            );
+            if a == u32::MAX || b == u32::MAX || c == u32::MAX || d == u32::MAX {
+                continue;
+            }
+            // a b
+            // c d   split along the diagonal with the smaller depth difference.
+            let pair = if (z_of(a) - z_of(d)).abs() <= (z_of(b) - z_of(c)).abs() {
+                [[a, c, d], [a, d, b]]
+            } else {
+                [[a, c, b], [b, c, d]]
+            };
+            for tri in pair {
+                let zs = tri.map(z_of);
+                let z_min = zs[0].min(zs[1]).min(zs[2]);
+                let z_max = zs[0].max(zs[1]).max(zs[2]);
+                if z_max - z_min > jump * z_min {
+                    report.triangles_dropped += 1;
+                } else {
+                    triangles.push(tri);
+                }
+            }
+        }
+    }
+    mesh.triangles = triangles;
+    report.triangles = mesh.triangles.len();
+    Ok((mesh, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A fronto-parallel grid of points, 1 mm apart, at depth `z(x, y)`.
+    fn grid(w: u32, h: u32, z: impl Fn(u32, u32) -> f32) -> Vec<[f32; 3]> {
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                [x as f32, y as f32, z(x, y)]
+            })
+            .collect()
+    }
+
+    fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    }
+
+    #[test]
+    fn full_grid_has_two_triangles_per_cell_facing_the_camera() {
+        let (w, h) = (6u32, 5u32);
+        let points = grid(w, h, |_, _| 600.0);
+        let normals = vec![[0.0, 0.0, 1.0]; (w * h) as usize]; // away: must be flipped
+        let texture = GrayF32::from_pixel(w, h, image::Luma([0.5]));
+        let (mesh, report) =
+            build_mesh(w, h, &points, &normals, &texture, &MeshOptions::default()).unwrap();
+        assert_eq!(report.vertices, 30);
+        assert_eq!(report.triangles, 2 * 5 * 4);
+        assert_eq!(report.triangles_dropped, 0);
+        for t in &mesh.triangles {
+            let p = t.map(|v| mesh.positions_mm[v as usize]);
+            let e1 = [p[1][0] - p[0][0], p[1][1] - p[0][1], p[1][2] - p[0][2]];
+            let e2 = [p[2][0] - p[0][0], p[2][1] - p[0][1], p[2][2] - p[0][2]];
+            assert!(cross(e1, e2)[2] < 0.0, "triangle {t:?} faces away");
+        }
+        assert!(mesh.normals.iter().all(|n| *n == [0.0, 0.0, -1.0]));
+        assert_eq!(mesh.colors[0], [128, 128, 128]);
+        assert_eq!(mesh.texcoords[0], [0.5 / 6.0, 0.5 / 5.0]);
+        assert_eq!(mesh.pixels[7], [1, 1]);
+    }
+
+    #[test]
+    fn triangles_across_a_depth_step_are_dropped() {
+        let (w, h) = (10u32, 4u32);
+        // Step of 50 mm between columns 4 and 5 (8 % of 600 mm > 2 %).
+        let points = grid(w, h, |x, _| if x < 5 { 600.0 } else { 650.0 });
+        let normals = vec![[f32::NAN; 3]; (w * h) as usize];
+        let texture = GrayF32::new(w, h);
+        let (mesh, report) =
+            build_mesh(w, h, &points, &normals, &texture, &MeshOptions::default()).unwrap();
+        // 9 × 3 cells, the 3 cells of column 4 straddle the step.
+        assert_eq!(report.triangles_dropped, 6);
+        assert_eq!(report.triangles, 2 * 8 * 3);
+        for t in &mesh.triangles {
+            let zs = t.map(|v| mesh.positions_mm[v as usize][2]);
+            assert!(zs.iter().all(|&z| z == zs[0]), "{zs:?} spans the step");
+        }
+        // A gentler step (5 mm = 0.8 %) is kept.
+        let points = grid(w, h, |x, _| if x < 5 { 600.0 } else { 605.0 });
+        let (_, report) =
+            build_mesh(w, h, &points, &normals, &texture, &MeshOptions::default()).unwrap();
+        assert_eq!(report.triangles_dropped, 0);
+        assert_eq!(report.triangles, 2 * 9 * 3);
+    }
+
+    #[test]
+    fn cells_with_a_missing_corner_give_no_triangles() {
+        let (w, h) = (4u32, 4u32);
+        let mut points = grid(w, h, |_, _| 500.0);
+        points[5] = [f32::NAN; 3]; // pixel (1, 1): corner of 4 cells
+        let normals = vec![[0.0, 0.0, -1.0]; 16];
+        let texture = GrayF32::new(w, h);
+        let (mesh, report) =
+            build_mesh(w, h, &points, &normals, &texture, &MeshOptions::default()).unwrap();
+        assert_eq!(report.vertices, 15);
+        assert_eq!(report.triangles, 2 * (9 - 4));
+        assert!(mesh.triangles.iter().flatten().all(|&v| (v as usize) < 15));
+    }
+
+    #[test]
+    fn mismatched_grids_are_an_error() {
+        let texture = GrayF32::new(4, 4);
+        let points = vec![[0.0, 0.0, 1.0]; 15];
+        let normals = vec![[0.0, 0.0, -1.0]; 16];
+        let err = build_mesh(4, 4, &points, &normals, &texture, &MeshOptions::default());
+        assert!(matches!(err, Err(MeshError::GridSize { got: 15, .. })));
+        let texture = GrayF32::new(8, 2);
+        let points = vec![[0.0, 0.0, 1.0]; 16];
+        let err = build_mesh(4, 4, &points, &normals, &texture, &MeshOptions::default());
+        assert!(matches!(
+            err,
+            Err(MeshError::GridSize {
+                what: "texture",
+                ..
+            })
+        ));
+    }
+}

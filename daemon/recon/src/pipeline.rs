@@ -1,0 +1,262 @@
+//! The pure reconstruction pipeline: decode → triangulate → fill small holes → points and
+//! normals → mesh.
+//!
+//! A [`Reconstructor`] owns the [`Triangulator`] of one calibration (its per-pixel camera rays
+//! are computed once) and is meant to be kept and reused for every capture made with that
+//! calibration; [`reconstruct`] is the one-shot convenience.
+//!
+//! Stage names reported to the observer, after the decoder's own: `"triangulate"`, `"fill"`,
+//! `"normals"`, `"mesh"`.
+
+use crate::fill::{FillOptions, FillReport, fill_small_holes};
+use crate::mesh::{Mesh, MeshError, MeshOptions, MeshReport, build_mesh};
+use rig_calibration::{Calibration, TriangulationError, Triangulator, normals_from_points};
+use rig_fringe::{
+    DecodeError, DecodeOptions, DecodeReport, Decoded, GrayF32, PatternDescription, StageObserver,
+    decode,
+};
+
+/// All knobs of the pipeline.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ReconOptions {
+    /// Decoder options (unwrap order, modulation threshold).
+    pub decode: DecodeOptions,
+    /// Hole filling.
+    pub fill: FillOptions,
+    /// Mesh building.
+    pub mesh: MeshOptions,
+}
+
+/// Figures about one reconstruction (what `report.json` holds besides timings).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ReconReport {
+    /// The decoder's figures (codec, fringe period, residues, marker cycle and confidence,
+    /// decoded fraction).
+    pub decode: DecodeReport,
+    /// Pixels with measured (triangulated) depth.
+    pub measured_px: usize,
+    /// Hole filling.
+    pub fill: FillReport,
+    /// Fraction of camera pixels with depth (measured or filled).
+    pub depth_fraction: f64,
+    /// Mesh figures.
+    pub mesh: MeshReport,
+}
+
+/// The result of reconstructing one capture.
+#[derive(Debug, Clone)]
+pub struct Reconstruction {
+    /// Depth z per camera pixel, mm, NaN where none (measured and filled).
+    pub depth_mm: GrayF32,
+    /// True where the depth was filled in by hole filling rather than measured (row-major).
+    pub filled: Vec<bool>,
+    /// The textured mesh (camera frame, mm).
+    pub mesh: Mesh,
+    /// The decoder's output: projector coordinates, modulation, mask, texture, intermediates.
+    pub decoded: Decoded,
+    /// Figures.
+    pub report: ReconReport,
+}
+
+impl Reconstruction {
+    /// True where the pixel has measured (not filled) depth.
+    pub fn measured(&self, index: usize) -> bool {
+        self.depth_mm
+            .as_raw()
+            .get(index)
+            .is_some_and(|z| z.is_finite())
+            && !self.filled.get(index).copied().unwrap_or(false)
+    }
+}
+
+/// Why a capture could not be reconstructed.
+#[derive(Debug, thiserror::Error)]
+pub enum ReconError {
+    /// The frames do not have the calibrated camera's size.
+    #[error(
+        "the calibration is for a {calibration_width}x{calibration_height} camera but the frames \
+         are {frame_width}x{frame_height}"
+    )]
+    CameraSizeMismatch {
+        /// Camera width in the calibration (px).
+        calibration_width: u32,
+        /// Camera height in the calibration (px).
+        calibration_height: u32,
+        /// Frame width (px).
+        frame_width: u32,
+        /// Frame height (px).
+        frame_height: u32,
+    },
+    /// The frames could not be decoded.
+    #[error("decoding failed")]
+    Decode(#[from] DecodeError),
+    /// The decoder produced neither projector columns nor rows.
+    #[error("the decoder produced no projector coordinates")]
+    NoProjectorCoordinates,
+    /// No camera pixel could be decoded.
+    #[error("no camera pixel could be decoded (no fringe signal anywhere)")]
+    NothingDecoded,
+    /// Decoded pixels exist but none triangulates in front of both devices: the calibration
+    /// does not belong to these frames.
+    #[error(
+        "{decoded} pixels were decoded but none gives a valid depth with this calibration \
+         (wrong calibration or pattern?)"
+    )]
+    NoDepth {
+        /// Pixels decoded.
+        decoded: usize,
+    },
+    /// The calibration cannot be used for triangulation.
+    #[error("triangulation is not possible with this calibration")]
+    Triangulation(#[from] TriangulationError),
+    /// The mesh could not be built.
+    #[error("cannot build the mesh")]
+    Mesh(#[from] MeshError),
+}
+
+/// The pipeline for one calibration; keep it and reuse it for many captures.
+#[derive(Debug, Clone)]
+pub struct Reconstructor {
+    triangulator: Triangulator,
+    options: ReconOptions,
+}
+
+impl Reconstructor {
+    /// Validates the calibration and precomputes its camera rays.
+    pub fn new(calibration: &Calibration, options: ReconOptions) -> Result<Self, ReconError> {
+        Ok(Self::from_triangulator(
+            Triangulator::new(calibration)?,
+            options,
+        ))
+    }
+
+    /// Uses an existing triangulator.
+    pub fn from_triangulator(triangulator: Triangulator, options: ReconOptions) -> Self {
+        Self {
+            triangulator,
+            options,
+        }
+    }
+
+    /// The options in use.
+    pub fn options(&self) -> &ReconOptions {
+        &self.options
+    }
+
+    /// The calibrated camera size `(width, height)`, px.
+    pub fn camera_size(&self) -> (u32, u32) {
+        self.triangulator.camera_size()
+    }
+
+    /// Reconstructs one capture from its frames (in the capture order of
+    /// [`rig_fringe::slides`]).
+    pub fn reconstruct(
+        &self,
+        pattern: &PatternDescription,
+        frames: &[GrayF32],
+        observer: &mut dyn StageObserver,
+    ) -> Result<Reconstruction, ReconError> {
+        let (cal_w, cal_h) = self.triangulator.camera_size();
+        if let Some(first) = frames.first() {
+            let (frame_w, frame_h) = first.dimensions();
+            if (frame_w, frame_h) != (cal_w, cal_h) {
+                return Err(ReconError::CameraSizeMismatch {
+                    calibration_width: cal_w,
+                    calibration_height: cal_h,
+                    frame_width: frame_w,
+                    frame_height: frame_h,
+                });
+            }
+        }
+        let decoded = decode(pattern, frames, &self.options.decode, observer)?;
+        let (width, height) = decoded.modulation.dimensions();
+
+        // Projector coordinates of trusted pixels only.
+        let (coordinates, columns) = match (&decoded.projector_x, &decoded.projector_y) {
+            (Some(x), _) => (x, true),
+            (None, Some(y)) => (y, false),
+            (None, None) => return Err(ReconError::NoProjectorCoordinates),
+        };
+        let trusted: Vec<f32> = coordinates
+            .as_raw()
+            .iter()
+            .zip(decoded.mask.as_raw())
+            .map(|(&c, &m)| if m >= 0.5 { c } else { f32::NAN })
+            .collect();
+        let decoded_px = trusted.iter().filter(|c| c.is_finite()).count();
+        if decoded_px == 0 {
+            return Err(ReconError::NothingDecoded);
+        }
+        let mut depth = if columns {
+            self.triangulator.depth_from_columns(&trusted)?
+        } else {
+            self.triangulator.depth_from_rows(&trusted)?
+        };
+        drop(trusted);
+        let measured_px = depth.iter().filter(|z| z.is_finite()).count();
+        observer.stage_done("triangulate");
+        if measured_px == 0 {
+            return Err(ReconError::NoDepth {
+                decoded: decoded_px,
+            });
+        }
+
+        let (filled, fill_report) = fill_small_holes(
+            width as usize,
+            height as usize,
+            &mut depth,
+            &self.options.fill,
+        );
+        observer.stage_done("fill");
+
+        let points = self.triangulator.points(&depth);
+        let normals = normals_from_points(width, height, &points);
+        observer.stage_done("normals");
+
+        let (mesh, mesh_report) = build_mesh(
+            width,
+            height,
+            &points,
+            &normals,
+            &decoded.texture,
+            &self.options.mesh,
+        )?;
+        drop((points, normals));
+        observer.stage_done("mesh");
+
+        let with_depth = measured_px + fill_report.filled_px;
+        let report = ReconReport {
+            decode: decoded.report.clone(),
+            measured_px,
+            fill: fill_report,
+            depth_fraction: with_depth as f64 / (f64::from(width) * f64::from(height)),
+            mesh: mesh_report,
+        };
+        let depth_mm = GrayF32::from_raw(width, height, depth).ok_or(MeshError::GridSize {
+            what: "depth map",
+            width,
+            height,
+            expected: width as usize * height as usize,
+            got: 0,
+        })?;
+        Ok(Reconstruction {
+            depth_mm,
+            filled,
+            mesh,
+            decoded,
+            report,
+        })
+    }
+}
+
+/// One-shot reconstruction: builds a [`Reconstructor`] for `calibration` and runs it once.
+/// Callers reconstructing many captures should keep a [`Reconstructor`] instead.
+pub fn reconstruct(
+    pattern: &PatternDescription,
+    calibration: &Calibration,
+    frames: &[GrayF32],
+    options: &ReconOptions,
+    observer: &mut dyn StageObserver,
+) -> Result<Reconstruction, ReconError> {
+    Reconstructor::new(calibration, options.clone())?.reconstruct(pattern, frames, observer)
+}

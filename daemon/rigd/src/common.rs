@@ -1,0 +1,110 @@
+//! Helpers shared by the subcommands: logging, loading calibration and pattern files, and the
+//! stage clock that times the pure pipeline from outside.
+
+use anyhow::{Context, Result, bail};
+use rig_calibration::Calibration;
+use rig_fringe::{PatternDescription, StageObserver};
+use rig_recon::output::StageTiming;
+use std::path::Path;
+use std::time::Instant;
+
+/// Logs to stderr with the given filter (`RUST_LOG` wins when set).
+pub fn init_logging(filter: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .or_else(|_| tracing_subscriber::EnvFilter::try_new(filter))
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+/// Loads a calibration: the rigd JSON file (DESIGN.md §7).
+pub fn load_calibration(path: &Path) -> Result<Calibration> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read calibration {}", path.display()))?;
+    let extension = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    match extension.as_deref() {
+        Some("xml" | "yml" | "yaml") => {
+            bail!(
+                "calibration {}: OpenCV FileStorage import is not available in this build; \
+                 use the rigd JSON calibration file",
+                path.display()
+            )
+        }
+        _ => serde_json::from_str(&text).with_context(|| {
+            format!(
+                "calibration {} is not a valid rigd calibration file",
+                path.display()
+            )
+        }),
+    }
+}
+
+/// The calibration as the rigd JSON file (with format and version tags).
+pub fn calibration_json(calibration: &Calibration) -> Result<String> {
+    let mut value = serde_json::to_value(calibration).context("serialising calibration")?;
+    if let Some(map) = value.as_object_mut() {
+        let mut tagged = serde_json::Map::new();
+        tagged.insert("format".into(), "rigd-calibration".into());
+        tagged.insert("version".into(), 1.into());
+        tagged.extend(std::mem::take(map));
+        value = serde_json::Value::Object(tagged);
+    }
+    let mut text = serde_json::to_string_pretty(&value).context("serialising calibration")?;
+    text.push('\n');
+    Ok(text)
+}
+
+/// Loads and validates a pattern description.
+pub fn load_pattern(path: &Path) -> Result<PatternDescription> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read pattern {}", path.display()))?;
+    PatternDescription::from_json(&text)
+        .with_context(|| format!("pattern {} is not usable", path.display()))
+}
+
+/// Times stages from outside the pure core: each `stage_done` records the time since the
+/// previous mark.
+#[derive(Debug)]
+pub struct StageClock {
+    last: Instant,
+    timings: Vec<StageTiming>,
+}
+
+impl StageClock {
+    /// Starts the clock now.
+    pub fn start() -> Self {
+        Self {
+            last: Instant::now(),
+            timings: Vec::new(),
+        }
+    }
+
+    /// Records the end of a stage named by the caller.
+    pub fn mark(&mut self, stage: &str) {
+        let now = Instant::now();
+        let ms = now.duration_since(self.last).as_secs_f64() * 1e3;
+        tracing::debug!(stage, ms, "stage done");
+        self.timings.push(StageTiming {
+            stage: stage.to_owned(),
+            ms,
+        });
+        self.last = now;
+    }
+
+    /// The timings so far, in order.
+    pub fn timings(&self) -> &[StageTiming] {
+        &self.timings
+    }
+}
+
+impl StageObserver for StageClock {
+    fn stage_done(&mut self, stage: &'static str) {
+        self.mark(stage);
+    }
+}
