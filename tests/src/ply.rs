@@ -143,7 +143,9 @@ pub fn read_vertices(bytes: &[u8]) -> Result<Vertices, PlyError> {
                 in_vertex = false;
             }
             ["property", "list", ..] if in_vertex => {
-                return Err(PlyError("list properties in vertex are not supported".into()));
+                return Err(PlyError(
+                    "list properties in vertex are not supported".into(),
+                ));
             }
             ["property", ty, name] if in_vertex => {
                 let ty = ScalarType::parse(ty)

@@ -1,7 +1,7 @@
 //! Real data: SLStudio's "2x3" phase-shift scan of a plastic skull
 //! (`../shared/data/slstudio-skull-procam`, GPL-3.0 data read at test time, never copied),
 //! decoded with rig-fringe's phase-shift codec, triangulated with SLStudio's published
-//! calibration and compared with SLStudio's own Gray-code reconstruction of the same pose
+//! calibration (`calibration/calibration.xml`, imported by rig-calibration) and compared with SLStudio's own Gray-code reconstruction of the same pose
 //! (SOURCE.md "Reference answer 2").
 //!
 //! Method: for each reference point with 360 < z < 430 mm, project it into the raw camera image
@@ -11,9 +11,9 @@
 use std::path::Path;
 use std::time::Instant;
 
-use nalgebra::{Matrix3, Point2, Point3, Rotation3, Vector3};
+use nalgebra::{Point2, Point3};
+use rig_calibration::opencv::{ImportHint, import_xml};
 use rig_calibration::triangulate::Triangulator;
-use rig_calibration::{Calibration, Distortion, Intrinsics, RigidTransform};
 use rig_fringe::{DecodeOptions, GrayF32, PatternDescription, StageObserver, decode};
 
 /// SLStudio masks the skull at "shading" > 55, their shading being 3× the fringe amplitude in
@@ -23,55 +23,9 @@ const MIN_MODULATION: f32 = 55.0 / 3.0 / 255.0;
 /// Reference points compared: only the skull's depth range (98 % of the cloud).
 const Z_RANGE_MM: (f64, f64) = (360.0, 430.0);
 
-/// SLStudio's calibration of this rig, `calibration/calibration.xml` (values as published in
-/// SOURCE.md "Reference answer 1").
-fn skull_calibration() -> Calibration {
-    let camera = Intrinsics {
-        width: 1688,
-        height: 1352,
-        fx: 2195.12036,
-        fy: 2195.12036,
-        cx: 843.5,
-        cy: 675.5,
-        skew: 0.0,
-        distortion: Distortion {
-            k1: -0.0580352657,
-            ..Distortion::NONE
-        },
-    };
-    let projector = Intrinsics {
-        width: 1824,
-        height: 1140,
-        fx: 2601.52563,
-        fy: 2601.52563,
-        cx: 866.541504,
-        cy: 1109.11121,
-        skew: 0.0,
-        distortion: Distortion {
-            k1: -0.0314900056,
-            ..Distortion::NONE
-        },
-    };
-    let rotation = Matrix3::new(
-        0.964402318,
-        -0.120346159,
-        0.235467508,
-        0.153437316,
-        0.979882836,
-        -0.127619177,
-        -0.215372086,
-        0.159205735,
-        0.963466883,
-    );
-    Calibration {
-        camera,
-        projector,
-        projector_from_camera: RigidTransform {
-            rotation: Rotation3::from_matrix_unchecked(rotation),
-            translation_mm: Vector3::new(-145.282562, -36.4983406, 67.9231644),
-        },
-    }
-}
+/// A depth error beyond this (mm) is a gross error: a wrong fringe period (one 114 px period
+/// is tens of mm here) or a mismatched pixel, not measurement noise.
+const GROSS_MM: f64 = 5.0;
 
 /// Records the wall time at the end of each decoder stage.
 struct StageTimer {
@@ -93,7 +47,11 @@ fn load_gray(path: &Path) -> GrayF32 {
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
         .into_luma8();
     let (w, h) = img.dimensions();
-    let samples = img.into_raw().into_iter().map(|v| f32::from(v) / 255.0).collect();
+    let samples = img
+        .into_raw()
+        .into_iter()
+        .map(|v| f32::from(v) / 255.0)
+        .collect();
     let Some(gray) = GrayF32::from_raw(w, h, samples) else {
         panic!("{}: sample count does not match {w}x{h}", path.display());
     };
@@ -178,13 +136,15 @@ fn skull_2x3_phase_shift_matches_slstudio_gray_code_reference() {
         .collect();
     println!("stages: {}", stages.join(", "));
     let up = decoded.projector_x.as_ref().unwrap();
-    let failures = rig_fringe::phase_shift::unwrap_failure_count(&decoded).unwrap();
+    let failures = rig_fringe::phase_shift::unwrap_failure_count(&decoded, MIN_MODULATION);
     println!(
         "decode {decode_ms:.1} ms; valid fraction {:.3}; unwrap failures {failures}",
         decoded.report.valid_fraction
     );
 
-    let calibration = skull_calibration();
+    // SLStudio's calibration of this rig (OpenCV FileStorage XML; it names its image sizes).
+    let xml = std::fs::read_to_string(root.join("calibration/calibration.xml")).unwrap();
+    let calibration = import_xml(&xml, ImportHint::default()).unwrap().calibration;
     let triangulator = Triangulator::new(&calibration).unwrap();
     let bytes = std::fs::read(root.join("skull_gray/pointCloud_gray_reference.ply")).unwrap();
     let cloud = rig_tests::ply::read_vertices(&bytes).unwrap();
@@ -227,11 +187,25 @@ fn skull_2x3_phase_shift_matches_slstudio_gray_code_reference() {
     let mut abs_dz: Vec<f64> = dz.iter().map(|d| d.abs()).collect();
     let median_abs = percentiles("|dz|", "mm", &mut abs_dz);
     let within_1mm = abs_dz.iter().filter(|&&d| d <= 1.0).count() as f64 / abs_dz.len() as f64;
-    println!("median |dz| {median_abs:.3} mm; within 1 mm {:.1} %", 100.0 * within_1mm);
-    percentiles("projector column (decoded − reprojected reference)", "px", &mut d_column);
+    let gross = abs_dz.iter().filter(|&&d| d > GROSS_MM).count();
+    println!(
+        "median |dz| {median_abs:.3} mm; within 1 mm {:.1} %; gross (|dz| > {GROSS_MM} mm) {gross}",
+        100.0 * within_1mm
+    );
+    percentiles(
+        "projector column (decoded − reprojected reference)",
+        "px",
+        &mut d_column,
+    );
 
-    // SOURCE.md's independent check compared 82,410 points; most of the skull must be decoded.
-    assert!(dz.len() >= 75_000, "only {} points compared", dz.len());
+    // SOURCE.md's independent check compared 82,410 points (modulation mask only, nearest
+    // pixel). The unwrap consistency check (0.25 fine periods) masks ~5 % more of them — and
+    // with them every gross error: without it 85 points are off by more than 5 mm.
+    assert!(dz.len() >= 72_000, "only {} points compared", dz.len());
+    assert!(
+        gross as f64 <= 1e-4 * dz.len() as f64,
+        "{gross} gross errors (|dz| > {GROSS_MM} mm)"
+    );
     assert!(median_abs <= 0.25, "median |dz| = {median_abs} mm");
     assert!(median_dz.abs() <= 0.05, "median dz = {median_dz} mm");
 }

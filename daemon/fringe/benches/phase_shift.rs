@@ -28,7 +28,8 @@ fn frames(width: u32, height: u32) -> (PatternDescription, Vec<GrayF32>) {
                 // Projector column seen by camera pixel (x, y), and a dim, uneven albedo.
                 let column = 20.0 + 1.05 * f64::from(x) + 0.02 * f64::from(y);
                 let albedo = 0.1 + 0.05 * (f64::from(y) / 97.0).sin();
-                let v = albedo * (0.5 + 0.5 * (TAU * column / pitch - TAU * f64::from(k) / 3.0).cos());
+                let v =
+                    albedo * (0.5 + 0.5 * (TAU * column / pitch - TAU * f64::from(k) / 3.0).cos());
                 image::Luma([v as f32])
             }));
         }

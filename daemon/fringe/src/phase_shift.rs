@@ -20,18 +20,19 @@
 //! [`DecodeOptions::min_modulation`], every level agrees with the one below to within
 //! [`DecodeOptions::max_unwrap_disagreement`] fine periods, and the coordinate lies on the
 //! projector. Pixels that have the modulation but fail the other two are *unwrap failures*:
-//! masked, marked in the `unwrap_failures` intermediate and counted by [`unwrap_failure_count`].
+//! masked, and counted by [`unwrap_failure_count`].
 //!
-//! Intermediates (camera-sized, in this order): per axis (`columns`, `rows`) and frequency index
-//! `f` (into `periods_across`) `modulation_<axis>_<f>` and `wrapped_phase_<axis>_<f>` (rad,
-//! `[0, 2π)`, offset removed); per axis `unwrapped_phase_<axis>` (rad, finest level, before
-//! masking) and `unwrap_disagreement_<axis>` (largest |disagreement| over levels, fine periods);
-//! then `unwrap_failures` (labels: 1 = enough modulation but inconsistent levels or off the
-//! projector).
-//! [`Decoded::modulation`] (the smallest modulation over all frequencies and axes) and
-//! [`Decoded::mask`] are not repeated there.
+//! [`Decoded::modulation`] is the smallest modulation over all frequencies and axes (the mask
+//! test); [`Decoded::texture`] is the white frame if the pattern has one, else the mean of all
+//! frames. Intermediates (camera-sized, in this order), per axis (`columns`, `rows`):
+//! `wrapped_phase_<axis>_<f>` for each frequency index `f` (into `periods_across`), coarse →
+//! fine (rad, `[0, 2π)`, offset removed), `unwrapped_phase_<axis>` (rad, finest level, before
+//! masking) and `unwrap_disagreement_<axis>` (largest |disagreement| over levels, fine
+//! periods). Modulation and mask are not repeated there.
 //!
-//! Work is split into bands of rows run in parallel (rayon); everything is `f32`.
+//! Two passes over bands of rows, run in parallel (rayon), all in `f32`: wrapped phase,
+//! modulation and texture (stage `wrapped_phase`), then temporal unwrapping and mask (stage
+//! `temporal_unwrap`); the decoder is memory-bound, so each pass writes only what is returned.
 
 use crate::decode::check_frames;
 use crate::{
@@ -139,99 +140,107 @@ pub fn decode(
             reason: format!("{max_disagreement} must be in (0, 0.5] fine periods"),
         });
     }
+    let min_modulation = options.min_modulation;
+    if min_modulation.is_nan() {
+        return Err(DecodeError::InvalidOption {
+            option: "min_modulation",
+            reason: "NaN".into(),
+        });
+    }
     let (width, height) = frames[0].dimensions();
-    let (w, h) = (width as usize, height as usize);
-    let n = w * h;
+    let (w, n) = (width as usize, width as usize * height as usize);
     let raw: Vec<&[f32]> = frames.iter().map(|f| f.as_raw().as_slice()).collect();
     let axes = plan(pattern, ps);
-
-    // Stage 1: wrapped phase (turns) and modulation of every level.
     let level_count: usize = axes.iter().map(|a| a.levels.len()).sum();
+
+    // Stage 1: wrapped phase of every level, the weakest modulation, the texture.
     let mut wrapped = vec![vec![0.0f32; n]; level_count];
-    let mut modulation = vec![vec![0.0f32; n]; level_count];
+    let mut min_mod = vec![0.0f32; n];
+    let mut texture = if ps.white_frame {
+        Vec::new()
+    } else {
+        vec![0.0f32; n]
+    };
     {
         let levels: Vec<&Level> = axes.iter().flat_map(|a| a.levels.iter()).collect();
-        let mut planes: Vec<&mut [f32]> = wrapped
-            .iter_mut()
-            .chain(modulation.iter_mut())
-            .map(|p| p.as_mut_slice())
-            .collect();
+        let mut planes: Vec<&mut [f32]> = vec![min_mod.as_mut_slice()];
+        planes.extend(wrapped.iter_mut().map(|p| p.as_mut_slice()));
+        if !ps.white_frame {
+            planes.push(texture.as_mut_slice());
+        }
+        let texture_scale = 1.0 / raw.len() as f32;
         for_each_band(&mut planes, w, |first_row, band| {
-            let (wrapped_band, modulation_band) = band.split_at_mut(level_count);
-            let rows = wrapped_band.first().map_or(0, |p| p.len() / w);
+            let (min_band, rest) = band.split_at_mut(1);
+            let (wrapped_band, texture_band) = rest.split_at_mut(level_count);
+            let rows = min_band[0].len() / w;
             let mut s = vec![0.0f32; w];
             let mut c = vec![0.0f32; w];
             for row in 0..rows {
+                let local = row * w..(row + 1) * w;
                 let start = (first_row + row) * w;
-                for (li, level) in levels.iter().enumerate() {
+                let min_row = &mut min_band[0][local.clone()];
+                min_row.fill(f32::INFINITY);
+                for (level, plane) in levels.iter().zip(wrapped_band.iter_mut()) {
                     wrapped_phase_row(
                         level,
                         &raw,
                         start,
                         &mut s,
                         &mut c,
-                        &mut wrapped_band[li][row * w..(row + 1) * w],
-                        &mut modulation_band[li][row * w..(row + 1) * w],
+                        &mut plane[local.clone()],
+                        min_row,
                     );
                 }
+                if let Some(texture_plane) = texture_band.first_mut() {
+                    let out = &mut texture_plane[local];
+                    out.fill(0.0);
+                    for frame in &raw {
+                        for (o, &v) in out.iter_mut().zip(&frame[start..start + w]) {
+                            *o += v;
+                        }
+                    }
+                    for o in out.iter_mut() {
+                        *o *= texture_scale;
+                    }
+                }
             }
-            (0, 0)
+            0
         });
     }
     observer.stage_done("wrapped_phase");
 
     // Stage 2: temporal unwrapping, consistency, coordinates and mask.
-    let min_modulation = options.min_modulation;
     let mut mask = vec![0.0f32; n];
-    let mut failed = vec![0.0f32; n];
-    let mut min_mod = vec![0.0f32; n];
     let mut unwrapped: Vec<Vec<f32>> = axes.iter().map(|_| vec![0.0f32; n]).collect();
     let mut disagreement: Vec<Vec<f32>> = axes.iter().map(|_| vec![0.0f32; n]).collect();
     let mut coords: Vec<Vec<f32>> = axes.iter().map(|_| vec![0.0f32; n]).collect();
-    let (valid, unwrap_failures) = {
+    let valid = {
         let axis_count = axes.len();
-        let mut planes: Vec<&mut [f32]> = vec![
-            mask.as_mut_slice(),
-            min_mod.as_mut_slice(),
-            failed.as_mut_slice(),
-        ];
+        let mut planes: Vec<&mut [f32]> = vec![mask.as_mut_slice()];
         planes.extend(unwrapped.iter_mut().map(|p| p.as_mut_slice()));
         planes.extend(disagreement.iter_mut().map(|p| p.as_mut_slice()));
         planes.extend(coords.iter_mut().map(|p| p.as_mut_slice()));
-        let wrapped = &wrapped;
-        let modulation = &modulation;
-        let axes = &axes;
+        let (wrapped, min_mod, axes) = (&wrapped, &min_mod, &axes);
         for_each_band(&mut planes, w, |first_row, band| {
-            let (head, rest) = band.split_at_mut(3);
+            let (mask_band, rest) = band.split_at_mut(1);
             let (unwrapped_band, rest) = rest.split_at_mut(axis_count);
             let (disagreement_band, coord_band) = rest.split_at_mut(axis_count);
-            let (mask_band, rest) = head.split_at_mut(1);
-            let (min_mod_band, failed_band) = rest.split_at_mut(1);
             let rows = mask_band[0].len() / w;
             let mut turns = vec![0.0f32; w];
             let mut worst = vec![0.0f32; w];
-            let mut strong = vec![0.0f32; w];
-            let mut consistent = vec![0.0f32; w];
             let mut valid = 0usize;
-            let mut failures = 0usize;
             for row in 0..rows {
                 let local = row * w..(row + 1) * w;
                 let global = (first_row + row) * w..(first_row + row + 1) * w;
-                // Weakest modulation over all levels (NaN if any is NaN) and its test.
-                let min_row = &mut min_mod_band[0][local.clone()];
-                min_row.fill(f32::INFINITY);
-                strong.fill(1.0);
-                for plane in modulation.iter() {
-                    for ((m, st), &v) in min_row
-                        .iter_mut()
-                        .zip(&mut strong)
-                        .zip(&plane[global.clone()])
-                    {
-                        *m = if v < *m || v.is_nan() { v } else { *m };
-                        *st = if v >= min_modulation { *st } else { 0.0 };
-                    }
+                let mask_row = &mut mask_band[0][local.clone()];
+                // Start from the modulation test; each axis may clear a pixel.
+                for (m, &modulation) in mask_row.iter_mut().zip(&min_mod[global.clone()]) {
+                    *m = if modulation >= min_modulation {
+                        1.0
+                    } else {
+                        0.0
+                    };
                 }
-                consistent.fill(1.0);
                 let mut level_index = 0;
                 for (ai, axis) in axes.iter().enumerate() {
                     let axis_planes = &wrapped[level_index..level_index + axis.levels.len()];
@@ -248,13 +257,13 @@ pub fn decode(
                     let cue_pitch = coarsest.pitch_px as f32;
                     let pitch = finest.pitch_px as f32;
                     let last = (axis.extent_px - 0.5) as f32;
-                    for (((((t, &d), coord), unwrapped), disagreement), cons) in turns
+                    for (((((t, &d), coord), unwrapped), disagreement), m) in turns
                         .iter()
                         .zip(&worst)
                         .zip(&mut coord_band[ai][local.clone()])
                         .zip(&mut unwrapped_band[ai][local.clone()])
                         .zip(&mut disagreement_band[ai][local.clone()])
-                        .zip(&mut consistent)
+                        .zip(mask_row.iter_mut())
                     {
                         let mut c = t * pitch;
                         if c >= cue_pitch - 0.5 {
@@ -264,33 +273,17 @@ pub fn decode(
                         *unwrapped = c * (std::f32::consts::TAU / pitch);
                         *disagreement = d;
                         let good = d <= max_disagreement && c >= -0.5 && c <= last;
-                        *cons = if good { *cons } else { 0.0 };
+                        *m = if good { *m } else { 0.0 };
                     }
                 }
-                for (((&st, &cons), (m, f)), x) in strong
-                    .iter()
-                    .zip(&consistent)
-                    .zip(
-                        mask_band[0][local.clone()]
-                            .iter_mut()
-                            .zip(&mut failed_band[0][local.clone()]),
-                    )
-                    .zip(0..w)
-                {
-                    let ok = st > 0.0 && cons > 0.0;
-                    let failure = st > 0.0 && cons == 0.0;
-                    *m = if ok { 1.0 } else { 0.0 };
-                    *f = if failure { 1.0 } else { 0.0 };
-                    valid += usize::from(ok);
-                    failures += usize::from(failure);
-                    if !ok {
-                        for plane in coord_band.iter_mut() {
-                            plane[row * w + x] = f32::NAN;
-                        }
+                for plane in coord_band.iter_mut() {
+                    for (coord, &m) in plane[local.clone()].iter_mut().zip(mask_row.iter()) {
+                        *coord = if m > 0.0 { *coord } else { f32::NAN };
                     }
                 }
+                valid += mask_row.iter().filter(|&&m| m > 0.0).count();
             }
-            (valid, failures)
+            valid
         })
     };
     observer.stage_done("temporal_unwrap");
@@ -301,10 +294,11 @@ pub fn decode(
             .copied()
             .filter(|m| m.is_finite())
             .fold(f32::NEG_INFINITY, f32::max);
+        let strong = min_mod.iter().filter(|&&m| m >= min_modulation).count();
         let reason = if best.is_finite() {
             format!(
                 "no pixel is decoded: largest modulation {best:.4} (min_modulation \
-                 {min_modulation}), {unwrap_failures} pixels failed temporal unwrapping"
+                 {min_modulation}), {strong} pixels failed temporal unwrapping"
             )
         } else {
             "no finite samples in the frames".to_owned()
@@ -312,36 +306,17 @@ pub fn decode(
         return Err(DecodeError::NoFringeSignal(reason));
     }
 
-    // Stage 3: texture.
-    let texture = if ps.white_frame {
-        frames[0].clone()
-    } else {
-        mean_image(&raw, w, h)
-    };
-    observer.stage_done("texture");
-
     let image = |data: Vec<f32>| GrayF32::from_raw(width, height, data);
     let mut projector_x = None;
     let mut projector_y = None;
-    let mut intermediates = Vec::with_capacity(2 * level_count + 2 * axes.len());
-    let mut wrapped_iter = wrapped.into_iter();
-    let mut modulation_iter = modulation.into_iter();
+    let mut intermediates = Vec::with_capacity(level_count + 2 * axes.len());
+    let mut wrapped_planes = wrapped.into_iter();
     for (((axis, unwrapped), disagreement), coords) in
         axes.iter().zip(unwrapped).zip(disagreement).zip(coords)
     {
         let names = &INTERMEDIATE_NAMES[axis.suffix()];
-        for level in &axis.levels {
-            let (Some(m), Some(t)) = (modulation_iter.next(), wrapped_iter.next()) else {
-                break;
-            };
-            if let Some(img) = image(m) {
-                intermediates.push(Intermediate {
-                    name: names.modulation[level.frequency],
-                    kind: IntermediateKind::Scalar,
-                    image: img,
-                });
-            }
-            if let Some(img) = image(t) {
+        for (level, phase) in axis.levels.iter().zip(wrapped_planes.by_ref()) {
+            if let Some(img) = image(phase) {
                 intermediates.push(Intermediate {
                     name: names.wrapped[level.frequency],
                     kind: IntermediateKind::Phase,
@@ -368,15 +343,14 @@ pub fn decode(
             Axis::Rows => projector_y = image(coords),
         }
     }
-    if let Some(img) = image(failed) {
-        intermediates.push(Intermediate {
-            name: UNWRAP_FAILURES,
-            kind: IntermediateKind::Labels,
-            image: img,
-        });
-    }
-    // The buffers have exactly width × height samples, so `from_raw` cannot fail here.
-    let (Some(modulation), Some(mask)) = (image(min_mod), image(mask)) else {
+    let texture = if ps.white_frame {
+        Some(frames[0].clone())
+    } else {
+        image(texture)
+    };
+    // Every buffer has exactly width × height samples, so `from_raw` cannot fail here.
+    let (Some(modulation), Some(mask), Some(texture)) = (image(min_mod), image(mask), texture)
+    else {
         return Err(DecodeError::NoFringeSignal(
             "internal buffer size mismatch".into(),
         ));
@@ -398,22 +372,21 @@ pub fn decode(
     })
 }
 
-/// Name of the intermediate marking unwrap failures.
-pub const UNWRAP_FAILURES: &str = "unwrap_failures";
-
-/// Number of unwrap failures of a phase-shift decode (pixels with enough modulation whose
-/// frequency levels disagree or that decode off the projector); `None` for other codecs.
-pub fn unwrap_failure_count(decoded: &Decoded) -> Option<usize> {
+/// Number of unwrap failures of a decode made with `min_modulation`: pixels whose (weakest)
+/// modulation passes but that are masked, because their frequency levels disagree or they
+/// decode off the projector.
+pub fn unwrap_failure_count(decoded: &Decoded, min_modulation: f32) -> usize {
     decoded
-        .intermediates
+        .modulation
+        .as_raw()
         .iter()
-        .find(|i| i.name == UNWRAP_FAILURES)
-        .map(|i| i.image.as_raw().iter().filter(|&&v| v > 0.5).count())
+        .zip(decoded.mask.as_raw())
+        .filter(|&(&m, &k)| m >= min_modulation && k == 0.0)
+        .count()
 }
 
 /// Static names of one axis's intermediates (names are `&'static str`).
 struct AxisNames {
-    modulation: [&'static str; crate::pattern::MAX_PHASE_SHIFT_FREQUENCIES],
     wrapped: [&'static str; crate::pattern::MAX_PHASE_SHIFT_FREQUENCIES],
     unwrapped: &'static str,
     disagreement: &'static str,
@@ -422,16 +395,6 @@ struct AxisNames {
 /// Intermediate names for columns (0) and rows (1).
 const INTERMEDIATE_NAMES: [AxisNames; 2] = [
     AxisNames {
-        modulation: [
-            "modulation_columns_0",
-            "modulation_columns_1",
-            "modulation_columns_2",
-            "modulation_columns_3",
-            "modulation_columns_4",
-            "modulation_columns_5",
-            "modulation_columns_6",
-            "modulation_columns_7",
-        ],
         wrapped: [
             "wrapped_phase_columns_0",
             "wrapped_phase_columns_1",
@@ -446,16 +409,6 @@ const INTERMEDIATE_NAMES: [AxisNames; 2] = [
         disagreement: "unwrap_disagreement_columns",
     },
     AxisNames {
-        modulation: [
-            "modulation_rows_0",
-            "modulation_rows_1",
-            "modulation_rows_2",
-            "modulation_rows_3",
-            "modulation_rows_4",
-            "modulation_rows_5",
-            "modulation_rows_6",
-            "modulation_rows_7",
-        ],
         wrapped: [
             "wrapped_phase_rows_0",
             "wrapped_phase_rows_1",
@@ -471,8 +424,9 @@ const INTERMEDIATE_NAMES: [AxisNames; 2] = [
     },
 ];
 
-/// Wrapped phase (rad, `[0, 2π)`, offset removed) and modulation of one level over one row.
-/// `s` and `c` are scratch rows.
+/// Wrapped phase (rad, `[0, 2π)`, offset removed) of one level over one row; lowers
+/// `min_modulation` to this level's modulation where it is weaker (NaN sticks). `s` and `c`
+/// are scratch rows.
 fn wrapped_phase_row(
     level: &Level,
     frames: &[&[f32]],
@@ -480,7 +434,7 @@ fn wrapped_phase_row(
     s: &mut [f32],
     c: &mut [f32],
     wrapped: &mut [f32],
-    modulation: &mut [f32],
+    min_modulation: &mut [f32],
 ) {
     let w = s.len();
     s.fill(0.0);
@@ -496,11 +450,16 @@ fn wrapped_phase_row(
     let offset = level.offset_turns;
     for (((t, m), &s), &c) in wrapped
         .iter_mut()
-        .zip(modulation.iter_mut())
+        .zip(min_modulation.iter_mut())
         .zip(&*s)
         .zip(&*c)
     {
-        *m = scale * (s * s + c * c).sqrt();
+        let modulation = scale * (s * s + c * c).sqrt();
+        *m = if (modulation < *m) | modulation.is_nan() {
+            modulation
+        } else {
+            *m
+        };
         *t = wrap_turns(atan2_turns(-s, c) - offset) * std::f32::consts::TAU;
     }
 }
@@ -537,7 +496,7 @@ fn unwrap_row(
             let predicted = *t * ratio;
             let unwrapped = fine + round_nearest(predicted - fine);
             let d = (predicted - unwrapped).abs();
-            *wst = if d > *wst || d.is_nan() { d } else { *wst };
+            *wst = if (d > *wst) | d.is_nan() { d } else { *wst };
             *t = unwrapped;
         }
     }
@@ -597,44 +556,18 @@ fn atan2_turns(y: f32, x: f32) -> f32 {
     }
     let r = if r >= 1.0 { 0.0 } else { r };
     // Written as a select, not an early return, so that the caller's loop vectorises.
-    if x.is_nan() || y.is_nan() {
-        f32::NAN
-    } else {
-        r
-    }
-}
-
-/// Mean of all frames, pixel by pixel.
-fn mean_image(frames: &[&[f32]], w: usize, h: usize) -> GrayF32 {
-    let mut out = vec![0.0f32; w * h];
-    let scale = 1.0 / frames.len().max(1) as f32;
-    out.par_chunks_mut(w * BAND_ROWS)
-        .enumerate()
-        .for_each(|(band, chunk)| {
-            let start = band * w * BAND_ROWS;
-            let end = start + chunk.len();
-            for f in frames {
-                for (o, &v) in chunk.iter_mut().zip(&f[start..end]) {
-                    *o += v;
-                }
-            }
-            for o in chunk.iter_mut() {
-                *o *= scale;
-            }
-        });
-    // `out` has w × h samples (the frames' size).
-    GrayF32::from_raw(w as u32, h as u32, out).unwrap_or_default()
+    if x.is_nan() | y.is_nan() { f32::NAN } else { r }
 }
 
 /// Splits each plane (all `w × h`) into bands of [`BAND_ROWS`] rows and runs `f(first_row,
-/// band_planes)` on the bands in parallel; returns the sum of the `(usize, usize)` counts.
-fn for_each_band<F>(planes: &mut [&mut [f32]], w: usize, f: F) -> (usize, usize)
+/// band_planes)` on the bands in parallel; returns the sum of the counts `f` returns.
+fn for_each_band<F>(planes: &mut [&mut [f32]], w: usize, f: F) -> usize
 where
-    F: Fn(usize, &mut [&mut [f32]]) -> (usize, usize) + Sync,
+    F: Fn(usize, &mut [&mut [f32]]) -> usize + Sync,
 {
     let band_len = w * BAND_ROWS;
     let Some(len) = planes.first().map(|p| p.len()) else {
-        return (0, 0);
+        return 0;
     };
     let band_count = len.div_ceil(band_len.max(1));
     let mut bands: Vec<Vec<&mut [f32]>> = (0..band_count)
@@ -649,7 +582,7 @@ where
         .into_par_iter()
         .enumerate()
         .map(|(b, mut band)| f(b * BAND_ROWS, &mut band))
-        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+        .sum()
 }
 
 #[cfg(test)]
@@ -754,26 +687,20 @@ mod tests {
         assert!(d.texture.pixels().all(|t| (t[0] - 0.4).abs() < 1e-5));
         assert_eq!(d.report.codec, "phase-shift");
         assert_eq!(d.report.valid_fraction, 1.0);
-        assert_eq!(unwrap_failure_count(&d), Some(0));
-        assert_eq!(
-            stages.0,
-            ["wrapped_phase", "temporal_unwrap", "texture", "outputs"]
-        );
+        assert_eq!(unwrap_failure_count(&d, 0.05), 0);
+        assert_eq!(stages.0, ["wrapped_phase", "temporal_unwrap", "outputs"]);
         let names: Vec<&str> = d.intermediates.iter().map(|i| i.name).collect();
         assert_eq!(
             names,
             [
-                "modulation_columns_1",
                 "wrapped_phase_columns_1",
-                "modulation_columns_0",
                 "wrapped_phase_columns_0",
                 "unwrapped_phase_columns",
                 "unwrap_disagreement_columns",
-                "unwrap_failures",
             ]
         );
         // Wrapped phase of the 16-period level is 2π x / 114 mod 2π (rad).
-        let wrapped = &d.intermediates[3].image;
+        let wrapped = &d.intermediates[1].image;
         for x in [0u32, 50, 113, 114, 1000, 1823] {
             let expected =
                 (std::f64::consts::TAU * f64::from(x) / 114.0).rem_euclid(std::f64::consts::TAU);
@@ -922,7 +849,7 @@ mod tests {
                 "x {x}"
             );
         }
-        assert_eq!(unwrap_failure_count(&d), Some(100));
+        assert_eq!(unwrap_failure_count(&d, 0.05), 100);
         let expected_valid = (16 * 1824 - 4 * 1824 - 100) as f64 / (16.0 * 1824.0);
         assert!((d.report.valid_fraction - expected_valid).abs() < 1e-12);
         // A looser threshold accepts them (0.4 ≤ 0.45) — and then they decode one period off
@@ -932,7 +859,7 @@ mod tests {
             ..options()
         };
         let d = decode(&p, &frames, &loose, &mut ()).unwrap();
-        assert_eq!(unwrap_failure_count(&d), Some(0));
+        assert_eq!(unwrap_failure_count(&d, 0.05), 0);
     }
 
     #[test]
@@ -948,7 +875,7 @@ mod tests {
         assert_eq!(d.mask.get_pixel(10, 10)[0], 0.0);
         assert!(d.projector_x.as_ref().unwrap().get_pixel(10, 10)[0].is_nan());
         assert_eq!(d.mask.get_pixel(11, 10)[0], 1.0);
-        assert_eq!(unwrap_failure_count(&d), Some(0));
+        assert_eq!(unwrap_failure_count(&d, 0.05), 0);
 
         for f in &mut frames {
             f.pixels_mut().for_each(|v| v[0] = f32::NAN);
