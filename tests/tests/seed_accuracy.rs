@@ -542,3 +542,40 @@ fn print_projector_column_ranges() {
         );
     }
 }
+
+/// Stage timings of one face decode (diagnostics; ignored).
+#[test]
+#[ignore]
+fn print_stage_times() {
+    struct Clock(std::time::Instant, Vec<(&'static str, f64)>);
+    impl rig_fringe::StageObserver for Clock {
+        fn stage_done(&mut self, stage: &'static str) {
+            let now = std::time::Instant::now();
+            self.1.push((stage, (now - self.0).as_secs_f64() * 1e3));
+            self.0 = now;
+        }
+    }
+    let s = setup();
+    let face = trace(&s, &Scene::default_face().expect("face"));
+    let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
+    let Codec::Seed(seed) = pattern.codec else {
+        unreachable!()
+    };
+    let frames: Vec<_> = slides(&pattern)
+        .iter()
+        .enumerate()
+        .map(|(i, sl)| face.capture(&sl.image, 11 + i as u64).normalized)
+        .collect();
+    for _ in 0..3 {
+        let mut clock = Clock(std::time::Instant::now(), Vec::new());
+        let _ = decode_tuned(
+            &pattern,
+            &seed,
+            &frames,
+            &DecodeOptions::default(),
+            &SeedTuning::default(),
+            &mut clock,
+        );
+        println!("{:?}", clock.1);
+    }
+}
