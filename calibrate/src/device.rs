@@ -120,25 +120,30 @@ pub(crate) fn initial_lens(
     let (w, h) = (f64::from(width), f64::from(height));
     let same = constraints.fixed_aspect_ratio.is_some();
     let centre = ((w - 1.0) / 2.0, (h - 1.0) / 2.0);
+    // Closed forms in decreasing generality; narrow fields of view with noisy corners can
+    // make the general ones fail, and a single common focal length is the most robust start
+    // (the solver frees the aspect ratio and principal point afterwards if allowed).
+    let known_centre = |cx: f64, cy: f64| {
+        focal_with_known_centre(&hs, cx, cy, same)
+            .or_else(|| focal_with_known_centre(&hs, cx, cy, true))
+            .map(|(fx, fy)| (fx, fy, cx, cy))
+    };
     let lin = match constraints.fixed_centre(width, height) {
-        Some((cx, cy)) => {
-            focal_with_known_centre(&hs, cx, cy, same).map(|(fx, fy)| (fx, fy, cx, cy))
-        }
+        Some((cx, cy)) => known_centre(cx, cy),
         None => zhang_intrinsics(&hs, w, h)
             .filter(|z| {
-                // Accept Zhang only if its principal point is plausible (inside 1.5× the image).
+                // Accept Zhang only if its principal point is plausible (within the image
+                // plus a quarter of it on each side).
                 z.cx > -0.25 * w
                     && z.cx < 1.25 * w
                     && z.cy > -0.25 * h
                     && z.cy < 1.25 * h
                     && z.fx > 0.0
                     && z.fy > 0.0
+                    && (z.fx / z.fy - 1.0).abs() < 0.2
             })
             .map(|z| (z.fx, z.fy, z.cx, z.cy))
-            .or_else(|| {
-                focal_with_known_centre(&hs, centre.0, centre.1, same)
-                    .map(|(fx, fy)| (fx, fy, centre.0, centre.1))
-            }),
+            .or_else(|| known_centre(centre.0, centre.1)),
     };
     let Some((mut fx, mut fy, cx, cy)) = lin else {
         return Err(CalibrateError::Degenerate(
