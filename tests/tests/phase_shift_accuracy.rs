@@ -1,0 +1,409 @@
+//! Ground-truth accuracy of the phase-shift codec on the simulated rig: every slide of
+//! `examples/phase-shift-1280x1024.pattern.json` captured → `rig_fringe::decode` → triangulate
+//! → compare depth (mm) and projector column (px) with the simulator's exact answer.
+//!
+//! The issue's targets (face at ~600 mm, 1280×1024, baseline 200 mm, 8-bit, σ = 2 DN), over
+//! the pixels both camera and projector see (`GroundTruth::both_see`): RMS |Δz| ≤ 0.15 mm,
+//! ≥ 97 % of those pixels reconstructed, none off by more than 2 mm; plane and sphere RMS
+//! ≤ 0.05 mm; no gross errors at a sphere's limb (what cannot be decoded is masked).
+//!
+//! Every figure is computed over two masks and labelled with it:
+//! - `both_see`: all pixels both camera and projector see (the issue's mask). Silhouette
+//!   pixels there mix surfaces through the camera PSF, a physical bias no decoder removes.
+//! - `interior(2)`: `both_see_interior(2)`, `both_see` eroded by 2 px past that mixing.
+//!
+//! `phase_shift_accuracy_table` prints scene × noise × gamma and the pattern candidates that
+//! were measured to choose the example (run with `--nocapture`).
+
+use rig_calibration::triangulate::Triangulator;
+use rig_fringe::{
+    Axis, Codec, DecodeOptions, PatternDescription, PhaseShiftAxis, PhaseShiftPattern,
+    ProjectorSize, SlideQuantization, decode, phase_shift::unwrap_failure_count, slides,
+};
+use rig_sim::{CameraSettings, GeometryBuffer, Scene, SimRig};
+
+/// The booth's phase-shift pattern as shipped in `examples/`.
+const EXAMPLE_JSON: &str = include_str!("../../examples/phase-shift-1280x1024.pattern.json");
+
+/// Gross error threshold (mm).
+const GROSS_MM: f64 = 2.0;
+
+/// A columns-only phase-shift pattern for the 1280×1024 booth projector, slides rounded to
+/// 8 bits as the projector shows them.
+fn columns(steps: u32, periods_across: &[f64]) -> PatternDescription {
+    PatternDescription::new(
+        ProjectorSize {
+            width: 1280,
+            height: 1024,
+        },
+        Codec::PhaseShift(PhaseShiftPattern {
+            quantization: SlideQuantization::EightBit,
+            ..PhaseShiftPattern::new(vec![PhaseShiftAxis {
+                axis: Axis::Columns,
+                steps,
+                periods_across: periods_across.to_vec(),
+            }])
+        }),
+    )
+}
+
+/// The example file, parsed and validated.
+fn example() -> PatternDescription {
+    PatternDescription::from_json(EXAMPLE_JSON).expect("the example pattern parses and validates")
+}
+
+/// Accuracy figures of one decode over one mask.
+#[derive(Debug, Clone, Copy)]
+struct Figures {
+    /// Pixels in the mask.
+    pixels: usize,
+    median_mm: f64,
+    rms_mm: f64,
+    max_mm: f64,
+    /// Reconstructed fraction of the mask's pixels.
+    coverage: f64,
+    /// Reconstructed pixels off by more than [`GROSS_MM`].
+    gross: usize,
+    median_px: f64,
+    rms_px: f64,
+}
+
+impl Figures {
+    fn gross_fraction(&self) -> f64 {
+        self.gross as f64 / ((self.coverage * self.pixels as f64).max(1.0))
+    }
+}
+
+/// Figures of one decode over `both_see` and over `both_see_interior(2)`, plus pixels decoded
+/// outside `both_see` and unwrap failures (inside the image).
+#[derive(Debug, Clone, Copy)]
+struct Measured {
+    both: Figures,
+    interior: Figures,
+    decoded_outside: usize,
+    unwrap_failures: usize,
+}
+
+/// One capture condition.
+#[derive(Debug, Clone, Copy)]
+struct Condition {
+    noise_dn: f64,
+    gamma: f64,
+}
+
+impl Default for Condition {
+    /// The issue's conditions: σ = 2 DN, linear response.
+    fn default() -> Self {
+        Self {
+            noise_dn: 2.0,
+            gamma: 1.0,
+        }
+    }
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+fn figures(depth: &[f32], px: &[f32], gt: &rig_sim::GroundTruth, mask: &[bool]) -> Figures {
+    let (mut dz, mut dpx) = (Vec::new(), Vec::new());
+    let mut pixels = 0usize;
+    for i in 0..depth.len() {
+        if !mask[i] {
+            continue;
+        }
+        pixels += 1;
+        let z = depth[i];
+        if z.is_finite() {
+            dz.push((f64::from(z) - gt.depth_mm[i]).abs());
+            dpx.push((f64::from(px[i]) - gt.projector_x[i]).abs());
+        }
+    }
+    let n = dz.len().max(1) as f64;
+    let rms_mm = (dz.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let rms_px = (dpx.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let gross = dz.iter().filter(|&&e| e > GROSS_MM).count();
+    dz.sort_by(f64::total_cmp);
+    dpx.sort_by(f64::total_cmp);
+    Figures {
+        pixels,
+        median_mm: percentile(&dz, 0.5),
+        rms_mm,
+        max_mm: dz.last().copied().unwrap_or(f64::NAN),
+        coverage: dz.len() as f64 / pixels.max(1) as f64,
+        gross,
+        median_px: percentile(&dpx, 0.5),
+        rms_px,
+    }
+}
+
+/// Captures every slide of `pattern` on `geometry` under `c`, decodes, triangulates and
+/// measures; `Err` carries the error's text.
+fn measure(
+    rig: &SimRig,
+    geometry: &GeometryBuffer,
+    tri: &Triangulator,
+    pattern: &PatternDescription,
+    c: Condition,
+) -> Result<Measured, String> {
+    let camera = CameraSettings {
+        noise_dn: c.noise_dn,
+        response_gamma: c.gamma,
+        ..rig.camera
+    };
+    let frames: Vec<_> = slides(pattern)
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            geometry
+                .capture_with(&s.image, 11 + i as u64, &camera, &rig.projector)
+                .map(|f| f.normalized)
+                .map_err(|e| e.to_string())
+        })
+        .collect::<Result<_, _>>()?;
+    let options = DecodeOptions::default();
+    let decoded = decode(pattern, &frames, &options, &mut ()).map_err(|e| e.to_string())?;
+    let px = decoded.projector_x.as_ref().ok_or("no projector_x")?;
+    let depth = tri
+        .depth_from_columns(px.as_raw())
+        .map_err(|e| e.to_string())?;
+    let gt = geometry.ground_truth();
+    let interior = gt.both_see_interior(2);
+    let decoded_outside = (0..depth.len())
+        .filter(|&i| !gt.both_see[i] && depth[i].is_finite())
+        .count();
+    Ok(Measured {
+        both: figures(&depth, px.as_raw(), gt, &gt.both_see),
+        interior: figures(&depth, px.as_raw(), gt, &interior),
+        decoded_outside,
+        unwrap_failures: unwrap_failure_count(&decoded, options.min_modulation),
+    })
+}
+
+const HEADER: &str = "| scene / condition                       | mask        | med mm | RMS mm | max mm  | coverage | gross>2mm     | med px | RMS px | outside | unwrap fail |\n\
+                      |-----------------------------------------|-------------|--------|--------|---------|----------|---------------|--------|--------|---------|-------------|";
+
+fn rows(label: &str, m: &Result<Measured, String>) -> String {
+    match m {
+        Ok(m) => [("both_see", &m.both), ("interior(2)", &m.interior)]
+            .iter()
+            .map(|(mask, f)| {
+                format!(
+                    "| {label:<39} | {mask:<11} | {:>6.3} | {:>6.3} | {:>7.3} | {:>6.2} % | {:>5} ({:.3} %) | {:>6.3} | {:>6.3} | {:>7} | {:>11} |",
+                    f.median_mm,
+                    f.rms_mm,
+                    f.max_mm,
+                    100.0 * f.coverage,
+                    f.gross,
+                    100.0 * f.gross_fraction(),
+                    f.median_px,
+                    f.rms_px,
+                    m.decoded_outside,
+                    m.unwrap_failures
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("\n"),
+        Err(e) => format!("| {label:<39} | decode failed: {e} |"),
+    }
+}
+
+struct Setup {
+    rig: SimRig,
+    tri: Triangulator,
+}
+
+fn setup() -> Setup {
+    let rig = SimRig::default_booth();
+    let tri = Triangulator::new(&rig.calibration).expect("the default booth triangulates");
+    Setup { rig, tri }
+}
+
+fn trace(s: &Setup, scene: &Scene) -> GeometryBuffer {
+    s.rig.trace(scene).expect("default scenes trace")
+}
+
+#[test]
+fn example_pattern_parses_validates_and_decodes() {
+    let p = example();
+    assert_eq!(
+        p.projector,
+        ProjectorSize {
+            width: 1280,
+            height: 1024
+        }
+    );
+    assert_eq!(p, chosen(), "the example file is the chosen pattern");
+    assert_eq!(slides(&p).len(), p.frame_count());
+    // Projector seen by an identity camera (camera pixel = projector pixel), grey 0.1 + 0.7 ×
+    // slide: every pixel decodes to its own column within 0.02 projector px (8-bit slides:
+    // ≤ 1/510 intensity error per slide, ≤ ~0.004 rad ≈ 0.008 px at the 12.8 px pitch).
+    let frames: Vec<_> = slides(&p)
+        .into_iter()
+        .map(|s| {
+            let mut img = s.image;
+            img.pixels_mut().for_each(|v| v[0] = 0.1 + 0.7 * v[0]);
+            img
+        })
+        .collect();
+    let d = decode(&p, &frames, &DecodeOptions::default(), &mut ()).expect("decodes");
+    let px = d.projector_x.expect("columns are coded");
+    let mut worst = 0.0f64;
+    for (x, _, v) in px.enumerate_pixels() {
+        worst = worst.max((f64::from(v[0]) - f64::from(x)).abs());
+    }
+    assert!(
+        worst < 0.02,
+        "identity decode: worst error {worst} projector px (NaN = masked)"
+    );
+    assert_eq!(d.report.valid_fraction, 1.0);
+}
+
+/// The pattern chosen for the booth (see the table test for the candidates measured).
+fn chosen() -> PatternDescription {
+    columns(4, &[100.0, 10.0, 1.0])
+}
+
+#[test]
+fn face_meets_the_issue_targets() {
+    let s = setup();
+    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let m = measure(&s.rig, &face, &s.tri, &example(), Condition::default()).expect("decodes");
+    println!("{HEADER}\n{}", rows("face, σ 2 DN", &Ok(m)));
+    // All three targets over the issue's mask, `both_see`.
+    let f = m.both;
+    assert!(
+        f.rms_mm <= 0.15,
+        "face RMS |Δz| over both_see {:.3} mm > 0.15 mm",
+        f.rms_mm
+    );
+    assert!(
+        f.coverage >= 0.97,
+        "face coverage over both_see {:.2} % < 97 %",
+        100.0 * f.coverage
+    );
+    assert_eq!(
+        f.gross, 0,
+        "face: {} pixels of both_see off by > {GROSS_MM} mm (max {:.2} mm), want none",
+        f.gross, f.max_mm
+    );
+}
+
+#[test]
+fn plane_and_sphere_rms_within_0_05_mm_and_no_gross_limb_errors() {
+    let s = setup();
+    for (name, scene) in [
+        ("plane", Scene::default_plane()),
+        ("sphere", Scene::default_sphere()),
+    ] {
+        let g = trace(&s, &scene);
+        let m = measure(&s.rig, &g, &s.tri, &example(), Condition::default()).expect("decodes");
+        println!("{HEADER}\n{}", rows(name, &Ok(m)));
+        // RMS, coverage and gross errors over the issue's mask, `both_see` (the sphere's
+        // limb is in it).
+        let f = m.both;
+        assert!(
+            f.rms_mm <= 0.05,
+            "{name} RMS |Δz| over both_see {:.4} mm > 0.05 mm",
+            f.rms_mm
+        );
+        assert_eq!(
+            f.gross, 0,
+            "{name}: {} pixels of both_see off by > {GROSS_MM} mm (max {:.2} mm), want none",
+            f.gross, f.max_mm
+        );
+        assert!(
+            f.coverage >= 0.97,
+            "{name} coverage over both_see {:.2} % < 97 %",
+            100.0 * f.coverage
+        );
+    }
+}
+
+#[test]
+fn phase_shift_accuracy_table() {
+    let s = setup();
+    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let plane = trace(&s, &Scene::default_plane());
+    let sphere = trace(&s, &Scene::default_sphere());
+    let p = example();
+    let mut lines = vec![HEADER.to_owned()];
+    let conditions = [
+        (
+            "σ 0 DN",
+            Condition {
+                noise_dn: 0.0,
+                ..Condition::default()
+            },
+        ),
+        ("σ 2 DN", Condition::default()),
+        (
+            "σ 5 DN",
+            Condition {
+                noise_dn: 5.0,
+                ..Condition::default()
+            },
+        ),
+        (
+            "σ 2 DN, camera γ 2.2",
+            Condition {
+                gamma: 2.2,
+                ..Condition::default()
+            },
+        ),
+    ];
+    let mut decoded = 0;
+    for (name, g) in [("face", &face), ("plane", &plane), ("sphere", &sphere)] {
+        for (label, c) in conditions {
+            let m = measure(&s.rig, g, &s.tri, &p, c);
+            decoded += usize::from(m.is_ok());
+            lines.push(rows(&format!("{name}, {label}"), &m));
+        }
+    }
+    println!("{}", lines.join("\n"));
+    // The table is informative; every condition of the chosen pattern must at least decode.
+    assert_eq!(decoded, 12, "some conditions failed to decode");
+}
+
+/// The pattern candidates measured to choose the example, on all three scenes at σ 2 DN and
+/// with camera γ 2.2 (diagnostics, slow: `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn pattern_candidates() {
+    let s = setup();
+    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let plane = trace(&s, &Scene::default_plane());
+    let sphere = trace(&s, &Scene::default_sphere());
+    let conditions = [
+        ("σ 2 DN", Condition::default()),
+        (
+            "σ 2 DN, γ 2.2",
+            Condition {
+                gamma: 2.2,
+                ..Condition::default()
+            },
+        ),
+    ];
+    let mut lines = vec![HEADER.to_owned()];
+    // Candidates measured to choose the example (σ 2 DN and γ 2.2).
+    for (label, cand) in [
+        ("4 × [64, 8, 1], 20 px", columns(4, &[64.0, 8.0, 1.0])),
+        ("3 × [100, 10, 1], 12.8 px", columns(3, &[100.0, 10.0, 1.0])),
+        ("4 × [100, 10, 1], 12.8 px", columns(4, &[100.0, 10.0, 1.0])),
+        ("4 × [128, 12, 1], 10 px", columns(4, &[128.0, 12.0, 1.0])),
+        ("6 × [64, 8, 1], 20 px", columns(6, &[64.0, 8.0, 1.0])),
+    ] {
+        for (name, g) in [("face", &face), ("plane", &plane), ("sphere", &sphere)] {
+            for (cl, c) in conditions {
+                lines.push(rows(
+                    &format!("{label}, {name}, {cl}"),
+                    &measure(&s.rig, g, &s.tri, &cand, c),
+                ));
+            }
+        }
+    }
+    println!("{}", lines.join("\n"));
+}
