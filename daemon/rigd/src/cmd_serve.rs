@@ -107,7 +107,10 @@ async fn serve(args: &Args) -> Result<()> {
     let default_subject = SubjectId::new(args.subject.clone()).context("--subject")?;
     let mut metadata = serde_json::Map::new();
     metadata.insert("simulated".into(), true.into());
-    metadata.insert("scene".into(), format!("{:?}", args.scene).to_lowercase().into());
+    metadata.insert(
+        "scene".into(),
+        format!("{:?}", args.scene).to_lowercase().into(),
+    );
     let config = ServiceConfig {
         machine: booth.machine,
         pattern: booth.pattern,

@@ -1,0 +1,650 @@
+//! The capture service: runs the [`CaptureMachine`] against real or simulated devices.
+//!
+//! One dedicated worker thread owns the camera and projector (blocking calls, see `rig-hal`),
+//! performs the machine's actions, runs the reconstruction and writes the capture into a
+//! [`StagedCapture`] which it commits. The async side ([`CaptureService`]) triggers captures,
+//! reads the status and subscribes to [`ServiceEvent`]s (a tokio broadcast channel: slow
+//! subscribers lag and lose events, they never hold up a capture).
+//!
+//! The machine sits behind a mutex held only for transitions, never across device I/O, so a
+//! trigger during a capture is refused at once with [`TriggerError::Busy`].
+
+use crate::framecode::FrameCodeReader;
+use crate::machine::{
+    Action, CaptureMachine, CaptureNumber, FailReason, Input, MachineConfig, Notice, Refusal,
+    State, SyncReport,
+};
+use crate::outputs::{StageClock, encode_outputs};
+use rig_fringe::{GrayF32, PatternDescription};
+use rig_hal::{Camera, Clock, DeviceError, DeviceKind, Frame, MonoTime, Projector};
+use rig_recon::Reconstructor;
+use rig_store::{CaptureId, SessionId, StagedCapture, Store, SubjectId, Timestamp};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, mpsc};
+use std::thread::JoinHandle;
+use std::time::Duration;
+use tokio::sync::{broadcast, oneshot};
+
+/// Everything the service needs besides the devices.
+pub struct ServiceConfig {
+    /// Machine tunables (slide count must match `pattern`).
+    pub machine: MachineConfig,
+    /// The pattern projected.
+    pub pattern: PatternDescription,
+    /// Reads frame codes from camera frames.
+    pub reader: FrameCodeReader,
+    /// The reconstruction (built once for the calibration).
+    pub reconstructor: Reconstructor,
+    /// The calibration snapshot written into each capture (`calibration.json`).
+    pub calibration_json: String,
+    /// Where captures go.
+    pub store: Store,
+    /// The session captures are filed under.
+    pub session: SessionId,
+    /// Subject used when a trigger names none.
+    pub default_subject: SubjectId,
+    /// Extra metadata merged into every capture's `capture.json` (e.g. the simulated scene).
+    pub metadata: serde_json::Map<String, serde_json::Value>,
+    /// Longest wait for a frame.
+    pub grab_timeout: Duration,
+    /// Longest wait for a flip.
+    pub flip_timeout: Duration,
+    /// How often devices are polled while idle.
+    pub poll_interval: Duration,
+    /// Capacity of the event channel (events beyond it are dropped for slow subscribers).
+    pub event_capacity: usize,
+}
+
+/// What the service tells subscribers.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServiceEvent {
+    /// A capture started.
+    CaptureStarted {
+        /// Its id.
+        id: CaptureId,
+    },
+    /// All frames are grabbed: the subject may move.
+    FramesGrabbed {
+        /// Capture id.
+        id: CaptureId,
+        /// Trigger to last frame (ms).
+        elapsed_ms: u64,
+        /// Per-slide sync measurements.
+        sync: SyncReport,
+    },
+    /// The capture is stored.
+    CaptureStored {
+        /// Capture id.
+        id: CaptureId,
+        /// Trigger to stored (ms).
+        elapsed_ms: u64,
+    },
+    /// The capture failed.
+    CaptureFailed {
+        /// Capture id.
+        id: CaptureId,
+        /// Stable code ([`FailReason::code`]).
+        code: String,
+        /// Human-readable reason.
+        message: String,
+    },
+    /// A device went down.
+    DeviceDown {
+        /// Which (`camera`, `projector`).
+        device: String,
+    },
+    /// A device came back.
+    DeviceUp {
+        /// Which.
+        device: String,
+    },
+}
+
+/// Why a trigger did not start a capture.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum TriggerError {
+    /// A capture is in progress.
+    #[error("a capture is in progress")]
+    Busy,
+    /// A device is down.
+    #[error("{0} is down")]
+    DeviceDown(DeviceKind),
+    /// The capture could not be staged (disk full, store error).
+    #[error("cannot stage the capture: {0}")]
+    Store(String),
+    /// The service has stopped.
+    #[error("the capture service has stopped")]
+    Stopped,
+}
+
+/// A snapshot of the service for status pages.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServiceStatus {
+    /// `idle`, `capturing`, `decoding`, `storing`.
+    pub state: &'static str,
+    /// The capture in flight.
+    pub capture: Option<CaptureId>,
+    /// Slide being captured, when capturing.
+    pub step: Option<usize>,
+    /// Slides per capture.
+    pub slide_count: usize,
+    /// Camera up.
+    pub camera_up: bool,
+    /// Projector up.
+    pub projector_up: bool,
+    /// The last failure: `(code, message)`.
+    pub last_error: Option<(String, String)>,
+    /// Captures stored since start.
+    pub stored: u64,
+    /// Captures failed since start.
+    pub failed: u64,
+}
+
+struct Shared {
+    machine: Mutex<CaptureMachine>,
+    current: Mutex<Option<CaptureId>>,
+    counters: Mutex<(u64, u64)>,
+    events: broadcast::Sender<ServiceEvent>,
+    clock: Arc<dyn Clock>,
+    stopping: AtomicBool,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // Every critical section leaves the data consistent, so a poisoned lock is still usable.
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+enum Command {
+    Start {
+        capture: CaptureNumber,
+        subject: SubjectId,
+        actions: Vec<Action>,
+        reply: oneshot::Sender<Result<CaptureId, TriggerError>>,
+    },
+}
+
+/// Handle on the running service; cheap to clone.
+#[derive(Clone)]
+pub struct CaptureService {
+    shared: Arc<Shared>,
+    commands: mpsc::Sender<Command>,
+    worker: Arc<Mutex<Option<JoinHandle<()>>>>,
+    default_subject: SubjectId,
+}
+
+impl std::fmt::Debug for CaptureService {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CaptureService").finish_non_exhaustive()
+    }
+}
+
+/// Why the service could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// The pattern and the machine disagree.
+    #[error("pattern has {pattern} slides, the machine expects {machine}")]
+    SlideCount {
+        /// Pattern frames.
+        pattern: usize,
+        /// Machine slide count.
+        machine: usize,
+    },
+    /// The worker thread could not be spawned.
+    #[error("cannot spawn the capture thread: {0}")]
+    Spawn(#[from] std::io::Error),
+}
+
+impl CaptureService {
+    /// Starts the worker thread with `camera` and `projector`.
+    pub fn start(
+        config: ServiceConfig,
+        camera: Box<dyn Camera>,
+        projector: Box<dyn Projector>,
+        clock: Arc<dyn Clock>,
+    ) -> Result<Self, StartError> {
+        let pattern_frames = config.pattern.frame_count();
+        if pattern_frames != config.machine.slide_count {
+            return Err(StartError::SlideCount {
+                pattern: pattern_frames,
+                machine: config.machine.slide_count,
+            });
+        }
+        let (events, _) = broadcast::channel(config.event_capacity.max(1));
+        let shared = Arc::new(Shared {
+            machine: Mutex::new(CaptureMachine::new(config.machine)),
+            current: Mutex::new(None),
+            counters: Mutex::new((0, 0)),
+            events,
+            clock,
+            stopping: AtomicBool::new(false),
+        });
+        let (commands, receiver) = mpsc::channel();
+        let default_subject = config.default_subject.clone();
+        let slides: Vec<GrayF32> = rig_fringe::slides(&config.pattern)
+            .into_iter()
+            .map(|s| s.image)
+            .collect();
+        let worker = Worker {
+            shared: shared.clone(),
+            config,
+            slides,
+            camera,
+            projector,
+            staged: None,
+            frames: Vec::new(),
+            last_frame: None,
+            reconstruction: None,
+            capture: None,
+        };
+        let handle = std::thread::Builder::new()
+            .name("rigd-capture".into())
+            .spawn(move || worker.run(receiver))?;
+        Ok(Self {
+            shared,
+            commands,
+            worker: Arc::new(Mutex::new(Some(handle))),
+            default_subject,
+        })
+    }
+
+    /// Starts a capture of `subject` (the default subject when `None`); returns its id once
+    /// staged (the capture then runs in the background).
+    pub async fn trigger(&self, subject: Option<SubjectId>) -> Result<CaptureId, TriggerError> {
+        if self.shared.stopping.load(Ordering::SeqCst) {
+            return Err(TriggerError::Stopped);
+        }
+        let now = self.shared.clock.now();
+        let (capture, actions) = lock(&self.shared.machine)
+            .trigger(now)
+            .map_err(|r| match r {
+                Refusal::Busy => TriggerError::Busy,
+                Refusal::DeviceDown(d) => TriggerError::DeviceDown(d),
+            })?;
+        let (reply, answer) = oneshot::channel();
+        let command = Command::Start {
+            capture,
+            subject: subject.unwrap_or_else(|| self.default_subject.clone()),
+            actions,
+            reply,
+        };
+        if self.commands.send(command).is_err() {
+            return Err(TriggerError::Stopped);
+        }
+        answer.await.unwrap_or(Err(TriggerError::Stopped))
+    }
+
+    /// Subscribes to events from now on.
+    pub fn subscribe(&self) -> broadcast::Receiver<ServiceEvent> {
+        self.shared.events.subscribe()
+    }
+
+    /// The current status.
+    pub fn status(&self) -> ServiceStatus {
+        let machine = lock(&self.shared.machine);
+        let (state, step) = match machine.state() {
+            State::Idle => ("idle", None),
+            State::Capturing { step, .. } => ("capturing", Some(*step)),
+            State::Decoding { .. } => ("decoding", None),
+            State::Storing { .. } => ("storing", None),
+        };
+        let capture = if state == "idle" {
+            None
+        } else {
+            lock(&self.shared.current).clone()
+        };
+        let (stored, failed) = *lock(&self.shared.counters);
+        ServiceStatus {
+            state,
+            capture,
+            step,
+            slide_count: machine.config().slide_count,
+            camera_up: machine.device_up(DeviceKind::Camera),
+            projector_up: machine.device_up(DeviceKind::Projector),
+            last_error: machine
+                .last_failure()
+                .map(|f| (f.code().to_owned(), f.to_string())),
+            stored,
+            failed,
+        }
+    }
+
+    /// Stops the service: the capture in flight is aborted at its next step, the projector
+    /// blanked, the worker joined (on a blocking thread).
+    pub async fn shutdown(&self) {
+        self.shared.stopping.store(true, Ordering::SeqCst);
+        let handle = lock(&self.worker).take();
+        if let Some(handle) = handle {
+            let _ = tokio::task::spawn_blocking(move || handle.join()).await;
+        }
+    }
+}
+
+struct Worker {
+    shared: Arc<Shared>,
+    config: ServiceConfig,
+    slides: Vec<GrayF32>,
+    camera: Box<dyn Camera>,
+    projector: Box<dyn Projector>,
+    staged: Option<StagedCapture>,
+    frames: Vec<Option<Frame>>,
+    last_frame: Option<Frame>,
+    reconstruction: Option<(
+        rig_recon::Reconstruction,
+        Vec<rig_recon::output::StageTiming>,
+    )>,
+    capture: Option<(CaptureNumber, CaptureId, MonoTime)>,
+}
+
+impl Worker {
+    fn run(mut self, commands: mpsc::Receiver<Command>) {
+        let mut camera_was_up = true;
+        let mut projector_was_up = true;
+        loop {
+            if self.shared.stopping.load(Ordering::SeqCst) {
+                break;
+            }
+            match commands.recv_timeout(self.config.poll_interval) {
+                Ok(Command::Start {
+                    capture,
+                    subject,
+                    actions,
+                    reply,
+                }) => self.run_capture(capture, subject, actions, reply),
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            }
+            // Device presence while idle.
+            for (device, now_up, was_up) in [
+                (
+                    DeviceKind::Camera,
+                    self.camera.is_connected(),
+                    &mut camera_was_up,
+                ),
+                (
+                    DeviceKind::Projector,
+                    self.projector.is_connected(),
+                    &mut projector_was_up,
+                ),
+            ] {
+                if now_up != *was_up {
+                    *was_up = now_up;
+                    let input = if now_up {
+                        Input::DeviceUp(device)
+                    } else {
+                        Input::DeviceFailed {
+                            device,
+                            gone: true,
+                            reason: "disconnected".into(),
+                        }
+                    };
+                    self.feed(VecDeque::new(), input);
+                }
+            }
+        }
+        if let Err(e) = self.projector.blank() {
+            tracing::warn!("cannot blank the projector at shutdown: {e}");
+        }
+    }
+
+    fn run_capture(
+        &mut self,
+        capture: CaptureNumber,
+        subject: SubjectId,
+        actions: Vec<Action>,
+        reply: oneshot::Sender<Result<CaptureId, TriggerError>>,
+    ) {
+        let started = self.shared.clock.now();
+        let created = Timestamp::from_unix_ms(self.shared.clock.wall_unix_ms());
+        let staged = created.and_then(|created| {
+            self.config
+                .store
+                .stage(subject, self.config.session.clone(), created)
+        });
+        let staged = match staged {
+            Ok(s) => s,
+            Err(e) => {
+                let now = self.shared.clock.now();
+                // Not announced: the trigger's caller gets the error instead.
+                let _ = lock(&self.shared.machine).handle(now, Input::Abort(e.to_string()));
+                let _ = reply.send(Err(TriggerError::Store(e.to_string())));
+                return;
+            }
+        };
+        let id = staged.id().clone();
+        *lock(&self.shared.current) = Some(id.clone());
+        self.staged = Some(staged);
+        self.frames = vec![None; self.config.machine.slide_count];
+        self.capture = Some((capture, id.clone(), started));
+        let _ = reply.send(Ok(id));
+        self.execute(actions.into());
+        let state = lock(&self.shared.machine).state().clone();
+        if state != State::Idle {
+            // Every action feeds the machine until it is idle; this is a safety net.
+            self.feed(
+                VecDeque::new(),
+                Input::Abort(format!("the capture loop stopped early in {state:?}")),
+            );
+        }
+        self.capture = None;
+        self.frames.clear();
+        self.last_frame = None;
+        self.reconstruction = None;
+        if let Some(staged) = self.staged.take() {
+            // Left over only if the machine never reached Stored or Discard.
+            let _ = staged.abort();
+        }
+    }
+
+    /// Feeds `input` to the machine, then executes the resulting actions (and `pending`).
+    fn feed(&mut self, mut pending: VecDeque<Action>, input: Input) {
+        let now = self.shared.clock.now();
+        pending.extend(lock(&self.shared.machine).handle(now, input));
+        self.execute(pending);
+    }
+
+    fn execute(&mut self, mut queue: VecDeque<Action>) {
+        while let Some(action) = queue.pop_front() {
+            let input = if self.shared.stopping.load(Ordering::SeqCst)
+                && !matches!(
+                    action,
+                    Action::Notify(_) | Action::Blank | Action::Discard | Action::Store
+                ) {
+                Some(Input::Abort("the daemon is shutting down".into()))
+            } else {
+                self.perform(action)
+            };
+            if let Some(input) = input {
+                let now = self.shared.clock.now();
+                queue.extend(lock(&self.shared.machine).handle(now, input));
+            }
+        }
+    }
+
+    fn perform(&mut self, action: Action) -> Option<Input> {
+        match action {
+            Action::Show { step, code } => {
+                let Some(slide) = self.slides.get(step) else {
+                    return Some(Input::Abort(format!("the pattern has no slide {step}")));
+                };
+                let stamped = Arc::new(self.config.machine.band.stamp(slide, code));
+                Some(
+                    match self.projector.show(stamped, self.config.flip_timeout) {
+                        Ok(shown) => Input::Shown {
+                            flipped_at: shown.flipped_at,
+                        },
+                        Err(e) => device_failed(&e),
+                    },
+                )
+            }
+            Action::WaitUntil(at) => {
+                let wait = at.since(self.shared.clock.now());
+                std::thread::sleep(wait);
+                Some(Input::Timer)
+            }
+            Action::Grab => Some(match self.camera.grab(self.config.grab_timeout) {
+                Ok(frame) => {
+                    let code = self.config.reader.read(&frame).ok();
+                    let frame_time = frame.timestamp;
+                    self.last_frame = Some(frame);
+                    Input::Grabbed { frame_time, code }
+                }
+                Err(e) => device_failed(&e),
+            }),
+            Action::KeepFrame { step } => {
+                if let Some(slot) = self.frames.get_mut(step) {
+                    *slot = self.last_frame.take();
+                }
+                None
+            }
+            Action::Blank => {
+                if let Err(e) = self.projector.blank() {
+                    tracing::warn!("cannot blank the projector: {e}");
+                }
+                None
+            }
+            Action::Reconstruct => Some(self.reconstruct()),
+            Action::Store => Some(self.store()),
+            Action::Discard => {
+                self.frames.iter_mut().for_each(|f| *f = None);
+                self.reconstruction = None;
+                if let Some(staged) = self.staged.take()
+                    && let Err(e) = staged.abort()
+                {
+                    tracing::warn!("cannot remove a failed capture's staging folder: {e}");
+                }
+                None
+            }
+            Action::Notify(notice) => {
+                self.publish(notice);
+                None
+            }
+        }
+    }
+
+    fn reconstruct(&mut self) -> Input {
+        let mut images = Vec::with_capacity(self.frames.len());
+        for (i, frame) in self.frames.iter().enumerate() {
+            match frame.as_ref().and_then(Frame::to_gray_f32) {
+                Some(image) => images.push(image),
+                None => return Input::ReconstructFailed(format!("frame {i} missing or malformed")),
+            }
+        }
+        let mut clock = StageClock::new(self.shared.clock.as_ref());
+        match self
+            .config
+            .reconstructor
+            .reconstruct(&self.config.pattern, &images, &mut clock)
+        {
+            Ok(rec) => {
+                self.reconstruction = Some((rec, clock.into_timings()));
+                Input::Reconstructed
+            }
+            Err(e) => Input::ReconstructFailed(e.to_string()),
+        }
+    }
+
+    fn store(&mut self) -> Input {
+        let (Some(mut staged), Some((rec, timings))) =
+            (self.staged.take(), self.reconstruction.take())
+        else {
+            return Input::StoreFailed("nothing staged".into());
+        };
+        let frames: Vec<&Frame> = self.frames.iter().flatten().collect();
+        let files = match encode_outputs(
+            &rec,
+            &frames,
+            &self.config.pattern,
+            &self.config.calibration_json,
+            &timings,
+        ) {
+            Ok(files) => files,
+            Err(e) => {
+                let _ = staged.abort();
+                return Input::StoreFailed(e);
+            }
+        };
+        for (name, bytes) in &files {
+            if let Err(e) = staged.write_file(name, bytes) {
+                let _ = staged.abort();
+                return Input::StoreFailed(e.to_string());
+            }
+        }
+        let machine = lock(&self.shared.machine);
+        let sync = serde_json::to_value(machine.sync_report()).unwrap_or_default();
+        drop(machine);
+        let mut metadata = self.config.metadata.clone();
+        metadata.insert("codec".into(), rec.report.decode.codec.clone().into());
+        metadata.insert(
+            "capture_number".into(),
+            self.capture.as_ref().map(|c| c.0).unwrap_or(0).into(),
+        );
+        metadata.insert("sync".into(), sync);
+        metadata.insert(
+            "depth_fraction".into(),
+            serde_json::json!(rec.report.depth_fraction),
+        );
+        metadata.insert(
+            "timings_ms".into(),
+            serde_json::to_value(&timings).unwrap_or_default(),
+        );
+        match staged.commit(serde_json::Value::Object(metadata)) {
+            Ok(_) => Input::Stored,
+            Err(e) => Input::StoreFailed(e.to_string()),
+        }
+    }
+
+    fn publish(&mut self, notice: Notice) {
+        let id = self.capture.as_ref().map(|c| c.1.clone());
+        let event = match (notice, id) {
+            (Notice::Started(_), Some(id)) => ServiceEvent::CaptureStarted { id },
+            (Notice::FramesGrabbed { sync, elapsed, .. }, Some(id)) => {
+                ServiceEvent::FramesGrabbed {
+                    id,
+                    elapsed_ms: elapsed.as_millis() as u64,
+                    sync,
+                }
+            }
+            (Notice::Stored { elapsed, .. }, Some(id)) => {
+                lock(&self.shared.counters).0 += 1;
+                tracing::info!(%id, elapsed_ms = elapsed.as_millis() as u64, "capture stored");
+                ServiceEvent::CaptureStored {
+                    id,
+                    elapsed_ms: elapsed.as_millis() as u64,
+                }
+            }
+            (Notice::Failed { reason, .. }, Some(id)) => {
+                lock(&self.shared.counters).1 += 1;
+                tracing::warn!(%id, "capture failed: {reason}");
+                fail_event(id, &reason)
+            }
+            (Notice::DeviceDown(d), _) => ServiceEvent::DeviceDown {
+                device: d.to_string(),
+            },
+            (Notice::DeviceUp(d), _) => ServiceEvent::DeviceUp {
+                device: d.to_string(),
+            },
+            // Capture notices always come with a capture in flight.
+            (_, None) => return,
+        };
+        // No subscribers is fine.
+        let _ = self.shared.events.send(event);
+    }
+}
+
+fn fail_event(id: CaptureId, reason: &FailReason) -> ServiceEvent {
+    ServiceEvent::CaptureFailed {
+        id,
+        code: reason.code().to_owned(),
+        message: reason.to_string(),
+    }
+}
+
+fn device_failed(e: &DeviceError) -> Input {
+    Input::DeviceFailed {
+        device: e.device(),
+        gone: matches!(e, DeviceError::Disconnected(_)),
+        reason: e.to_string(),
+    }
+}

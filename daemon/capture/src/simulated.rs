@@ -1,0 +1,182 @@
+//! Assembling a simulated booth: the traced [`SimWorld`] (object + backdrop carrying the frame
+//! code), the simulated devices, the frame-code reader learned from the world's projector map,
+//! and the matching machine configuration. Used by `rigd serve --simulate` and the tests.
+
+use crate::framecode::{FrameCodeBand, FrameCodeError, FrameCodeReader};
+use crate::machine::MachineConfig;
+use rig_fringe::{PatternDescription, ProjectorSize};
+use rig_hal::Clock;
+use rig_hal::sim::{Backdrop, SimDeviceConfig, SimDevices, SimWorld, sim_devices};
+use rig_sim::{Scene, SimError, SimRig};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// The object in front of the simulated camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SimObject {
+    /// The ICT face, nose 560 mm away, [`FACE_LOWERED_MM`] below the optical axis.
+    Face,
+    /// A sphere of radius 80 mm at 600 mm.
+    Sphere,
+    /// A fronto-parallel plane at 600 mm.
+    Plane,
+}
+
+/// Distance of the backdrop card (mm): on the wall behind the head, where the code band is
+/// seen.
+pub const BACKDROP_DISTANCE_MM: f64 = 750.0;
+
+/// How to build the simulated booth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SimOptions {
+    /// The object.
+    pub object: SimObject,
+    /// Device behaviour (latency frames, exposure).
+    pub devices: SimDeviceConfig,
+    /// Noise seed.
+    pub seed: u64,
+}
+
+/// A simulated booth ready to hand to the capture service.
+pub struct SimBooth {
+    /// The traced world (ground truth of the object).
+    pub world: Arc<SimWorld>,
+    /// Camera, projector and their fault switches.
+    pub devices: SimDevices,
+    /// Reads the frame code from this booth's frames.
+    pub reader: FrameCodeReader,
+    /// Machine configuration for this booth.
+    pub machine: MachineConfig,
+    /// The pattern (seed codec) for the booth's projector.
+    pub pattern: PatternDescription,
+}
+
+/// Why the simulated booth could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SimBoothError {
+    /// The simulator refused the scene.
+    #[error("simulator: {0}")]
+    Sim(#[from] SimError),
+    /// The frame-code band is not visible in this booth.
+    #[error("frame code: {0}")]
+    FrameCode(#[from] FrameCodeError),
+}
+
+/// How far the face sits below the simulator's default position (mm, camera y is down): the
+/// subject's head then stays clear of the code band above it.
+pub const FACE_LOWERED_MM: f64 = 30.0;
+
+fn lowered(scene: Scene) -> Scene {
+    match scene {
+        Scene::Face {
+            mut camera_from_mesh,
+            albedo,
+        } => {
+            camera_from_mesh.translation_mm.y += FACE_LOWERED_MM;
+            Scene::Face {
+                camera_from_mesh,
+                albedo,
+            }
+        }
+        other => other,
+    }
+}
+
+/// Builds the booth: traces the object and the backdrop (a second or so), learns where the code
+/// band's cells land in the camera and configures the machine for the seed pattern.
+pub fn build_sim_booth(
+    options: SimOptions,
+    clock: Arc<dyn Clock>,
+) -> Result<SimBooth, SimBoothError> {
+    let rig = SimRig::default_booth();
+    let object = match options.object {
+        SimObject::Face => lowered(Scene::default_face()?),
+        SimObject::Sphere => Scene::default_sphere(),
+        SimObject::Plane => Scene::default_plane(),
+    };
+    let projector = &rig.calibration.projector;
+    let size = ProjectorSize {
+        width: projector.width,
+        height: projector.height,
+    };
+    let band = FrameCodeBand::booth_default();
+    band.validate(size.width, size.height)?;
+    // A white card strip on the wall behind the head, a little larger than the code band.
+    let rows = band.rows();
+    let backdrop = Backdrop {
+        scene: Scene::plane_at(BACKDROP_DISTANCE_MM, nalgebra::Rotation3::identity()),
+        projector_rows: Some((f64::from(rows.start) - 10.0, f64::from(rows.end) + 10.0)),
+    };
+    let world = Arc::new(SimWorld::trace(rig, &object, Some(&backdrop))?);
+    let (width, height) = world.camera_size();
+    let (px, py) = world.projector_map();
+    let reader = FrameCodeReader::from_projector_map(band, width, height, &px, &py)?;
+    let pattern = PatternDescription::default_seed(size);
+    let machine = MachineConfig {
+        slide_count: pattern.frame_count(),
+        latency_frames: options.devices.latency_frames,
+        settle: Duration::ZERO,
+        max_sync_retries: 4,
+        band,
+    };
+    let devices = sim_devices(world.clone(), options.devices, clock, options.seed);
+    Ok(SimBooth {
+        world,
+        devices,
+        reader,
+        machine,
+        pattern,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_hal::SystemClock;
+
+    #[test]
+    fn the_face_never_sees_the_code_band_and_the_backdrop_carries_every_cell() {
+        let booth = build_sim_booth(
+            SimOptions {
+                object: SimObject::Face,
+                devices: SimDeviceConfig::default(),
+                seed: 1,
+            },
+            Arc::new(SystemClock::new()),
+        )
+        .unwrap();
+        let truth = booth.world.object_truth();
+        let rows = booth.machine.band.rows();
+        let (start, end) = (f64::from(rows.start), f64::from(rows.end));
+        let mut face_px = 0;
+        let mut top_face_row = u32::MAX;
+        let face_min_projector_row = (0..truth.projector_y.len())
+            .filter(|&i| truth.camera_sees_surface[i] && truth.projector_lights[i])
+            .map(|i| truth.projector_y[i])
+            .fold(f64::INFINITY, f64::min);
+        let row0: Vec<f64> = (0..truth.width as usize)
+            .step_by(160)
+            .map(|x| booth.world.projector_map().1[x])
+            .collect();
+        eprintln!("face min projector row {face_min_projector_row}; camera row 0 sees {row0:?}");
+        for i in 0..truth.projector_y.len() {
+            if truth.camera_sees_surface[i] && truth.projector_lights[i] {
+                face_px += 1;
+                top_face_row = top_face_row.min(i as u32 / truth.width);
+                let y = truth.projector_y[i];
+                assert!(
+                    !(start - 2.0..end + 2.0).contains(&y),
+                    "face pixel {i} sees projector row {y}"
+                );
+            }
+        }
+        assert!(face_px > 300_000, "{face_px}");
+        for i in booth.reader.sampled_pixels() {
+            assert!(
+                !truth.camera_sees_surface[i],
+                "cell pixel {i} is on the face"
+            );
+        }
+        eprintln!("face from camera row {top_face_row}; band rows {rows:?}");
+    }
+}
