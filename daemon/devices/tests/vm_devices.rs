@@ -1,0 +1,338 @@
+//! Tests against real kernel drivers: vivid (V4L2 capture + output with loopback) and a KMS
+//! card with a `Virtual-1` connector (qemu's bochs-display). `.ci/vm-devices` runs them in a
+//! VM with `RIGD_VM=1`, where a missing device is a failure; elsewhere they are skipped when
+//! the devices are absent.
+//!
+//! Device paths: `RIGD_VM_CAMERA` (default `/dev/video0`), `RIGD_VM_OUTPUT` (`/dev/video1`),
+//! `RIGD_VM_DRI` (`/dev/dri`).
+
+// Test helpers outside #[test] functions: a panic is the failure report.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use rig_devices::camera::{
+    Adjustment, CameraError, CaptureRequest, SourceFormat, TimestampClock, V4l2Camera,
+};
+use rig_devices::hal::kernel_monotonic_now;
+use rig_devices::projector::{KmsProjector, ModeRequest, ProjectorError};
+use rig_hal::Pixels;
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use v4l::video::Output;
+
+fn in_vm() -> bool {
+    std::env::var_os("RIGD_VM").is_some_and(|v| v == "1")
+}
+
+/// The device path from `var` (or `default`) if it exists; panics inside the VM when it does
+/// not, returns `None` (skip) elsewhere.
+fn device(var: &str, default: &str) -> Option<PathBuf> {
+    let path = std::env::var_os(var).map_or_else(|| PathBuf::from(default), PathBuf::from);
+    if path.exists() {
+        Some(path)
+    } else if in_vm() {
+        panic!("RIGD_VM=1 but {} does not exist", path.display());
+    } else {
+        eprintln!(
+            "skipped: {} does not exist (set RIGD_VM=1 to make this an error)",
+            path.display()
+        );
+        None
+    }
+}
+
+const W: u32 = 1280;
+const H: u32 = 720;
+
+/// A GREY test slide whose every pixel depends on `code`, so frames identify their slide.
+fn slide(code: u8) -> Vec<u8> {
+    let mut v = Vec::with_capacity((W * H) as usize);
+    for y in 0..H {
+        for x in 0..W {
+            let base = (x / 4) as u8 ^ ((y / 4) as u8).wrapping_mul(3);
+            v.push(base.wrapping_add(code.wrapping_mul(97)));
+        }
+    }
+    v
+}
+
+/// Feeds frames to vivid's output node with write() until dropped.
+struct OutputFeeder {
+    current: Arc<Mutex<Vec<u8>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+}
+
+impl OutputFeeder {
+    fn start(path: &std::path::Path, first: Vec<u8>) -> Self {
+        let dev = v4l::Device::with_path(path).unwrap();
+        let fmt =
+            Output::set_format(&dev, &v4l::Format::new(W, H, v4l::FourCC::new(b"GREY"))).unwrap();
+        assert_eq!(
+            (fmt.width, fmt.height, &fmt.fourcc.repr),
+            (W, H, b"GREY"),
+            "output format"
+        );
+        let current = Arc::new(Mutex::new(first));
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut file = std::fs::File::options().write(true).open(path).unwrap();
+        let (c, s) = (current.clone(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            while !s.load(Ordering::Relaxed) {
+                let frame = c.lock().unwrap().clone();
+                file.write_all(&frame)?;
+            }
+            Ok(())
+        });
+        Self {
+            current,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn show(&self, frame: Vec<u8>) {
+        *self.current.lock().unwrap() = frame;
+    }
+}
+
+impl Drop for OutputFeeder {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let r = t.join();
+            if !std::thread::panicking() {
+                r.unwrap().unwrap();
+            }
+        }
+    }
+}
+
+fn loop_controls(camera: &mut V4l2Camera) {
+    // vivid: "Loop Video" on, "OSD Text Mode" 2 (no text over the frames).
+    assert_eq!(camera.set_control("loop_video", 1).unwrap(), 1);
+    assert_eq!(camera.set_control("0x00f0f001", 2).unwrap(), 2);
+}
+
+/// Grabs until a frame equals `want` exactly; returns it and how many other frames came first.
+fn grab_until(
+    camera: &mut V4l2Camera,
+    want: &[u8],
+    within: Duration,
+) -> (rig_devices::camera::CapturedFrame, usize) {
+    let start = Instant::now();
+    let mut others = 0;
+    loop {
+        let frame = camera.grab(Duration::from_secs(2)).unwrap();
+        match &frame.pixels {
+            Pixels::Gray8(px) if px.as_slice() == want => return (frame, others),
+            Pixels::Gray8(_) => others += 1,
+            Pixels::Gray16(_) => panic!("GREY frame came back 16-bit"),
+        }
+        assert!(
+            start.elapsed() < within,
+            "no matching frame within {within:?} ({others} others)"
+        );
+    }
+}
+
+#[test]
+fn vivid_loopback_negotiation_drain_and_controls() {
+    let (Some(cap), Some(out)) = (
+        device("RIGD_VM_CAMERA", "/dev/video0"),
+        device("RIGD_VM_OUTPUT", "/dev/video1"),
+    ) else {
+        return;
+    };
+    // The output node is not a camera.
+    let err = V4l2Camera::open(&out).unwrap_err();
+    assert!(matches!(err, CameraError::NotCapture { .. }), "{err:?}");
+
+    let mut camera = V4l2Camera::open(&cap).unwrap();
+    assert_eq!(camera.info().driver, "vivid");
+    let offered = camera.offered_formats().unwrap();
+    for f in [SourceFormat::Grey, SourceFormat::Y16, SourceFormat::Yuyv] {
+        assert!(
+            offered.contains(&f.fourcc()),
+            "vivid offers {f:?}: {offered:?}"
+        );
+    }
+    // Larger than vivid can scale to: the driver adjusts the size, and the negotiation says so.
+    let adjusted = camera
+        .configure(CaptureRequest {
+            format: SourceFormat::Grey,
+            width: 5000,
+            height: 5000,
+            interval: None,
+        })
+        .unwrap();
+    eprintln!("asked for 5000x5000: {adjusted}");
+    assert!(
+        adjusted.adjustments.iter().any(|a| matches!(a,
+            Adjustment::Size { requested: (5000, 5000), got } if *got == (adjusted.got.width, adjusted.got.height) && *got != (5000, 5000))),
+        "{adjusted}"
+    );
+    // A format vivid does not offer is refused before S_FMT.
+    assert!(matches!(
+        camera.configure(CaptureRequest {
+            format: SourceFormat::Mjpeg,
+            width: W,
+            height: H,
+            interval: None
+        }),
+        Err(CameraError::FormatNotOffered { .. })
+    ));
+    let exact = camera
+        .configure(CaptureRequest {
+            format: SourceFormat::Grey,
+            width: W,
+            height: H,
+            interval: None,
+        })
+        .unwrap();
+    assert!(exact.is_exact(), "{exact}");
+    assert_eq!(camera.set_gain(42).unwrap(), 42);
+    loop_controls(&mut camera);
+
+    let a = slide(1);
+    let b = slide(2);
+    let feeder = OutputFeeder::start(&out, a.clone());
+    let (fa, _) = grab_until(&mut camera, &a, Duration::from_secs(10));
+    assert_eq!((fa.width, fa.height), (W, H));
+    assert_eq!(fa.timestamp_clock, TimestampClock::Monotonic);
+    let now = kernel_monotonic_now().0;
+    assert!(
+        fa.timestamp <= now && now - fa.timestamp < Duration::from_secs(2),
+        "{:?} vs {now:?}",
+        fa.timestamp
+    );
+
+    // A second handle cannot take the streaming device.
+    let mut second = V4l2Camera::open(&cap).unwrap();
+    let err = second
+        .configure(CaptureRequest {
+            format: SourceFormat::Grey,
+            width: W,
+            height: H,
+            interval: None,
+        })
+        .unwrap_err();
+    assert!(matches!(err, CameraError::Busy { .. }), "{err:?}");
+    drop(second);
+
+    // Let frames pile up, change the slide, drain: then the new slide shows up.
+    std::thread::sleep(Duration::from_millis(200));
+    feeder.show(b.clone());
+    let drained = camera.drain().unwrap();
+    eprintln!(
+        "drained {} stale buffers (last {:?})",
+        drained.dropped, drained.last
+    );
+    assert!(
+        drained.dropped >= 1,
+        "frames were queued during the 200 ms pause"
+    );
+    let (fb, stale) = grab_until(&mut camera, &b, Duration::from_secs(10));
+    eprintln!("{stale} frames after the drain still showed the old slide");
+    assert!(fb.sequence > fa.sequence);
+    assert!(fb.timestamp > fa.timestamp);
+    drop(feeder);
+    assert!(matches!(
+        camera.grab(Duration::from_millis(0)),
+        Ok(_) | Err(CameraError::Timeout { .. })
+    ));
+}
+
+#[test]
+fn vivid_y16_and_yuyv_frames() {
+    let Some(cap) = device("RIGD_VM_CAMERA", "/dev/video0") else {
+        return;
+    };
+    let mut camera = V4l2Camera::open(&cap).unwrap();
+    for (format, sixteen) in [(SourceFormat::Y16, true), (SourceFormat::Yuyv, false)] {
+        let n = camera
+            .configure(CaptureRequest {
+                format,
+                width: W,
+                height: H,
+                interval: None,
+            })
+            .unwrap();
+        assert!(n.is_exact(), "{n}");
+        let frame = camera.grab(Duration::from_secs(5)).unwrap();
+        assert_eq!(matches!(frame.pixels, Pixels::Gray16(_)), sixteen);
+        assert_eq!(frame.pixels.len(), (W * H) as usize);
+        let distinct = match &frame.pixels {
+            Pixels::Gray8(v) => v.iter().collect::<std::collections::HashSet<_>>().len(),
+            Pixels::Gray16(v) => v.iter().collect::<std::collections::HashSet<_>>().len(),
+        };
+        // vivid's test pattern, not a constant buffer.
+        assert!(distinct > 4, "{format:?}: {distinct} distinct values");
+    }
+}
+
+#[test]
+fn kms_modeset_and_page_flips() {
+    let Some(dri) = device("RIGD_VM_DRI", "/dev/dri") else {
+        return;
+    };
+    let mut projector = KmsProjector::find(&dri, "Virtual-1", ModeRequest::Preferred).unwrap();
+    assert_eq!(projector.connector_name(), "Virtual-1");
+    assert_eq!(projector.size(), (1280, 1024), "{:?}", projector.mode());
+    assert!(projector.timestamps_monotonic());
+
+    // Someone else is master now.
+    let (card, _) = projector.card();
+    let card = card.to_path_buf();
+    let err = KmsProjector::open(&card, "Virtual-1", ModeRequest::Preferred).unwrap_err();
+    assert!(matches!(err, ProjectorError::NotMaster { .. }), "{err:?}");
+
+    let (w, h) = projector.size();
+    let mut last = Duration::ZERO;
+    for k in 0..6u32 {
+        let grey: Vec<u8> = (0..w * h).map(|i| ((i % w + k * 40) % 256) as u8).collect();
+        let flip = projector
+            .show_grey8(&grey, w, h, Duration::from_secs(2))
+            .unwrap();
+        let now = kernel_monotonic_now().0;
+        assert!(
+            flip.completed_at >= last,
+            "flip {k}: {:?} before {last:?}",
+            flip.completed_at
+        );
+        assert!(flip.completed_at <= now && now - flip.completed_at < Duration::from_secs(2));
+        last = flip.completed_at;
+    }
+    let slide = rig_fringe::GrayF32::from_pixel(w, h, image::Luma([0.5]));
+    projector.show(&slide, Duration::from_secs(2)).unwrap();
+    let wrong = rig_fringe::GrayF32::from_pixel(w / 2, h, image::Luma([0.5]));
+    assert!(matches!(
+        projector.show(&wrong, Duration::from_secs(2)),
+        Err(ProjectorError::Slide(_))
+    ));
+    projector.blank(Duration::from_secs(2)).unwrap();
+    drop(projector);
+
+    let err = KmsProjector::open(&card, "HDMI-A-7", ModeRequest::Preferred).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("no connector \"HDMI-A-7\" (available: Virtual-1"),
+        "{err}"
+    );
+    let err = KmsProjector::open(
+        &card,
+        "Virtual-1",
+        ModeRequest::Size {
+            width: 1281,
+            height: 1024,
+            refresh_hz: None,
+        },
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("has no mode 1281x1024"), "{err}");
+    // Reopening after drop works (master released, buffers freed).
+    let p = KmsProjector::open(&card, "Virtual-1", ModeRequest::Preferred).unwrap();
+    assert_eq!(p.size(), (1280, 1024));
+}
