@@ -524,7 +524,8 @@ impl CaptureMachine {
         }
     }
 
-    fn capture_in_flight(&self) -> Option<CaptureNumber> {
+    /// The capture in progress, if any.
+    pub fn capture_in_flight(&self) -> Option<CaptureNumber> {
         match self.state {
             State::Idle => None,
             State::Capturing { capture, .. }

@@ -420,7 +420,8 @@ impl Worker {
         let _ = reply.send(Ok(id));
         self.execute(actions.into());
         let state = lock(&self.shared.machine).state().clone();
-        if state != State::Idle {
+        // A new trigger may already have started the next capture: only this one counts.
+        if lock(&self.shared.machine).capture_in_flight() == Some(capture) {
             // Every action feeds the machine until it is idle; this is a safety net.
             self.feed(
                 VecDeque::new(),
