@@ -126,14 +126,23 @@ fn grab_until(
     let mut others = 0;
     loop {
         let frame = camera.grab(Duration::from_secs(2)).unwrap();
-        match &frame.pixels {
+        let last_diff = match &frame.pixels {
             Pixels::Gray8(px) if px.as_slice() == want => return (frame, others),
-            Pixels::Gray8(_) => others += 1,
+            Pixels::Gray8(px) => {
+                others += 1;
+                let same = px.iter().zip(want).filter(|(a, b)| a == b).count();
+                format!(
+                    "{same} of {} bytes match; got {:?}.., want {:?}..",
+                    want.len(),
+                    &px[..12.min(px.len())],
+                    &want[..12]
+                )
+            }
             Pixels::Gray16(_) => panic!("GREY frame came back 16-bit"),
-        }
+        };
         assert!(
             start.elapsed() < within,
-            "no matching frame within {within:?} ({others} others)"
+            "no matching frame within {within:?} ({others} others; last: {last_diff})"
         );
     }
 }
@@ -159,19 +168,20 @@ fn vivid_loopback_negotiation_drain_and_controls() {
             "vivid offers {f:?}: {offered:?}"
         );
     }
-    // Larger than vivid can scale to: the driver adjusts the size, and the negotiation says so.
+    // Far larger than any driver allows: the driver clamps the size, and the negotiation says so.
+    // (vivid scales, so moderately odd sizes such as 5000x5000 are accepted as they are.)
     let adjusted = camera
         .configure(CaptureRequest {
             format: SourceFormat::Grey,
-            width: 5000,
-            height: 5000,
+            width: 100_000,
+            height: 100_000,
             interval: None,
         })
         .unwrap();
-    eprintln!("asked for 5000x5000: {adjusted}");
+    eprintln!("asked for 100000x100000: {adjusted}");
     assert!(
         adjusted.adjustments.iter().any(|a| matches!(a,
-            Adjustment::Size { requested: (5000, 5000), got } if *got == (adjusted.got.width, adjusted.got.height) && *got != (5000, 5000))),
+            Adjustment::Size { requested: (100_000, 100_000), got } if *got == (adjusted.got.width, adjusted.got.height) && got.0 < 100_000 && got.1 < 100_000)),
         "{adjusted}"
     );
     // A format vivid does not offer is refused before S_FMT.
