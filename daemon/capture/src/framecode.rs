@@ -180,6 +180,8 @@ pub struct FrameCodeReader {
     height: u32,
     /// Camera pixel indices inside each cell.
     cells: Vec<Vec<usize>>,
+    /// Camera pixel indices that see any projector row of the band (guard rows included).
+    band_pixels: Vec<usize>,
     /// Smallest cell/complement difference (fraction of full scale) that counts as a bit.
     pub min_contrast: f32,
 }
@@ -207,6 +209,14 @@ impl FrameCodeReader {
         }
         let n_cells = 2 * band.bits();
         let mut cells = vec![Vec::new(); n_cells as usize];
+        let rows = band.rows();
+        let (band_top, band_bottom) = (f64::from(rows.start) - 1.0, f64::from(rows.end) + 1.0);
+        let band_pixels: Vec<usize> = projector_y
+            .iter()
+            .enumerate()
+            .filter(|&(_, &py)| py.is_finite() && (band_top..band_bottom).contains(&py))
+            .map(|(i, _)| i)
+            .collect();
         let cw = f64::from(band.cell_width);
         let y0 = f64::from(band.top_row) + f64::from(band.height_rows) * 0.25;
         let y1 = f64::from(band.top_row) + f64::from(band.height_rows) * 0.75;
@@ -237,6 +247,7 @@ impl FrameCodeReader {
             width,
             height,
             cells,
+            band_pixels,
             min_contrast: 0.04,
         })
     }
@@ -249,6 +260,20 @@ impl FrameCodeReader {
     /// Camera pixels (row-major indices) the reader samples, over all cells.
     pub fn sampled_pixels(&self) -> impl Iterator<Item = usize> + '_ {
         self.cells.iter().flatten().copied()
+    }
+
+    /// Blacks out the band in `image` (a camera frame as the decoders take it), so the code
+    /// cells, which differ from slide to slide, do not look like signal to a decoder.
+    pub fn mask_band(&self, image: &mut GrayF32) {
+        if image.dimensions() != (self.width, self.height) {
+            return;
+        }
+        let samples: &mut [f32] = image;
+        for &i in &self.band_pixels {
+            if let Some(v) = samples.get_mut(i) {
+                *v = 0.0;
+            }
+        }
     }
 
     /// Reads the code from `frame`.

@@ -528,7 +528,10 @@ impl Worker {
         let mut images = Vec::with_capacity(self.frames.len());
         for (i, frame) in self.frames.iter().enumerate() {
             match frame.as_ref().and_then(Frame::to_gray_f32) {
-                Some(image) => images.push(image),
+                Some(mut image) => {
+                    self.config.reader.mask_band(&mut image);
+                    images.push(image);
+                }
                 None => return Input::ReconstructFailed(format!("frame {i} missing or malformed")),
             }
         }
