@@ -3,6 +3,7 @@
 
 use crate::common::{self, StageClock};
 use anyhow::{Context, Result, bail};
+use rig_calibration::ImportHint;
 use rig_fringe::{GrayF32, UnwrapOrder};
 use rig_recon::output::{self, AtomicDir, CaptureContext};
 use rig_recon::{ReconOptions, Reconstructor};
@@ -20,7 +21,7 @@ pub enum Unwrap {
 /// Arguments of `rigd reconstruct`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Calibration: rigd JSON file (OpenCV FileStorage XML/YAML once supported).
+    /// Calibration: rigd JSON file or OpenCV FileStorage XML/YAML (format detected from the text).
     #[arg(long)]
     pub calib: PathBuf,
     /// Pattern description (JSON) the frames were captured with.
@@ -54,7 +55,6 @@ pub fn run(args: &Args) -> Result<()> {
     // Fail before any work if the output may not be written.
     output::check_target(&args.out, args.force)?;
     let mut clock = StageClock::start();
-    let calibration = common::load_calibration(&args.calib)?;
     let pattern = common::load_pattern(&args.pattern)?;
     let expected = pattern.frame_count();
     if args.frames.len() != expected {
@@ -67,6 +67,12 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let frames = read_frames(&args.frames)?;
     clock.mark("read_frames");
+    let hint = ImportHint {
+        camera_size: frames.first().map(|f| f.dimensions()),
+        projector_size: Some((pattern.projector.width, pattern.projector.height)),
+    };
+    let calibration_file = common::load_calibration(&args.calib, hint)?;
+    let calibration = &calibration_file.calibration;
 
     let mut options = ReconOptions::default();
     options.decode.unwrap_order = match args.unwrap {
@@ -78,7 +84,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     options.fill.max_hole_area_px = args.max_hole_px;
     options.mesh.max_relative_depth_jump = args.max_depth_jump;
-    let reconstructor = Reconstructor::new(&calibration, options)
+    let reconstructor = Reconstructor::new(calibration, options)
         .with_context(|| format!("calibration {} cannot be used", args.calib.display()))?;
     clock.mark("prepare_rays");
 
@@ -97,7 +103,9 @@ pub fn run(args: &Args) -> Result<()> {
         );
     }
 
-    let calibration_json = common::calibration_json(&calibration)?;
+    let calibration_json = calibration_file
+        .to_json()
+        .context("serialising the calibration snapshot")?;
     let dir = AtomicDir::create(&args.out, args.force)?;
     let timings = clock.timings().to_vec();
     output::write_reconstruction(

@@ -1,8 +1,8 @@
 //! Helpers shared by the subcommands: logging, loading calibration and pattern files, and the
 //! stage clock that times the pure pipeline from outside.
 
-use anyhow::{Context, Result, bail};
-use rig_calibration::Calibration;
+use anyhow::{Context, Result};
+use rig_calibration::{CalibrationFile, ImportHint};
 use rig_fringe::{PatternDescription, StageObserver};
 use rig_recon::output::StageTiming;
 use std::path::Path;
@@ -20,44 +20,14 @@ pub fn init_logging(filter: &str) {
         .try_init();
 }
 
-/// Loads a calibration: the rigd JSON file (DESIGN.md §7).
-pub fn load_calibration(path: &Path) -> Result<Calibration> {
+/// Loads a calibration in any supported format, detected from the text: the rigd JSON file
+/// (DESIGN.md §7) or OpenCV FileStorage XML/YAML. `hint` supplies image sizes an OpenCV file
+/// may lack.
+pub fn load_calibration(path: &Path, hint: ImportHint) -> Result<CalibrationFile> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read calibration {}", path.display()))?;
-    let extension = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    match extension.as_deref() {
-        Some("xml" | "yml" | "yaml") => {
-            bail!(
-                "calibration {}: OpenCV FileStorage import is not available in this build; \
-                 use the rigd JSON calibration file",
-                path.display()
-            )
-        }
-        _ => serde_json::from_str(&text).with_context(|| {
-            format!(
-                "calibration {} is not a valid rigd calibration file",
-                path.display()
-            )
-        }),
-    }
-}
-
-/// The calibration as the rigd JSON file (with format and version tags).
-pub fn calibration_json(calibration: &Calibration) -> Result<String> {
-    let mut value = serde_json::to_value(calibration).context("serialising calibration")?;
-    if let Some(map) = value.as_object_mut() {
-        let mut tagged = serde_json::Map::new();
-        tagged.insert("format".into(), "rigd-calibration".into());
-        tagged.insert("version".into(), 1.into());
-        tagged.extend(std::mem::take(map));
-        value = serde_json::Value::Object(tagged);
-    }
-    let mut text = serde_json::to_string_pretty(&value).context("serialising calibration")?;
-    text.push('\n');
-    Ok(text)
+    rig_calibration::load_calibration_text(&text, hint)
+        .with_context(|| format!("calibration {} is not usable", path.display()))
 }
 
 /// Loads and validates a pattern description.

@@ -257,3 +257,106 @@ fn frames_without_fringes_are_refused() {
     let o = reconstruct(&calib, &pattern, &frames, &out);
     assert_fails_cleanly(&o, &out, &["reconstruction failed"]);
 }
+
+/// Simulates `scene`, reconstructs it, and returns (median |error| mm, fraction of the
+/// ground-truth mask with depth) plus the reconstruction folder.
+fn simulate_and_reconstruct(tmp: &Path, scene: &str) -> (f32, f64, PathBuf) {
+    let cap = tmp.join(format!("cap-{scene}"));
+    let o = rigd(&[
+        &"simulate",
+        &"--scene",
+        &scene,
+        &"--out",
+        &cap,
+        &"--seed",
+        &"7",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in ["calib.json", "pattern.json", "texture.png", "structure.png"] {
+        assert!(cap.join(f).exists(), "{f}");
+    }
+    let rec = tmp.join(format!("rec-{scene}"));
+    let frames = [cap.join("texture.png"), cap.join("structure.png")];
+    let o = reconstruct(
+        &cap.join("calib.json"),
+        &cap.join("pattern.json"),
+        &frames,
+        &rec,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    let depth = rig_recon::output::read_f32_tiff(&rec.join("depth.tiff")).expect("depth");
+    let truth = rig_recon::output::read_f32_tiff(&cap.join("truth/depth.tiff")).expect("truth");
+    let mask = image::open(cap.join("truth/mask.png"))
+        .expect("mask")
+        .to_luma8();
+    assert_eq!(depth.dimensions(), truth.dimensions());
+    let mut errors = Vec::new();
+    let mut in_mask = 0usize;
+    for (i, (z, t)) in depth.as_raw().iter().zip(truth.as_raw()).enumerate() {
+        if mask.as_raw()[i] == 255 {
+            in_mask += 1;
+            if z.is_finite() && t.is_finite() {
+                errors.push((z - t).abs());
+            }
+        }
+    }
+    assert!(in_mask > 10_000, "truth mask has {in_mask} px");
+    let coverage = errors.len() as f64 / in_mask as f64;
+    errors.sort_by(f32::total_cmp);
+    (errors[errors.len() / 2], coverage, rec)
+}
+
+#[test]
+fn simulate_then_reconstruct_a_sphere_within_a_few_mm() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (median_mm, coverage, rec) = simulate_and_reconstruct(tmp.path(), "sphere");
+    assert!(median_mm < 2.0, "median depth error {median_mm} mm");
+    assert!(
+        coverage > 0.8,
+        "depth on only {:.0} % of the sphere",
+        coverage * 100.0
+    );
+    for f in [
+        "depth.tiff",
+        "mask.png",
+        "filled.png",
+        "points.ply",
+        "mesh.ply",
+        "mesh.obj",
+        "mesh.mtl",
+        "texture.png",
+        "mesh.wrl",
+        "mesh.glb",
+        "report.json",
+    ] {
+        assert!(rec.join(f).exists(), "{f} missing");
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rec.join("report.json")).expect("read"))
+            .expect("json");
+    assert_eq!(report["codec"], "seed");
+    assert!(report["vertices"].as_u64().expect("vertices") > 10_000);
+    assert!(report["triangles"].as_u64().expect("triangles") > 10_000);
+    let stages: Vec<&str> = report["timings_ms"]
+        .as_array()
+        .expect("timings")
+        .iter()
+        .map(|t| t["stage"].as_str().expect("stage"))
+        .collect();
+    for s in ["triangulate", "fill", "normals", "mesh"] {
+        assert!(stages.contains(&s), "stage {s} not timed: {stages:?}");
+    }
+}
+
+#[test]
+fn simulate_then_reconstruct_a_plane_within_a_few_mm() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let (median_mm, coverage, _) = simulate_and_reconstruct(tmp.path(), "plane");
+    assert!(median_mm < 2.0, "median depth error {median_mm} mm");
+    assert!(
+        coverage > 0.8,
+        "depth on only {:.0} % of the plane",
+        coverage * 100.0
+    );
+}
