@@ -118,7 +118,7 @@ impl FrameCodeBand {
     /// Cell `2i` carries bit `i`, cell `2i + 1` its complement.
     fn cell_is_white(&self, cell: u32, code: FrameCode) -> bool {
         let bit = (code.0 >> (cell / 2)) & 1 == 1;
-        if cell % 2 == 0 { bit } else { !bit }
+        if cell.is_multiple_of(2) { bit } else { !bit }
     }
 }
 
