@@ -1,5 +1,6 @@
 //! Benchmark of the triangulation hot path: a 1280×1024 depth map from projector columns, with
 //! and without projector distortion, plus points and normals.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Point3, Rotation3, Vector3};

@@ -1,5 +1,6 @@
 //! Decoder throughput: a stream of pedal-edge and heartbeat frames (the device → host traffic
 //! mix) with some line noise, fed in 4 KiB chunks as a serial reader would deliver it.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use std::hint::black_box;
 

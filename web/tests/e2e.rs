@@ -2,6 +2,7 @@
 //! 127.0.0.1:0. Triggers a capture, follows the event stream until it is stored, downloads the
 //! depth map and a mesh, compares the depth with the simulator's ground truth, and checks the
 //! API's validation and error bodies. Prints the trigger-to-stored times (not asserted).
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use rig_capture::simulated::{SimObject, SimOptions, build_sim_booth};
 use rig_capture::{CaptureService, ServiceConfig};

@@ -1,6 +1,7 @@
 //! The capture service against the simulated booth: stored captures contain only frames that
 //! show their own slide, a second trigger is refused while busy, device faults fail the capture
 //! and are reported.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use rig_capture::simulated::{SimBooth, SimObject, SimOptions, build_sim_booth};
 use rig_capture::{CaptureService, ServiceConfig, ServiceEvent, TriggerError};

@@ -1,5 +1,6 @@
 //! Error paths that need no device: absent paths, files that are not V4L2 or DRM devices,
 //! card search in directories without cards.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use rig_devices::camera::{CameraError, V4l2Camera};
 use rig_devices::projector::{KmsProjector, ModeRequest, ProjectorError};

@@ -1,5 +1,6 @@
 //! Phase-shift decode speed at the skull scan's size: 6 frames (3 steps × [16, 1] periods) of
 //! 1688×1352, the camera seeing the 1824-column projector through a mild affine map.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rig_fringe::{

@@ -2,6 +2,7 @@
 //! a symlink at the path given as the first argument, and clicks on Enter.
 //!
 //! `cargo run -p rig-pedal --example pedal_sim -- /tmp/pedal`
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use rig_pedal::sim::{SimConfig, SimOptions, run_pedal_sim};
 

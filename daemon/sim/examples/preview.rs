@@ -1,5 +1,6 @@
 //! Renders the default scenes under the seed pattern's slides and writes PNGs (frames and a
 //! depth preview) into a folder, with timings: `cargo run -p rig-sim --example preview -- DIR`.
+#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use rig_fringe::{PatternDescription, ProjectorSize, slides};
 use rig_sim::{RawFrame, Scene, SimRig};
