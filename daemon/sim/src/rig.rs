@@ -18,7 +18,9 @@ pub const FALLOFF_REFERENCE_MM: f64 = 600.0;
 /// Camera fx = fy = 2200 px: at 600 mm the image spans 349 × 279 mm, so a face (≈160 × 230 mm)
 /// fills most of it (≈840 px tall). Projector fx = fy = 1900 px at ≈632 mm: 426 × 341 mm, so it
 /// covers the face and most of the camera's view; λ = 20 projector px is ≈6.6 mm on the face,
-/// ≈24 camera px. The projector is rolled 0.5° so its rows are not exactly epipolar-aligned.
+/// ≈24 camera px. The projector's principal point is off-centre (cx = 511, an offset-lens
+/// projector) so that projector column 480 (the seed pattern's marker band) falls mid-face.
+/// The projector is rolled 0.5° so its rows are not exactly epipolar-aligned.
 pub fn default_booth() -> Calibration {
     let camera = Intrinsics {
         width: 1280,
@@ -41,7 +43,10 @@ pub fn default_booth() -> Calibration {
         height: 1024,
         fx: 1900.0,
         fy: 1900.0,
-        cx: 636.0,
+        // Off-centre principal point (an offset-lens projector): the seed pattern's marker
+        // band, projector column 480, falls mid-face (nose tip ≈ column 470) rather than on
+        // the head's left edge as with a centred one (nose ≈ 595).
+        cx: 511.0,
         cy: 518.0,
         skew: 0.0,
         distortion: Distortion {

@@ -546,3 +546,50 @@ fn camera_response_projector_gamma_and_black_level_follow_their_definitions() {
         );
     }
 }
+
+/// The seed pattern's marker band (projector column 480) must fall mid-face, not on the
+/// shoulder or the head's edge: the projector's principal point is off-centre (cx 511, an
+/// offset-lens projector) for that. Predicted: nose tip ≈ column 470, median over the head
+/// rows ≈ 509 (both see, rows above 800).
+#[test]
+fn marker_column_480_falls_mid_face() {
+    let rig = SimRig::default_booth();
+    let geometry = rig
+        .trace(&Scene::default_face().expect("face"))
+        .expect("trace");
+    let gt = geometry.ground_truth();
+    let w = gt.width as usize;
+    // The nose tip is on the camera's optical axis.
+    let (cx, cy) = (
+        rig.calibration.camera.cx.round() as usize,
+        rig.calibration.camera.cy.round() as usize,
+    );
+    let nose = gt.projector_x[cy * w + cx];
+    let mut head: Vec<f64> = (0..gt.depth_mm.len())
+        .filter(|&i| gt.both_see[i] && i / w < 800)
+        .map(|i| gt.projector_x[i])
+        .collect();
+    head.sort_by(f64::total_cmp);
+    let median = head[head.len() / 2];
+    eprintln!("nose tip at projector column {nose:.1}, head median {median:.1}");
+    assert!((460.0..490.0).contains(&nose), "nose tip at column {nose}");
+    assert!(
+        (480.0..530.0).contains(&median),
+        "head median column {median}"
+    );
+    // On the nose's row the band (480 ± 10) lies well inside the face, not at its edge.
+    let row: Vec<usize> = (0..w).filter(|&x| gt.both_see[cy * w + x]).collect();
+    let band: Vec<usize> = row
+        .iter()
+        .copied()
+        .filter(|&x| (gt.projector_x[cy * w + x] - 480.0).abs() < 10.0)
+        .collect();
+    let (first, last) = (row[0], row[row.len() - 1]);
+    assert!(!band.is_empty(), "band not on the nose row");
+    assert!(
+        band[0] > first + 100 && band[band.len() - 1] + 100 < last,
+        "band at x {}..{} on a face row spanning {first}..{last}",
+        band[0],
+        band[band.len() - 1]
+    );
+}
