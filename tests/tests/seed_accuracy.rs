@@ -116,8 +116,7 @@ fn measure(
     let gt = geometry.ground_truth();
     let (mut dz, mut dpx, mut dpx_mod) = (Vec::new(), Vec::new(), Vec::new());
     let (mut seen, mut outside) = (0usize, 0usize);
-    for i in 0..depth.len() {
-        let z = depth[i];
+    for (i, &z) in depth.iter().enumerate() {
         if !gt.both_see[i] {
             if z.is_finite() {
                 outside += 1;
