@@ -1,6 +1,5 @@
 //! Command-line tests: run the built `rigd` binary on temporary folders and check exit codes,
 //! messages and outputs.
-#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 // Test helpers outside #[test] functions: a failed setup step should abort the test loudly.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
