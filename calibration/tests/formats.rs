@@ -1,6 +1,5 @@
 //! Calibration file formats: the rigd JSON file, OpenCV FileStorage XML/YAML import/export, the
 //! real SLStudio calibration, and format detection.
-#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 // Test helpers outside `#[test]` functions panic on broken fixtures by design.
 #![allow(clippy::expect_used)]

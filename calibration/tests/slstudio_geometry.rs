@@ -2,7 +2,6 @@
 //! `shared/data`, never copied): the reference skull cloud's points, projected into the camera
 //! and the projector with the imported calibration (both lenses distorted), triangulate back to
 //! their own depth; and the imported camera matrix follows SLStudio's pixel convention.
-#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 // Test helpers outside `#[test]` functions panic on broken fixtures by design.
 #![allow(clippy::expect_used)]

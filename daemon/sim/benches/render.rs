@@ -1,7 +1,6 @@
 //! Rendering speed of the simulated rig: tracing the default face once, and capturing one
 //! frame of the seed pattern's fringe slide from the traced geometry (what the simulated
 //! camera does for every frame).
-#![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 // A benchmark has no caller to hand errors to: setup failures abort it.
 #![allow(clippy::expect_used)]
