@@ -319,11 +319,17 @@ pub fn decode_tuned(
     let reached: Vec<bool> = unwrapped_all.data.iter().map(|p| p.is_finite()).collect();
     let energy = marker::marker_energy(&carrier_residual, &reached, &amplitude, marker_period_cam);
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
+    let band_width_cam = seed.marker.width_px / period_ratio;
     let mut absolute = vec![f32::NAN; n];
     let mut cycle: Option<marker::MarkerCycle> = None;
     let mut first_error: Option<DecodeError> = None;
     for r in &regions {
-        match marker::identify_marker_cycle(&r.phase, &energy.relative_amplitude, centre_phase) {
+        match marker::identify_marker_cycle(
+            &r.phase,
+            &energy.relative_amplitude,
+            centre_phase,
+            band_width_cam,
+        ) {
             Ok(c) => {
                 let shift = (TAU * c.cycle as f64) as f32;
                 for (a, &p) in absolute.iter_mut().zip(&r.phase.data) {
