@@ -101,7 +101,9 @@ async fn serve(args: &Args) -> Result<()> {
     let reconstructor =
         rig_recon::Reconstructor::new(&calibration, rig_recon::ReconOptions::default())
             .context("calibration of the simulated booth")?;
-    let calibration_json = crate::common::calibration_json(&calibration)?;
+    let calibration_json = rig_calibration::CalibrationFile::from(calibration.clone())
+        .to_json()
+        .context("calibration of the simulated booth")?;
     let now = Timestamp::from_unix_ms(clock.wall_unix_ms()).context("system clock")?;
     let session = SessionId::generate(now).context("session id")?;
     let default_subject = SubjectId::new(args.subject.clone()).context("--subject")?;

@@ -86,8 +86,14 @@ pub fn run(args: &Args) -> Result<()> {
 
     let dir = AtomicDir::create(&args.out, args.force)?;
     let calib_path = dir.path().join("calib.json");
-    std::fs::write(&calib_path, rig.calibration.to_json().context("serialising the calibration")? + "\n")
-        .with_context(|| format!("cannot write {}", calib_path.display()))?;
+    std::fs::write(
+        &calib_path,
+        rig.calibration
+            .to_json()
+            .context("serialising the calibration")?
+            + "\n",
+    )
+    .with_context(|| format!("cannot write {}", calib_path.display()))?;
     let pattern_path = dir.path().join("pattern.json");
     std::fs::write(&pattern_path, pattern.to_json() + "\n")
         .with_context(|| format!("cannot write {}", pattern_path.display()))?;

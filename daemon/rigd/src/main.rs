@@ -4,8 +4,12 @@
 //! [`common`]. Exit codes: 0 success, 1 runtime error (printed with its context chain),
 //! 2 usage error (clap).
 
+mod cmd_calibrate;
 mod cmd_patterns;
+mod cmd_pedal_sim;
 mod cmd_reconstruct;
+mod cmd_serve;
+mod cmd_simulate;
 mod common;
 
 use clap::{Parser, Subcommand};
@@ -29,6 +33,14 @@ enum Command {
     Patterns(cmd_patterns::Args),
     /// Reconstruct depth and meshes from captured frames and a calibration.
     Reconstruct(cmd_reconstruct::Args),
+    /// Run the daemon: capture service and HTTP API.
+    Serve(cmd_serve::Args),
+    /// Render a capture of a simulated scene (frames, calibration, pattern, ground truth).
+    Simulate(cmd_simulate::Args),
+    /// Calibrate camera and projector (or camera only, or the radiometric response).
+    Calibrate(cmd_calibrate::Args),
+    /// Run the simulated pedal box on a pseudo-terminal.
+    PedalSim(cmd_pedal_sim::Args),
 }
 
 fn main() -> ExitCode {
@@ -37,6 +49,10 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Patterns(args) => cmd_patterns::run(&args),
         Command::Reconstruct(args) => cmd_reconstruct::run(&args),
+        Command::Serve(args) => cmd_serve::run(&args),
+        Command::Simulate(args) => cmd_simulate::run(&args),
+        Command::Calibrate(args) => cmd_calibrate::run(&args),
+        Command::PedalSim(args) => cmd_pedal_sim::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
