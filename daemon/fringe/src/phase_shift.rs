@@ -44,6 +44,67 @@ use rayon::prelude::*;
 /// Rows per parallel work item.
 const BAND_ROWS: usize = 16;
 
+/// Smallest ratio of the weakest to the strongest modulation over a pixel's levels. A pixel
+/// that mixes two surfaces through the PSF (at a silhouette or occlusion step) averages
+/// phasors that differ more at fine pitches, so its fine modulation collapses while the cue's
+/// does not; such pixels decode to the wrong period and are masked. Chosen on the simulated
+/// booth's face (`tests/tests/phase_shift_accuracy.rs`): it removes most one-period errors at
+/// the nose's occlusion step; higher ratios mask dim pixels whose modulation is noisy.
+const MIN_MODULATION_RATIO: f32 = 0.55;
+
+/// Half-width (camera px) of the square window over which the phase of every level but the
+/// finest is averaged before it predicts the next finer level's period. Measured on the
+/// simulated booth (`tests/tests/phase_shift_accuracy.rs`): without it, pixels of modulation
+/// ~0.02 at σ 2 DN (3 % of a face) pick the wrong period of a ratio-10 level now and then.
+const SMOOTHING_RADIUS: usize = 2;
+
+/// The phase (rad) of a level averaged over the `(2r+1)²` window around each pixel, as
+/// `weight`-weighted phasors, after moving each neighbour's phase to the centre along the
+/// local ramp the next finer level shows: neighbour `q` of `p` contributes
+/// `φ_q − 2π Δ/ratio`, `Δ` the finer level's phase difference `q − p` in turns wrapped to
+/// `[−½, ½)`. The ramp correction keeps one-sided windows (silhouettes, where fringes
+/// compress) unbiased. Pixels without weight in their window keep their own phase.
+fn smooth_level(
+    coarse: &[f32],
+    finer: &[f32],
+    weight: &[f32],
+    ratio: f32,
+    w: usize,
+    r: usize,
+) -> Vec<f32> {
+    const INV_TAU: f32 = 1.0 / std::f32::consts::TAU;
+    let h = coarse.len() / w.max(1);
+    let step = std::f32::consts::TAU / ratio;
+    let mut out = coarse.to_vec();
+    out.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, o) in row.iter_mut().enumerate() {
+                let tf = finer[y * w + x] * INV_TAU;
+                if !(o.is_finite() && tf.is_finite()) {
+                    continue;
+                }
+                let (mut re, mut im) = (0.0f32, 0.0f32);
+                for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                    for q in yy * w + x.saturating_sub(r)..yy * w + (x + r + 1).min(w) {
+                        let m = weight[q];
+                        let d = finer[q] * INV_TAU - tf;
+                        let a = coarse[q] - step * (d - round_nearest(d));
+                        if m > 0.0 && a.is_finite() {
+                            let (sin, cos) = a.sin_cos();
+                            re += m * cos;
+                            im += m * sin;
+                        }
+                    }
+                }
+                if re != 0.0 || im != 0.0 {
+                    *o = atan2_turns(im, re) * std::f32::consts::TAU;
+                }
+            }
+        });
+    out
+}
+
 /// One frequency of one axis, as the decoder needs it.
 #[derive(Debug, Clone)]
 struct Level {
@@ -156,6 +217,7 @@ pub fn decode(
     // Stage 1: wrapped phase of every level, the weakest modulation, the texture.
     let mut wrapped = vec![vec![0.0f32; n]; level_count];
     let mut min_mod = vec![0.0f32; n];
+    let mut max_mod = vec![0.0f32; n];
     let mut texture = if ps.white_frame {
         Vec::new()
     } else {
@@ -163,14 +225,14 @@ pub fn decode(
     };
     {
         let levels: Vec<&Level> = axes.iter().flat_map(|a| a.levels.iter()).collect();
-        let mut planes: Vec<&mut [f32]> = vec![min_mod.as_mut_slice()];
+        let mut planes: Vec<&mut [f32]> = vec![min_mod.as_mut_slice(), max_mod.as_mut_slice()];
         planes.extend(wrapped.iter_mut().map(|p| p.as_mut_slice()));
         if !ps.white_frame {
             planes.push(texture.as_mut_slice());
         }
         let texture_scale = 1.0 / raw.len() as f32;
         for_each_band(&mut planes, w, |first_row, band| {
-            let (min_band, rest) = band.split_at_mut(1);
+            let (min_band, rest) = band.split_at_mut(2);
             let (wrapped_band, texture_band) = rest.split_at_mut(level_count);
             let rows = min_band[0].len() / w;
             let mut s = vec![0.0f32; w];
@@ -178,8 +240,11 @@ pub fn decode(
             for row in 0..rows {
                 let local = row * w..(row + 1) * w;
                 let start = (first_row + row) * w;
-                let min_row = &mut min_band[0][local.clone()];
+                let (min_part, max_part) = min_band.split_at_mut(1);
+                let min_row = &mut min_part[0][local.clone()];
                 min_row.fill(f32::INFINITY);
+                let max_row = &mut max_part[0][local.clone()];
+                max_row.fill(0.0);
                 for (level, plane) in levels.iter().zip(wrapped_band.iter_mut()) {
                     wrapped_phase_row(
                         level,
@@ -188,7 +253,7 @@ pub fn decode(
                         &mut s,
                         &mut c,
                         &mut plane[local.clone()],
-                        min_row,
+                        (&mut *min_row, &mut *max_row),
                     );
                 }
                 if let Some(texture_plane) = texture_band.first_mut() {
@@ -207,6 +272,36 @@ pub fn decode(
             0
         });
     }
+    // Every level but the finest only has to pick the next level's period: average its phase
+    // over a small window (modulation-weighted phasors) so that dim pixels unwrap safely.
+    {
+        let weight: Vec<f32> = min_mod
+            .iter()
+            .map(|&m| if m >= min_modulation { m } else { 0.0 })
+            .collect();
+        let mut first = 0;
+        for axis in &axes {
+            let count = axis.levels.len();
+            // From the raw planes: each level is corrected along its finer level's raw ramp.
+            let smoothed: Vec<Vec<f32>> = (first..first + count.saturating_sub(1))
+                .zip(&axis.levels[1..])
+                .map(|(i, finer)| {
+                    smooth_level(
+                        &wrapped[i],
+                        &wrapped[i + 1],
+                        &weight,
+                        finer.ratio_to_coarser,
+                        w,
+                        SMOOTHING_RADIUS,
+                    )
+                })
+                .collect();
+            for (i, plane) in smoothed.into_iter().enumerate() {
+                wrapped[first + i] = plane;
+            }
+            first += count;
+        }
+    }
     observer.stage_done("wrapped_phase");
 
     // Stage 2: temporal unwrapping, consistency, coordinates and mask.
@@ -220,7 +315,7 @@ pub fn decode(
         planes.extend(unwrapped.iter_mut().map(|p| p.as_mut_slice()));
         planes.extend(disagreement.iter_mut().map(|p| p.as_mut_slice()));
         planes.extend(coords.iter_mut().map(|p| p.as_mut_slice()));
-        let (wrapped, min_mod, axes) = (&wrapped, &min_mod, &axes);
+        let (wrapped, min_mod, max_mod, axes) = (&wrapped, &min_mod, &max_mod, &axes);
         for_each_band(&mut planes, w, |first_row, band| {
             let (mask_band, rest) = band.split_at_mut(1);
             let (unwrapped_band, rest) = rest.split_at_mut(axis_count);
@@ -234,8 +329,14 @@ pub fn decode(
                 let global = (first_row + row) * w..(first_row + row + 1) * w;
                 let mask_row = &mut mask_band[0][local.clone()];
                 // Start from the modulation test; each axis may clear a pixel.
-                for (m, &modulation) in mask_row.iter_mut().zip(&min_mod[global.clone()]) {
-                    *m = if modulation >= min_modulation {
+                for ((m, &modulation), &strongest) in mask_row
+                    .iter_mut()
+                    .zip(&min_mod[global.clone()])
+                    .zip(&max_mod[global.clone()])
+                {
+                    *m = if modulation >= min_modulation
+                        && modulation >= MIN_MODULATION_RATIO * strongest
+                    {
                         1.0
                     } else {
                         0.0
@@ -425,7 +526,8 @@ const INTERMEDIATE_NAMES: [AxisNames; 2] = [
 ];
 
 /// Wrapped phase (rad, `[0, 2π)`, offset removed) of one level over one row; lowers
-/// `min_modulation` to this level's modulation where it is weaker (NaN sticks). `s` and `c`
+/// `min_modulation` to this level's modulation where it is weaker and raises `max_modulation` where it is
+/// stronger (NaN sticks in the minimum). `s` and `c`
 /// are scratch rows.
 fn wrapped_phase_row(
     level: &Level,
@@ -434,7 +536,7 @@ fn wrapped_phase_row(
     s: &mut [f32],
     c: &mut [f32],
     wrapped: &mut [f32],
-    min_modulation: &mut [f32],
+    (min_modulation, max_modulation): (&mut [f32], &mut [f32]),
 ) {
     let w = s.len();
     s.fill(0.0);
@@ -448,9 +550,10 @@ fn wrapped_phase_row(
     }
     let scale = 2.0 / level.sin.len() as f32;
     let offset = level.offset_turns;
-    for (((t, m), &s), &c) in wrapped
+    for ((((t, m), mx), &s), &c) in wrapped
         .iter_mut()
         .zip(min_modulation.iter_mut())
+        .zip(max_modulation.iter_mut())
         .zip(&*s)
         .zip(&*c)
     {
@@ -460,6 +563,7 @@ fn wrapped_phase_row(
         } else {
             *m
         };
+        *mx = if modulation > *mx { modulation } else { *mx };
         *t = wrap_turns(atan2_turns(-s, c) - offset) * std::f32::consts::TAU;
     }
 }
@@ -820,18 +924,23 @@ mod tests {
                 }
             }
         }
-        // Row 8, columns 600..700: the cue is shifted by 0.4 fine periods (45.6 px), so the
-        // levels disagree by 0.4 periods > 0.25.
+        // Rows 4..16, columns 600..700: the cue is shifted by 0.4 fine periods (45.6 px), so
+        // the levels disagree by 0.4 periods > 0.25. The coarse level is averaged over a 5×5
+        // window before it picks the fine period, so the two columns either side of the
+        // block's edges see a mix and may go either way; the block's interior must be masked
+        // and every pixel clear of it kept.
         let cue = slides(&pattern(
             1824,
             16,
             PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
         ));
         for k in 0..3 {
-            for x in 600..700u32 {
-                let shifted = (f64::from(x) + 0.4 * 114.0) as u32;
-                let v = cue[3 + k].image.get_pixel(shifted, 8)[0];
-                frames[3 + k].put_pixel(x, 8, image::Luma([v]));
+            for y in 4..16 {
+                for x in 600..700u32 {
+                    let shifted = (f64::from(x) + 0.4 * 114.0) as u32;
+                    let v = cue[3 + k].image.get_pixel(shifted, y)[0];
+                    frames[3 + k].put_pixel(x, y, image::Luma([v]));
+                }
             }
         }
         let d = decode(&p, &frames, &options(), &mut ()).unwrap();
@@ -842,16 +951,24 @@ mod tests {
                 assert!(px.get_pixel(x, y)[0].is_nan());
                 assert!((d.modulation.get_pixel(x, y)[0] - 0.02).abs() < 1e-5);
             }
-            let bad = (600..700).contains(&x);
-            assert_eq!(
-                d.mask.get_pixel(x, 8)[0],
-                if bad { 0.0 } else { 1.0 },
-                "x {x}"
-            );
+            for y in 4..16 {
+                let m = d.mask.get_pixel(x, y)[0];
+                if (602..698).contains(&x) {
+                    assert_eq!(m, 0.0, "x {x} y {y}");
+                } else if !(598..702).contains(&x) {
+                    assert_eq!(m, 1.0, "x {x} y {y}");
+                }
+            }
         }
-        assert_eq!(unwrap_failure_count(&d, 0.05), 100);
-        let expected_valid = (16 * 1824 - 4 * 1824 - 100) as f64 / (16.0 * 1824.0);
+        let failures = unwrap_failure_count(&d, 0.05);
+        assert!((96 * 12..=104 * 12).contains(&failures), "{failures}");
+        let valid = (4..16)
+            .flat_map(|y| (0..1824).map(move |x| (x, y)))
+            .filter(|&(x, y)| d.mask.get_pixel(x, y)[0] == 1.0)
+            .count();
+        let expected_valid = valid as f64 / (16.0 * 1824.0);
         assert!((d.report.valid_fraction - expected_valid).abs() < 1e-12);
+        assert_eq!(failures, 12 * 1824 - valid);
         // A looser threshold accepts them (0.4 ≤ 0.45) — and then they decode one period off
         // or not, but they are no longer counted.
         let loose = DecodeOptions {
