@@ -136,6 +136,49 @@ impl ResponseCurve {
     pub fn inverse(&self, camera_level: f64) -> f64 {
         interpolate(&self.camera_levels, &self.projector_levels, camera_level)
     }
+
+    /// Linearises a camera level: the projector level that would give it, like
+    /// [`Self::inverse`] inside the table, but continued past both ends along the end
+    /// segments (with a non-zero camera step) instead of clamped, so pixels darker or brighter
+    /// than the ramp's mean lit pixel keep their fringe contrast. NaN stays NaN.
+    ///
+    /// For a camera-side response `camera = C(ambient + k · projector)` this is affine in
+    /// `C⁻¹(camera)` for every pixel whatever its albedo, which is what phase decoding needs.
+    pub fn linearise(&self, camera_level: f64) -> f64 {
+        if camera_level.is_nan() {
+            return f64::NAN;
+        }
+        let (c, p) = (&self.camera_levels, &self.projector_levels);
+        let n = c.len();
+        if camera_level < c[0] {
+            // First segment with a camera step (one exists: last > first, checked in `new`).
+            let i = c.iter().position(|&v| v > c[0]).unwrap_or(n - 1);
+            let slope = (p[i] - p[0]) / (c[i] - c[0]);
+            return p[0] + slope * (camera_level - c[0]);
+        }
+        if camera_level > c[n - 1] {
+            let i = c.iter().rposition(|&v| v < c[n - 1]).unwrap_or(0);
+            // On a flat top the run's start is the inverse of its level (see `inverse`).
+            let top = c.partition_point(|&v| v < c[n - 1]);
+            let slope = (p[top] - p[i]) / (c[n - 1] - c[i]);
+            return p[top] + slope * (camera_level - c[n - 1]);
+        }
+        self.inverse(camera_level)
+    }
+
+    /// Pre-distorts a slide value: the projector level at which the camera sees the fraction
+    /// `linear_level` (clamped to `[0, 1]`) of the way from the response at the lowest
+    /// projector level to the response at the highest one. Slides passed through this give
+    /// a camera signal linear in the intended value; exact for a projector-side response
+    /// (`camera = ambient + k · P(projector)`) whatever the pixel's albedo. NaN stays NaN.
+    pub fn predistort(&self, linear_level: f64) -> f64 {
+        if linear_level.is_nan() {
+            return f64::NAN;
+        }
+        let (c, n) = (&self.camera_levels, self.camera_levels.len());
+        let target = c[0] + linear_level.clamp(0.0, 1.0) * (c[n - 1] - c[0]);
+        self.inverse(target)
+    }
 }
 
 /// Piecewise-linear `ys(x)` through `(xs, ys)`, `xs` non-decreasing with ≥ 2 entries; clamps
@@ -185,6 +228,43 @@ mod tests {
         assert_eq!(curve.apply(-1.0), 0.0);
         assert_eq!(curve.apply(2.0), 1.0);
         assert!(curve.inverse(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn linearise_extends_the_end_segments_and_predistort_linearises_the_curve() {
+        // camera = 0.1 + 0.8 · p^2.2 on a 33-point table.
+        let p: Vec<f64> = (0..=32).map(|i| f64::from(i) / 32.0).collect();
+        let c: Vec<f64> = p.iter().map(|v| 0.1 + 0.8 * v.powf(2.2)).collect();
+        let curve = ResponseCurve::new(p.clone(), c.clone()).expect("monotone");
+        // Inside the table it is the inverse.
+        for k in 0..=50 {
+            let v = 0.1 + 0.8 * f64::from(k) / 50.0;
+            assert_eq!(curve.linearise(v), curve.inverse(v));
+        }
+        // Below and above: along the end segments.
+        let low = (p[1] - p[0]) / (c[1] - c[0]);
+        assert!((curve.linearise(0.05) - (0.0 - low * 0.05)).abs() < 1e-12);
+        let high = (p[32] - p[31]) / (c[32] - c[31]);
+        assert!((curve.linearise(0.95) - (1.0 + high * 0.05)).abs() < 1e-12);
+        assert!(curve.linearise(f64::NAN).is_nan());
+        // Pre-distorted levels give a camera response linear in the intended value.
+        for k in 0..=20 {
+            let v = f64::from(k) / 20.0;
+            let seen = curve.apply(curve.predistort(v));
+            assert!((seen - (0.1 + 0.8 * v)).abs() < 1e-12, "{v}: {seen}");
+        }
+        assert_eq!(curve.predistort(-1.0), 0.0);
+        assert_eq!(curve.predistort(2.0), 1.0);
+    }
+
+    #[test]
+    fn linearise_past_a_flat_top_uses_the_last_rising_segment() {
+        let curve =
+            ResponseCurve::new(vec![0.0, 0.5, 0.8, 1.0], vec![0.2, 0.6, 0.9, 0.9]).expect("valid");
+        // Last rising segment (0.5, 0.6) → (0.8, 0.9): slope 1, continued from (0.8, 0.9).
+        assert!((curve.linearise(0.95) - 0.85).abs() < 1e-12);
+        // First segment slope 0.5 / 0.4, continued below (0, 0.2).
+        assert!((curve.linearise(0.1) - (-0.125)).abs() < 1e-12);
     }
 
     #[test]

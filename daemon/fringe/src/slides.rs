@@ -169,6 +169,42 @@ pub fn slides(pattern: &PatternDescription) -> Vec<Slide> {
     }
 }
 
+/// Pre-distorts rendered slides for a non-linear projector: every value `v` becomes
+/// `projector_level_for(v)` (the level at which the rig's response is the fraction `v` of its
+/// range, e.g. `rig_calibration::ResponseCurve::predistort`), clamped to `[0, 1]` and rounded
+/// to the 8-bit level the projector will show. The camera then sees the sinusoids the
+/// decoders assume. Roles are unchanged; decode the captured frames as usual, without
+/// linearising them again.
+pub fn predistort_slides(slides: &mut [Slide], projector_level_for: impl Fn(f64) -> f64) {
+    // Slide values are quantised to 8 bits at the end, so a 256-entry table is exact for
+    // already-quantised slides; other values are looked up at their exact level.
+    let table: Vec<f32> = (0..=255u32)
+        .map(|k| eight_bit(projector_level_for(f64::from(k) / 255.0)))
+        .collect();
+    for slide in slides {
+        for v in slide.image.iter_mut() {
+            let scaled = f64::from(*v).clamp(0.0, 1.0) * 255.0;
+            let level = scaled.round();
+            *v = if (scaled - level).abs() < 1e-4 {
+                // `level` is an integer in 0..=255 (clamped above).
+                table[level as usize]
+            } else {
+                eight_bit(projector_level_for(f64::from(*v)))
+            };
+        }
+    }
+}
+
+/// A level in `[0, 1]` rounded to the nearest of the 256 8-bit levels (NaN → 0).
+fn eight_bit(level: f64) -> f32 {
+    let v = if level.is_nan() {
+        0.0
+    } else {
+        level.clamp(0.0, 1.0)
+    };
+    ((v * 255.0).round() / 255.0) as f32
+}
+
 /// Renders one phase-shift slide (or the white slide).
 fn render_phase_shift(ps: &PhaseShiftPattern, role: SlideRole, w: u32, h: u32) -> GrayF32 {
     let SlideRole::PhaseShift {
@@ -305,6 +341,46 @@ mod tests {
             );
             assert!(((got * 255.0) - (got * 255.0).round()).abs() < 1e-4);
             assert_eq!(slide.image.get_pixel(0, y), slide.image.get_pixel(31, y));
+        }
+    }
+
+    #[test]
+    fn predistorted_slides_are_mapped_and_on_8_bit_levels() {
+        let p = phase_shift(
+            PhaseShiftPattern {
+                white_frame: true,
+                quantization: SlideQuantization::EightBit,
+                ..PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[4.0])])
+            },
+            64,
+            2,
+        );
+        let original = slides(&p);
+        let mut mapped = original.clone();
+        // The inverse of a 2.2 power law.
+        predistort_slides(&mut mapped, |v| v.powf(1.0 / 2.2));
+        for (a, b) in original.iter().zip(&mapped) {
+            assert_eq!(a.role, b.role);
+            for (&u, &v) in a.image.iter().zip(b.image.iter()) {
+                let exact = f64::from(u).powf(1.0 / 2.2);
+                // Within half an 8-bit level of the exact pre-distortion, and on a level.
+                assert!(
+                    (f64::from(v) - exact).abs() <= 0.5 / 255.0 + 1e-6,
+                    "{u} → {v}"
+                );
+                assert!((f64::from(v) * 255.0 - (f64::from(v) * 255.0).round()).abs() < 1e-4);
+            }
+        }
+        // White stays white; an unquantised seed slide is mapped value by value.
+        assert!(mapped[0].image.iter().all(|&v| v == 1.0));
+        let mut seed = slides(&PatternDescription::default_seed(ProjectorSize {
+            width: 64,
+            height: 8,
+        }));
+        let before = seed[1].image.clone();
+        predistort_slides(&mut seed, |v| v * v);
+        for (&u, &v) in before.iter().zip(seed[1].image.iter()) {
+            assert!((f64::from(v) - f64::from(u).powi(2)).abs() <= 0.5 / 255.0 + 1e-6);
         }
     }
 

@@ -5,12 +5,15 @@
 //! are computed once) and is meant to be kept and reused for every capture made with that
 //! calibration; [`reconstruct`] is the one-shot convenience.
 //!
-//! Stage names reported to the observer, after the decoder's own: `"triangulate"`, `"fill"`,
-//! `"normals"`, `"mesh"`.
+//! Stage names reported to the observer: `"linearise"` (only with a response to undo), the
+//! decoder's own, then `"triangulate"`, `"fill"`, `"normals"`, `"mesh"`.
 
 use crate::fill::{FillOptions, FillReport, fill_small_holes};
+use crate::linearise::FrameLineariser;
 use crate::mesh::{Mesh, MeshError, MeshOptions, MeshReport, build_mesh};
-use rig_calibration::{Calibration, TriangulationError, Triangulator, normals_from_points};
+use rig_calibration::{
+    Calibration, ResponseCurve, TriangulationError, Triangulator, normals_from_points,
+};
 use rig_fringe::{
     DecodeError, DecodeOptions, DecodeReport, Decoded, GrayF32, PatternDescription, StageObserver,
     decode,
@@ -25,6 +28,10 @@ pub struct ReconOptions {
     pub fill: FillOptions,
     /// Mesh building.
     pub mesh: MeshOptions,
+    /// Radiometric response to undo on the camera frames before decoding (see
+    /// [`FrameLineariser`]); `None` decodes the frames as they are (a linear rig, or slides
+    /// that were pre-distorted for the response instead).
+    pub linearise_with: Option<ResponseCurve>,
 }
 
 /// Figures about one reconstruction (what `report.json` holds besides timings).
@@ -118,6 +125,7 @@ pub enum ReconError {
 #[derive(Debug, Clone)]
 pub struct Reconstructor {
     triangulator: Triangulator,
+    lineariser: Option<FrameLineariser>,
     options: ReconOptions,
 }
 
@@ -134,6 +142,7 @@ impl Reconstructor {
     pub fn from_triangulator(triangulator: Triangulator, options: ReconOptions) -> Self {
         Self {
             triangulator,
+            lineariser: options.linearise_with.as_ref().map(FrameLineariser::new),
             options,
         }
     }
@@ -168,7 +177,18 @@ impl Reconstructor {
                 });
             }
         }
-        let decoded = decode(pattern, frames, &self.options.decode, observer)?;
+        let linearised: Option<Vec<GrayF32>> = self.lineariser.as_ref().map(|lineariser| {
+            let out = frames.iter().map(|f| lineariser.frame(f)).collect();
+            observer.stage_done("linearise");
+            out
+        });
+        let decoded = decode(
+            pattern,
+            linearised.as_deref().unwrap_or(frames),
+            &self.options.decode,
+            observer,
+        )?;
+        drop(linearised);
         let (width, height) = decoded.modulation.dimensions();
 
         // Projector coordinates of trusted pixels only.

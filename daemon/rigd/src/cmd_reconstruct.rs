@@ -18,6 +18,18 @@ pub enum Unwrap {
     Centre,
 }
 
+/// What `rigd reconstruct` does with the calibration's radiometric response.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ResponseUse {
+    /// Linearise the captured frames with it before decoding (exact for a camera-side
+    /// response such as sensor gamma, whatever the albedo). Nothing happens when the
+    /// calibration has no response.
+    Frames,
+    /// Decode the frames as they are: a linear rig, or slides already pre-distorted for the
+    /// response (`rigd patterns --calib`, exact for a projector-side response).
+    None,
+}
+
 /// Arguments of `rigd reconstruct`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -45,6 +57,9 @@ pub struct Args {
     /// Pixels whose fringe modulation (normalised grey levels) is below this are masked.
     #[arg(long)]
     pub min_modulation: Option<f32>,
+    /// How the calibration's radiometric response (`rigd calibrate response`) is undone.
+    #[arg(long, value_enum, default_value_t = ResponseUse::Frames)]
+    pub response: ResponseUse,
     /// Replace an existing output folder.
     #[arg(long)]
     pub force: bool,
@@ -84,6 +99,13 @@ pub fn run(args: &Args) -> Result<()> {
     }
     options.fill.max_hole_area_px = args.max_hole_px;
     options.mesh.max_relative_depth_jump = args.max_depth_jump;
+    options.linearise_with = match args.response {
+        ResponseUse::Frames => calibration_file.response.clone(),
+        ResponseUse::None => None,
+    };
+    if options.linearise_with.is_some() {
+        tracing::info!("linearising the frames with the calibration's response curve");
+    }
     let reconstructor = Reconstructor::new(calibration, options)
         .with_context(|| format!("calibration {} cannot be used", args.calib.display()))?;
     clock.mark("prepare_rays");
