@@ -407,8 +407,8 @@ impl Worker {
             Err(e) => {
                 let now = self.shared.clock.now();
                 // Not announced: the trigger's caller gets the error instead.
-                let _ = lock(&self.shared.machine).handle(now, Input::Abort(e.to_string()));
-                let _ = reply.send(Err(TriggerError::Store(e.to_string())));
+                let _ = lock(&self.shared.machine).handle(now, Input::Abort(error_chain(&e)));
+                let _ = reply.send(Err(TriggerError::Store(error_chain(&e))));
                 return;
             }
         };
@@ -545,7 +545,7 @@ impl Worker {
                 self.reconstruction = Some((rec, clock.into_timings()));
                 Input::Reconstructed
             }
-            Err(e) => Input::ReconstructFailed(e.to_string()),
+            Err(e) => Input::ReconstructFailed(error_chain(&e)),
         }
     }
 
@@ -572,7 +572,7 @@ impl Worker {
         for (name, bytes) in &files {
             if let Err(e) = staged.write_file(name, bytes) {
                 let _ = staged.abort();
-                return Input::StoreFailed(e.to_string());
+                return Input::StoreFailed(error_chain(&e));
             }
         }
         let machine = lock(&self.shared.machine);
@@ -595,7 +595,7 @@ impl Worker {
         );
         match staged.commit(serde_json::Value::Object(metadata)) {
             Ok(_) => Input::Stored,
-            Err(e) => Input::StoreFailed(e.to_string()),
+            Err(e) => Input::StoreFailed(error_chain(&e)),
         }
     }
 
@@ -643,6 +643,18 @@ fn fail_event(id: CaptureId, reason: &FailReason) -> ServiceEvent {
         code: reason.code().to_owned(),
         message: reason.to_string(),
     }
+}
+
+/// `error: cause: cause…` (the whole `source()` chain on one line).
+fn error_chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(cause) = source {
+        text.push_str(": ");
+        text.push_str(&cause.to_string());
+        source = cause.source();
+    }
+    text
 }
 
 fn device_failed(e: &DeviceError) -> Input {

@@ -4,7 +4,7 @@
 
 use crate::framecode::{FrameCodeBand, FrameCodeError, FrameCodeReader};
 use crate::machine::MachineConfig;
-use rig_fringe::{PatternDescription, ProjectorSize};
+use rig_fringe::{PatternDescription, PatternError, ProjectorSize};
 use rig_hal::Clock;
 use rig_hal::sim::{Backdrop, SimDeviceConfig, SimDevices, SimWorld, sim_devices};
 use rig_sim::{Scene, SimError, SimRig};
@@ -27,7 +27,7 @@ pub enum SimObject {
 pub const BACKDROP_DISTANCE_MM: f64 = 750.0;
 
 /// How to build the simulated booth.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct SimOptions {
     /// The object.
     pub object: SimObject,
@@ -35,6 +35,21 @@ pub struct SimOptions {
     pub devices: SimDeviceConfig,
     /// Noise seed.
     pub seed: u64,
+    /// The pattern projected (its projector size must be the booth's, 1280×1024); `None`:
+    /// [`booth_pattern`], the codec that meets the accuracy targets on the simulated face.
+    pub pattern: Option<PatternDescription>,
+}
+
+/// The booth's default pattern, `examples/phase-shift-1280x1024.pattern.json`: 4-step phase
+/// shift over projector columns at 100, 10 and 1 periods across (12 slides), 8-bit slides.
+/// Chosen over the seed codec because it meets the face accuracy on the simulated booth (see
+/// docs/NOTES.md); pass the seed pattern explicitly to use that.
+pub const BOOTH_PATTERN_JSON: &str =
+    include_str!("../../../examples/phase-shift-1280x1024.pattern.json");
+
+/// [`BOOTH_PATTERN_JSON`], parsed and validated.
+pub fn booth_pattern() -> Result<PatternDescription, PatternError> {
+    PatternDescription::from_json(BOOTH_PATTERN_JSON)
 }
 
 /// A simulated booth ready to hand to the capture service.
@@ -47,7 +62,7 @@ pub struct SimBooth {
     pub reader: FrameCodeReader,
     /// Machine configuration for this booth.
     pub machine: MachineConfig,
-    /// The pattern (seed codec) for the booth's projector.
+    /// The pattern for the booth's projector.
     pub pattern: PatternDescription,
 }
 
@@ -60,6 +75,24 @@ pub enum SimBoothError {
     /// The frame-code band is not visible in this booth.
     #[error("frame code: {0}")]
     FrameCode(#[from] FrameCodeError),
+    /// The pattern is invalid.
+    #[error("pattern: {0}")]
+    Pattern(#[from] PatternError),
+    /// The pattern is for another projector.
+    #[error(
+        "the pattern is for a {pattern_width}x{pattern_height} projector, the booth's is \
+         {projector_width}x{projector_height}"
+    )]
+    PatternSize {
+        /// Pattern projector width (px).
+        pattern_width: u32,
+        /// Pattern projector height (px).
+        pattern_height: u32,
+        /// Booth projector width (px).
+        projector_width: u32,
+        /// Booth projector height (px).
+        projector_height: u32,
+    },
 }
 
 /// How far the face sits below the simulator's default position (mm, camera y is down): the
@@ -83,7 +116,7 @@ fn lowered(scene: Scene) -> Scene {
 }
 
 /// Builds the booth: traces the object and the backdrop (a second or so), learns where the code
-/// band's cells land in the camera and configures the machine for the seed pattern.
+/// band's cells land in the camera and configures the machine for the pattern.
 pub fn build_sim_booth(
     options: SimOptions,
     clock: Arc<dyn Clock>,
@@ -111,7 +144,21 @@ pub fn build_sim_booth(
     let (width, height) = world.camera_size();
     let (px, py) = world.projector_map();
     let reader = FrameCodeReader::from_projector_map(band, width, height, &px, &py)?;
-    let pattern = PatternDescription::default_seed(size);
+    let pattern = match options.pattern {
+        Some(pattern) => {
+            pattern.validate()?;
+            pattern
+        }
+        None => booth_pattern()?,
+    };
+    if pattern.projector != size {
+        return Err(SimBoothError::PatternSize {
+            pattern_width: pattern.projector.width,
+            pattern_height: pattern.projector.height,
+            projector_width: size.width,
+            projector_height: size.height,
+        });
+    }
     let machine = MachineConfig {
         slide_count: pattern.frame_count(),
         latency_frames: options.devices.latency_frames,
@@ -141,6 +188,7 @@ mod tests {
                 object: SimObject::Face,
                 devices: SimDeviceConfig::default(),
                 seed: 1,
+                pattern: None,
             },
             Arc::new(SystemClock::new()),
         )

@@ -18,6 +18,8 @@ struct Rig {
     faults: SimFaults,
     reader: rig_capture::FrameCodeReader,
     band: rig_capture::FrameCodeBand,
+    /// Slides per capture (the booth pattern's frame count).
+    slides: usize,
     _dir: tempfile::TempDir,
 }
 
@@ -37,6 +39,7 @@ fn start(object: SimObject, latency_frames: u32) -> Rig {
                 exposure: Duration::ZERO,
             },
             seed: 7,
+            pattern: None,
         },
         clock.clone(),
     )
@@ -74,6 +77,7 @@ fn start(object: SimObject, latency_frames: u32) -> Rig {
         faults,
         reader,
         band: machine.band,
+        slides: machine.slide_count,
         _dir: dir,
     }
 }
@@ -120,7 +124,7 @@ async fn stale_frames_are_rejected_and_never_stored() {
     let Some(ServiceEvent::FramesGrabbed { sync, .. }) = seen.get(1) else {
         panic!("{seen:?}")
     };
-    assert_eq!(sync.steps.len(), 2);
+    assert_eq!(sync.steps.len(), rig.slides);
     assert_eq!(sync.steps[0].rejected, 2, "{sync:?}");
     assert!(
         matches!(seen.last(), Some(ServiceEvent::CaptureStored { id: stored, .. }) if *stored == id),
@@ -141,7 +145,7 @@ async fn stale_frames_are_rejected_and_never_stored() {
     }
     // Every stored frame carries its own slide's code of this capture.
     let number = record.metadata["capture_number"].as_u64().unwrap();
-    for step in 0..2 {
+    for step in 0..rig.slides {
         let (mut file, _) = rig
             .store
             .open_file(&id, &format!("frames/{step:03}.png"))

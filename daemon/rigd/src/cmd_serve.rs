@@ -47,6 +47,10 @@ pub struct Args {
     /// or a `/dev/serial/by-id/...` link. Without it, captures are triggered over HTTP only.
     #[arg(long)]
     pub pedal: Option<PathBuf>,
+    /// Pattern description to project (JSON, e.g. `examples/seed-1280x1024.pattern.json`);
+    /// default: the booth's phase-shift pattern (`examples/phase-shift-1280x1024.pattern.json`).
+    #[arg(long)]
+    pub pattern: Option<PathBuf>,
     /// Subject of captures whose trigger names none.
     #[arg(long, default_value = "anonymous")]
     pub subject: String,
@@ -92,6 +96,11 @@ async fn serve(args: &Args) -> Result<()> {
             exposure: Duration::ZERO,
         },
         seed: u64::try_from(clock.wall_unix_ms()).unwrap_or(0),
+        pattern: args
+            .pattern
+            .as_deref()
+            .map(crate::common::load_pattern)
+            .transpose()?,
     };
     let booth_clock = clock.clone();
     let booth = tokio::task::spawn_blocking(move || build_sim_booth(options, booth_clock))
