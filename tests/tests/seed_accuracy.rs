@@ -187,7 +187,7 @@ fn trace(s: &Setup, scene: &Scene) -> GeometryBuffer {
 }
 
 #[test]
-#[ignore = "target not met yet: face σ 2 DN median 0.474 mm, RMS 28.5 mm, coverage 84.2 %, gross 35.8 % (a region still gets a wrong marker cycle)"]
+#[ignore = "target not met yet: face σ 2 DN median 0.104 mm, RMS 3.37 mm, coverage 84.2 %, gross 2.33 %"]
 fn face_meets_the_issue_targets() {
     let s = setup();
     let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
@@ -391,6 +391,7 @@ fn seed_accuracy_table() {
 /// Writes the face's intermediates as PNGs into `$SEED_DEBUG_DIR` (diagnostics; ignored).
 #[test]
 #[ignore]
+#[allow(clippy::needless_range_loop)] // diagnostics compare several planes pixel by pixel
 fn dump_face_intermediates() {
     let Some(dir) = std::env::var_os("SEED_DEBUG_DIR") else {
         return;
@@ -508,6 +509,99 @@ fn dump_face_intermediates() {
                 }
             }
             save("error_px", &err, -1.0, 1.0);
+            save("error_cycles", &err, -50.0, 50.0);
+            let (mut low_mod, mut bad_fit, mut other_invalid, mut unreached, mut dropped, mut seen) =
+                (0, 0, 0, 0, 0, 0);
+            let mut gross_by_row = std::collections::BTreeMap::<usize, usize>::new();
+            for i in 0..err.len() {
+                if !gt.both_see[i] {
+                    continue;
+                }
+                seen += 1;
+                if mo[i].is_nan() || mo[i] < 0.02 {
+                    low_mod += 1;
+                } else if fe[i].is_nan() || fe[i] > 0.6 {
+                    bad_fit += 1;
+                } else if !wr[i].is_finite() {
+                    other_invalid += 1;
+                } else if !u[i].is_finite() {
+                    unreached += 1;
+                } else if !err[i].is_finite() {
+                    dropped += 1;
+                } else if err[i].abs() > 2.0 {
+                    *gross_by_row.entry(i / 1280 / 64).or_default() += 1;
+                }
+            }
+            let seeds = get("band_seeds");
+            let (mut seed_ok, mut seed_bad) = (0, 0);
+            let mut bad_rows = std::collections::BTreeMap::<usize, usize>::new();
+            for i in 0..seeds.len() {
+                if seeds[i] > 0.0 {
+                    if gt.both_see[i] && err[i].abs() < 10.0 {
+                        seed_ok += 1;
+                    } else {
+                        seed_bad += 1;
+                        *bad_rows.entry(i / 1280 / 32).or_default() += 1;
+                    }
+                }
+            }
+            if let Some(row) = std::env::var_os("SEED_ROW") {
+                let y: usize = row.to_string_lossy().parse().unwrap_or(500);
+                for x in (400..900).step_by(3) {
+                    let i = y * 1280 + x;
+                    println!(
+                        "x {x}: err {:+.2} gt {:.1} mod {:.3} fit {:.2} energy {:.2} struct {:.3}",
+                        err[i],
+                        gtx[i],
+                        mo[i],
+                        fe[i],
+                        e[i],
+                        frames[1].as_raw()[i]
+                    );
+                }
+            }
+            println!(
+                "seeds: {seed_ok} right, {seed_bad} wrong or unseen; wrong by 32-row band {bad_rows:?}"
+            );
+            let mut core: Vec<f32> = Vec::new();
+            let mut near: Vec<f32> = Vec::new();
+            let mut far: Vec<f32> = Vec::new();
+            for i in 0..err.len() {
+                if !gt.both_see[i] || !e[i].is_finite() {
+                    continue;
+                }
+                let d = (gt.projector_x[i] - 480.0).abs();
+                if d < 5.0 {
+                    core.push(e[i]);
+                } else if (15.0..30.0).contains(&d) {
+                    near.push(e[i]);
+                } else if d > 30.0 {
+                    far.push(e[i]);
+                }
+            }
+            for (name, v) in [("core", &mut core), ("near", &mut near), ("far", &mut far)] {
+                v.sort_by(f32::total_cmp);
+                let q = |f: f64| v[((v.len() - 1) as f64 * f) as usize];
+                println!(
+                    "energy {name}: n {} p1 {:.3} p5 {:.3} p50 {:.3} p95 {:.3} p99 {:.3} p99.9 {:.3}",
+                    v.len(),
+                    q(0.01),
+                    q(0.05),
+                    q(0.5),
+                    q(0.95),
+                    q(0.99),
+                    q(0.999)
+                );
+            }
+            println!(
+                "both_see {seen}: low modulation {low_mod}, bad fit {bad_fit}, other invalid {other_invalid}, unreached {unreached}, dropped {dropped}; |err| > 2 px by 64-row band {gross_by_row:?}"
+            );
+            let seen: Vec<f32> = gt
+                .both_see
+                .iter()
+                .map(|&b| if b { 1.0 } else { 0.0 })
+                .collect();
+            save("both_see", &seen, 0.0, 1.0);
         }
         Err(e) => println!("decode failed: {e}"),
     }

@@ -1,20 +1,21 @@
-//! Stage 6: absolute phase from the marker band.
+//! Stage 5a: the marker band, found locally, anchors the absolute phase.
 //!
 //! Inside the band (projector columns `centre ± width/2`) the projector adds (or substitutes) a
 //! grating along projector rows with period `λ_m`. [`marker_energy`] demodulates the signal
 //! without its main carrier along camera y at the marker's camera period (sine/cosine Gabors
 //! along y): local energy `E = G_sin² + G_cos²`, reported as the marker amplitude relative to
-//! the main fringe amplitude. [`identify_marker_cycle`] classifies the unwrapped pixels into
-//! fringe cycles `k = round((Φ − Φ_c)/2π)` (`Φ_c` the band centre's projector phase) and picks
-//! the cycle of highest mean energy; its margin over the runner-up is the confidence. A wrong
-//! cycle would shift the whole surface by one period, so an unclear winner is an error.
+//! the main fringe amplitude. [`band_seeds`] finds the band row by row as the fringe cycle
+//! whose energy stands out against both neighbouring cycles, keeps only vertical strips of
+//! such pixels, and gives each pixel of the band's central half its absolute phase
+//! `Φ_c + wrap(φ − φ_c)` directly: unwrapping then starts from these seeds
+//! ([`super::unwrap::unwrap_from_seeds`]), so no region's 2π offset is ever guessed from a
+//! global vote or carried across an occlusion.
 //!
 //! [`marker_model`] returns the marker grating as seen by the camera so that the phase
 //! refinement can subtract it: the added grating is a step in the signal's mean at the band
 //! edges, the main bias source there.
 
 use super::filter::{LowPass, Plane};
-use crate::DecodeError;
 use rayon::prelude::*;
 use std::f64::consts::TAU;
 
@@ -97,156 +98,193 @@ pub fn marker_energy(
     out
 }
 
-/// The marker cycle and how clearly it won.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MarkerCycle {
-    /// Fringe cycle of the marker, relative to the unwrapping: `round((Φ − Φ_c)/2π)` of its
-    /// pixels. The absolute phase is `Φ − 2π·cycle`.
-    pub cycle: i64,
-    /// `1 − E_runner-up / E_best` in [0, 1].
-    pub confidence: f64,
-    /// Median relative energy of the winning cycle.
-    pub best_energy: f64,
-    /// Median relative energy of the runner-up.
-    pub runner_up_energy: f64,
-    /// Every competing cycle with its median relative energy and pixel count, best first.
-    pub cycles: Vec<(i64, f64, usize)>,
+/// Pixels whose absolute phase the marker band gives directly, without unwrapping.
+#[derive(Debug, Clone, Default)]
+pub struct BandSeeds {
+    /// `(pixel index, absolute phase Φ (rad))` of every accepted seed.
+    pub seeds: Vec<(u32, f32)>,
+    /// Accepted clusters (vertical strips of band pixels).
+    pub clusters: usize,
+    /// Candidate pixels dropped with their too small clusters.
+    pub rejected: usize,
+    /// Median over the accepted seeds' row segments of `1 − E_neighbours / E_band`.
+    pub contrast: f64,
 }
 
-/// Cycles need at least this many pixels to compete (and this fraction of the median count).
-const MIN_CYCLE_PIXELS: usize = 40;
-/// Below this confidence the marker is not trusted.
-pub const MIN_CONFIDENCE: f64 = 0.4;
-/// Below this mean relative amplitude the best cycle is no marker at all.
-const MIN_MARKER_ENERGY: f64 = 0.15;
+/// A row cycle's mean core energy must be at least this (relative marker amplitude).
+pub const MIN_SEED_ENERGY: f32 = 0.12;
+/// ... and this many times the mean core energy of both neighbouring cycles in the row.
+pub const MIN_SEED_CONTRAST: f32 = 2.0;
+/// A seed cluster must span at least this many rows ...
+pub const MIN_CLUSTER_ROWS: usize = 12;
+/// ... and hold at least this many pixels.
+pub const MIN_CLUSTER_PIXELS: usize = 120;
+/// Largest |Δ wrap(φ − φ_c)| (rad) between 4-neighbour seeds of one cluster.
+const MAX_CLUSTER_STEP: f32 = 1.0;
 
-/// A band pixel: relative marker amplitude at least this fraction of the winning cycle's
-/// median (and at least [`MIN_MARKER_ENERGY`]).
-const BAND_PIXEL_FRACTION_OF_BEST: f64 = 0.5;
-/// A row crosses the band when at least this fraction of the band's camera width is band
-/// pixels of the winning cycle in that row.
-const BAND_ROW_FILL: f64 = 0.5;
-/// The winning cycle's band pixels must cover at least this fraction of the band's expected
-/// area in the region (band width × the region's rows).
-const MIN_BAND_AREA_FRACTION: f64 = 0.25;
-/// Rows crossing the band must be at least this fraction of the region's rows.
-const MIN_BAND_ROW_FRACTION: f64 = 0.25;
-/// Fewest rows crossing the band, whatever the region's size.
-const MIN_BAND_ROWS: usize = 16;
-/// The winner needs this many times the runner-up's band pixels.
-const MIN_BAND_PIXEL_MARGIN: f64 = 3.0;
+/// One fringe cycle of a row: `[start, end)` between two wraps of `φ − φ_c`.
+#[derive(Debug, Clone, Copy)]
+struct RowCycle {
+    start: usize,
+    end: usize,
+    /// Mean relative marker energy over the cycle's core (`|wrap(φ − φ_c)| < π/2`), NaN
+    /// without core pixels.
+    core_energy: f32,
+}
 
-/// Picks the fringe cycle with the highest median marker energy in one unwrapped region
-/// (`unwrapped` finite on the region's pixels only) and checks that it really is the band:
-/// its band pixels (high energy) must cover a good share of the band's expected area in the
-/// region (`band_width_px` camera pixels wide over the region's rows), form a vertical strip
-/// (many rows, each crossing at least half the band's width) and outnumber the runner-up's
-/// by [`MIN_BAND_PIXEL_MARGIN`]. A region that does not see its band clearly gets
-/// [`DecodeError::MarkerNotFound`], never a guessed cycle: a wrong cycle would shift it by λ.
-pub fn identify_marker_cycle(
-    unwrapped: &Plane,
+/// Finds the marker band's pixels locally and gives each its absolute phase.
+///
+/// The band is centred on the absolute phase `Φ_c` and one period wide, so a pixel in its
+/// central half (`|wrap(φ − φ_c)| < π/2`) has `Φ = Φ_c + wrap(φ − φ_c)`, known without any
+/// unwrapping. Each row of valid pixels is cut into fringe cycles at the wraps of `φ − φ_c`
+/// (the band's edges); a cycle is the band when its core's mean marker energy is at least
+/// [`MIN_SEED_ENERGY`] and [`MIN_SEED_CONTRAST`] times that of both neighbouring cycles of the
+/// same run (a one-period strip, not a bright patch). Candidates are then grouped into
+/// 4-connected clusters (continuous `φ − φ_c` across neighbours) and only clusters that form a
+/// vertical strip ([`MIN_CLUSTER_ROWS`] rows, [`MIN_CLUSTER_PIXELS`] pixels) are kept: spurious
+/// energy (an eyebrow edge, a nostril) is small, while the band crosses the whole surface, so
+/// every surface that sees the band (the face, the neck below the chin's occlusion) gets its
+/// own seeds and no cycle has to be guessed or carried across an occlusion.
+pub fn band_seeds(
+    wrapped: &Plane,
+    valid: &[bool],
     energy: &Plane,
     band_centre_phase: f64,
-    band_width_px: f64,
-) -> Result<MarkerCycle, DecodeError> {
-    use std::collections::BTreeMap;
-    let w = unwrapped.width.max(1);
-    // Per cycle the median energy: a marker band is a strip of uniformly high energy, while
-    // spurious energy (an ear, eyebrows) is local and does not move the median.
-    let mut cycles: BTreeMap<i64, Vec<f32>> = BTreeMap::new();
-    let mut region_rows = vec![false; unwrapped.height];
-    let cycle_of = |p: f32| ((f64::from(p) - band_centre_phase) / TAU).round() as i64;
-    for (i, (&p, &e)) in unwrapped.data.iter().zip(&energy.data).enumerate() {
-        if !p.is_finite() {
-            continue;
-        }
-        region_rows[i / w] = true;
-        if !e.is_finite() {
-            continue;
-        }
-        cycles.entry(cycle_of(p)).or_default().push(e);
-    }
-    let mut counts: Vec<usize> = cycles.values().map(Vec::len).collect();
-    counts.sort_unstable();
-    let median_count = counts.get(counts.len() / 2).copied().unwrap_or(0);
-    let min_count = MIN_CYCLE_PIXELS.max(median_count / 5);
-    let mut means: Vec<(i64, f64, usize)> = cycles
-        .iter_mut()
-        .filter(|(_, v)| v.len() >= min_count)
-        .map(|(&k, v)| {
-            let n = v.len();
-            (k, f64::from(super::difference::median(v).unwrap_or(0.0)), n)
+) -> BandSeeds {
+    let (w, h) = (wrapped.width, wrapped.height);
+    let centre = (band_centre_phase % TAU) as f32;
+    let offset = |i: usize| super::gabor::wrap(wrapped.data[i] - centre);
+    // Per row: candidate pixels (index) and their segment's contrast.
+    let rows: Vec<(Vec<u32>, Vec<f32>)> = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let mut candidates = Vec::new();
+            let mut contrasts = Vec::new();
+            let mut x = 0;
+            while x < w {
+                if !valid[y * w + x] {
+                    x += 1;
+                    continue;
+                }
+                let run_start = x;
+                while x < w && valid[y * w + x] {
+                    x += 1;
+                }
+                let cycles = row_cycles(run_start, x, |x| {
+                    let i = y * w + x;
+                    (offset(i), energy.data[i])
+                });
+                for k in 1..cycles.len().saturating_sub(1) {
+                    let (prev, c, next) = (cycles[k - 1], cycles[k], cycles[k + 1]);
+                    // A neighbour without core pixels (NaN) cannot show the contrast.
+                    let neighbour = prev.core_energy.max(next.core_energy);
+                    if prev.core_energy.is_finite()
+                        && next.core_energy.is_finite()
+                        && c.core_energy >= MIN_SEED_ENERGY
+                        && c.core_energy >= MIN_SEED_CONTRAST * neighbour
+                    {
+                        for cx in c.start..c.end {
+                            let i = y * w + cx;
+                            if offset(i).abs() < std::f32::consts::FRAC_PI_2 {
+                                candidates.push(i as u32);
+                            }
+                        }
+                        contrasts.push(1.0 - neighbour / c.core_energy);
+                    }
+                }
+            }
+            (candidates, contrasts)
         })
         .collect();
-    means.sort_by(|a, b| b.1.total_cmp(&a.1));
-    let Some(&(cycle, best, _)) = means.first() else {
-        return Err(DecodeError::MarkerNotFound(
-            "no fringe cycle has enough decoded pixels".into(),
-        ));
-    };
-    let runner_cycle = means.get(1).map(|m| m.0);
-    let runner = means.get(1).map_or(0.0, |m| m.1);
-    let confidence = if best > 0.0 {
-        (1.0 - runner / best).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    if best < MIN_MARKER_ENERGY {
-        return Err(DecodeError::MarkerNotFound(format!(
-            "best cycle's marker amplitude {best:.3} of the fringe amplitude is below {MIN_MARKER_ENERGY}"
-        )));
+    let mut is_candidate = vec![false; w * h];
+    let mut contrasts = Vec::new();
+    for (c, k) in &rows {
+        for &i in c {
+            is_candidate[i as usize] = true;
+        }
+        contrasts.extend_from_slice(k);
     }
-    if confidence < MIN_CONFIDENCE {
-        return Err(DecodeError::MarkerNotFound(format!(
-            "no clear marker cycle: best {best:.3} (cycle {cycle}), runner-up {runner:.3}, confidence {confidence:.2} < {MIN_CONFIDENCE}"
-        )));
-    }
-    // Band pixels of the winner and of the runner-up, and the winner's rows crossing the band.
-    let threshold = (BAND_PIXEL_FRACTION_OF_BEST * best).max(MIN_MARKER_ENERGY) as f32;
-    let mut per_row = vec![0usize; unwrapped.height];
-    let mut runner_band = 0usize;
-    for (i, (&p, &e)) in unwrapped.data.iter().zip(&energy.data).enumerate() {
-        if !(p.is_finite() && e.is_finite() && e >= threshold) {
+    // Clusters.
+    let mut out = BandSeeds::default();
+    let mut seen = vec![false; w * h];
+    let mut stack = Vec::new();
+    let mut members = Vec::new();
+    for &start in rows.iter().flat_map(|(c, _)| c) {
+        let s = start as usize;
+        if seen[s] {
             continue;
         }
-        let k = cycle_of(p);
-        if k == cycle {
-            per_row[i / w] += 1;
-        } else if Some(k) == runner_cycle {
-            runner_band += 1;
+        seen[s] = true;
+        stack.push(s);
+        members.clear();
+        let (mut y0, mut y1) = (usize::MAX, 0);
+        while let Some(i) = stack.pop() {
+            members.push(i);
+            y0 = y0.min(i / w);
+            y1 = y1.max(i / w);
+            let (x, y) = (i % w, i / w);
+            let around = [
+                (x > 0).then(|| i - 1),
+                (x + 1 < w).then(|| i + 1),
+                (y > 0).then(|| i - w),
+                (y + 1 < h).then(|| i + w),
+            ];
+            for j in around.into_iter().flatten() {
+                if is_candidate[j] && !seen[j] && (offset(j) - offset(i)).abs() < MAX_CLUSTER_STEP {
+                    seen[j] = true;
+                    stack.push(j);
+                }
+            }
+        }
+        if y1 + 1 - y0 >= MIN_CLUSTER_ROWS && members.len() >= MIN_CLUSTER_PIXELS {
+            out.clusters += 1;
+            out.seeds.extend(
+                members
+                    .iter()
+                    .map(|&i| (i as u32, (band_centre_phase as f32) + offset(i))),
+            );
+        } else {
+            out.rejected += members.len();
         }
     }
-    let band_pixels: usize = per_row.iter().sum();
-    let rows = region_rows.iter().filter(|&&r| r).count();
-    let row_fill = (BAND_ROW_FILL * band_width_px).max(1.0);
-    let band_rows = per_row.iter().filter(|&&c| c as f64 >= row_fill).count();
-    let expected_area = band_width_px.max(1.0) * rows as f64;
-    let area_fraction = band_pixels as f64 / expected_area.max(1.0);
-    if area_fraction < MIN_BAND_AREA_FRACTION {
-        return Err(DecodeError::MarkerNotFound(format!(
-            "cycle {cycle}'s band pixels cover {:.0} % of the band's expected area in the region (need {:.0} %)",
-            100.0 * area_fraction,
-            100.0 * MIN_BAND_AREA_FRACTION
-        )));
+    out.contrast = f64::from(super::difference::median(&mut contrasts).unwrap_or(0.0));
+    out
+}
+
+/// Cuts the row run `[start, end)` into fringe cycles at the wraps of `φ − φ_c`; `sample(x)`
+/// gives `(wrap(φ − φ_c), energy)` of column `x`.
+fn row_cycles(start: usize, end: usize, sample: impl Fn(usize) -> (f32, f32)) -> Vec<RowCycle> {
+    let mut cycles = Vec::new();
+    let mut cycle_start = start;
+    let (mut sum, mut n) = (0.0f32, 0usize);
+    let mut prev: Option<f32> = None;
+    for x in start..end {
+        let (d, e) = sample(x);
+        if let Some(p) = prev
+            && (d - p).abs() > std::f32::consts::PI
+        {
+            cycles.push(RowCycle {
+                start: cycle_start,
+                end: x,
+                core_energy: if n > 0 { sum / n as f32 } else { f32::NAN },
+            });
+            cycle_start = x;
+            (sum, n) = (0.0, 0);
+        }
+        if d.abs() < std::f32::consts::FRAC_PI_2 && e.is_finite() {
+            sum += e;
+            n += 1;
+        }
+        prev = Some(d);
     }
-    let min_rows = MIN_BAND_ROWS.max((MIN_BAND_ROW_FRACTION * rows as f64).ceil() as usize);
-    if band_rows < min_rows {
-        return Err(DecodeError::MarkerNotFound(format!(
-            "cycle {cycle}'s band pixels form no vertical strip: {band_rows} of {rows} rows cross it (need {min_rows})"
-        )));
+    if end > cycle_start {
+        cycles.push(RowCycle {
+            start: cycle_start,
+            end,
+            core_energy: if n > 0 { sum / n as f32 } else { f32::NAN },
+        });
     }
-    if (band_pixels as f64) < MIN_BAND_PIXEL_MARGIN * runner_band as f64 {
-        return Err(DecodeError::MarkerNotFound(format!(
-            "cycle {cycle} has {band_pixels} band pixels, the runner-up {runner_band} (need {MIN_BAND_PIXEL_MARGIN}×)"
-        )));
-    }
-    Ok(MarkerCycle {
-        cycle,
-        confidence,
-        best_energy: best,
-        runner_up_energy: runner,
-        cycles: means,
-    })
+    cycles
 }
 
 /// Fraction (0..1) of a pixel inside the band, from its absolute phase: a linear ramp one
@@ -287,134 +325,101 @@ pub fn marker_model(marker: &MarkerEnergy, fraction: &[f32]) -> Plane {
 mod tests {
     use super::*;
 
-    /// A phase ramp unwrapped three cycles above absolute; the band carries an added grating.
-    #[test]
-    fn marker_in_a_known_cycle_is_found() {
-        let (w, h) = (200, 120);
+    /// A phase ramp of period 10 px; the band (centred on 6 periods, one period wide) carries
+    /// an added grating along y (period 20 px) and so does, when `spurious`, a patch of
+    /// `patch` = (x range, y range).
+    fn scene(
+        w: usize,
+        h: usize,
+        patch: Option<(std::ops::Range<usize>, std::ops::Range<usize>)>,
+        band: bool,
+    ) -> (Plane, Plane, Vec<f64>) {
         let period = 10.0;
-        let centre_phase = TAU * 6.0; // band centre at column 6 periods
-        let mut unwrapped = Plane::filled(w, h, 0.0);
+        let centre_phase = TAU * 6.0;
+        let mut wrapped = Plane::filled(w, h, 0.0);
         let mut residual = Plane::filled(w, h, 0.0);
+        let mut truth = vec![0.0; w * h];
         for y in 0..h {
             for x in 0..w {
-                let phi = TAU * x as f64 / period;
-                unwrapped.data[y * w + x] = (phi + 3.0 * TAU) as f32;
-                let in_band = ((phi - centre_phase) / TAU).round() == 0.0;
-                let m = if in_band {
-                    0.25 * (1.0 + (TAU * y as f64 / 20.0).cos())
-                } else {
-                    0.0
-                };
-                residual.data[y * w + x] = (0.25 + m) as f32;
-            }
-        }
-        let weight = vec![true; w * h];
-        let amp = Plane::filled(w, h, 0.25);
-        let e = marker_energy(&residual, &weight, &amp, 20.0);
-        let c =
-            identify_marker_cycle(&unwrapped, &e.relative_amplitude, centre_phase, 10.0).unwrap();
-        assert_eq!(c.cycle, 3);
-        assert!(c.confidence > 0.8, "confidence {}", c.confidence);
-        // Shifting the unwrapping by one cycle shifts the answer by one.
-        let shifted = Plane {
-            data: unwrapped
-                .data
-                .iter()
-                .map(|p| p + std::f32::consts::TAU)
-                .collect(),
-            ..unwrapped.clone()
-        };
-        let c2 =
-            identify_marker_cycle(&shifted, &e.relative_amplitude, centre_phase, 10.0).unwrap();
-        assert_eq!(c2.cycle, 4);
-    }
-
-    #[test]
-    fn no_marker_is_an_error_not_a_guess() {
-        let (w, h) = (100, 60);
-        let unwrapped = Plane {
-            width: w,
-            height: h,
-            data: (0..w * h)
-                .map(|i| (TAU * (i % w) as f64 / 10.0) as f32)
-                .collect(),
-        };
-        let flat = Plane::filled(w, h, 0.3);
-        let e = marker_energy(&flat, &vec![true; w * h], &Plane::filled(w, h, 0.25), 20.0);
-        assert!(matches!(
-            identify_marker_cycle(&unwrapped, &e.relative_amplitude, 0.0, 10.0),
-            Err(DecodeError::MarkerNotFound(_))
-        ));
-        let nan = Plane::filled(w, h, f32::NAN);
-        assert!(matches!(
-            identify_marker_cycle(&nan, &nan, 0.0, 10.0),
-            Err(DecodeError::MarkerNotFound(_))
-        ));
-    }
-
-    /// Two regions unwrapped separately (left and right half, the right one 2 cycles off). Only
-    /// the left one sees the band; the right one has bright spurious marker energy on a short
-    /// piece of one cycle at its bottom edge (49 of 200 rows) (a specular patch, a hair edge). The left region
-    /// gets its cycle; the right one must be an error (masked by the decoder), not a cycle
-    /// shifted by λ.
-    #[test]
-    fn a_region_that_cannot_see_the_band_is_not_given_a_cycle() {
-        let (w, h) = (400, 200);
-        let period = 10.0;
-        let centre_phase = TAU * 6.0; // band centre at camera column 60, in the left half
-        let mut left = Plane::filled(w, h, f32::NAN);
-        let mut right = Plane::filled(w, h, f32::NAN);
-        let mut residual = Plane::filled(w, h, 0.0);
-        for y in 0..h {
-            for x in 0..w {
+                let phi = TAU * (x as f64 + 0.5) / period;
                 let i = y * w + x;
-                let phi = TAU * x as f64 / period;
-                let in_band = ((phi - centre_phase) / TAU).round() == 0.0;
-                // Spurious energy: the bottom 49 rows of camera columns 295..305.
-                let spurious = ((phi - TAU * 30.0) / TAU).round() == 0.0 && y >= h - 49;
-                let m = if in_band || spurious {
+                truth[i] = phi;
+                wrapped.data[i] = super::super::gabor::wrap(phi as f32);
+                let in_band = band && ((phi - centre_phase) / TAU).round() == 0.0;
+                let in_patch = patch
+                    .as_ref()
+                    .is_some_and(|(xs, ys)| xs.contains(&x) && ys.contains(&y));
+                let m = if in_band || in_patch {
                     0.25 * (1.0 + (TAU * y as f64 / 20.0).cos())
                 } else {
                     0.0
                 };
                 residual.data[i] = (0.25 + m) as f32;
-                if x < w / 2 {
-                    left.data[i] = (phi + TAU) as f32;
-                } else if x < 295 || (x < 305 && spurious) {
-                    // The right region ends at column 295, but for a 49-row tongue at its
-                    // bottom edge that reaches into the next cycle.
-                    // The right region's unwrapping is 2 cycles off its true offset.
-                    right.data[i] = (phi + 3.0 * TAU) as f32;
-                }
             }
         }
-        let weight = vec![true; w * h];
-        let amp = Plane::filled(w, h, 0.25);
-        let e = marker_energy(&residual, &weight, &amp, 20.0);
-        let c = identify_marker_cycle(&left, &e.relative_amplitude, centre_phase, period)
-            .expect("the left region sees its band");
-        assert_eq!(c.cycle, 1);
-        // The old rule (highest median energy with confidence ≥ 0.4 among cycles of at least
-        // a fifth of the median count) picks the spurious cycle here: check the test is a
-        // real trap, then that the new rule refuses it.
-        let spurious_k = 30 + 3 - 6;
-        let mut per_cycle: std::collections::BTreeMap<i64, Vec<f32>> = Default::default();
-        for (&p, &en) in right.data.iter().zip(&e.relative_amplitude.data) {
-            if p.is_finite() && en.is_finite() {
-                let k = ((f64::from(p) - centre_phase) / TAU).round() as i64;
-                per_cycle.entry(k).or_default().push(en);
-            }
+        let e = marker_energy(
+            &residual,
+            &vec![true; w * h],
+            &Plane::filled(w, h, 0.25),
+            20.0,
+        );
+        (wrapped, e.relative_amplitude, truth)
+    }
+
+    #[test]
+    fn seeds_sit_in_the_band_core_with_their_absolute_phase() {
+        let (w, h) = (200, 120);
+        let (wrapped, energy, truth) = scene(w, h, None, true);
+        let s = band_seeds(&wrapped, &vec![true; w * h], &energy, TAU * 6.0);
+        assert_eq!(s.clusters, 1);
+        // The band core (|Φ − Φ_c| < π/2) is pixel centres 57.5 < x + 0.5 < 62.5: columns
+        // 58..=61 over 120 rows.
+        assert_eq!(s.seeds.len(), 4 * 120, "{} seeds", s.seeds.len());
+        for &(i, p) in &s.seeds {
+            let x = i as usize % w;
+            assert!((58..=61).contains(&x), "seed at column {x}");
+            let e = (f64::from(p) - truth[i as usize]).abs();
+            assert!(e < 1e-4, "seed phase off by {e} rad");
         }
-        let spurious_pixels = per_cycle[&spurious_k].len();
-        let typical = per_cycle[&(spurious_k - 3)].len();
+        assert!(s.contrast > 0.5, "contrast {}", s.contrast);
+    }
+
+    #[test]
+    fn no_band_gives_no_seeds() {
+        let (w, h) = (200, 120);
+        let (wrapped, energy, _) = scene(w, h, None, false);
+        let s = band_seeds(&wrapped, &vec![true; w * h], &energy, TAU * 6.0);
+        assert!(s.seeds.is_empty());
+        let nan = Plane::filled(w, h, f32::NAN);
         assert!(
-            spurious_pixels >= typical / 5,
-            "{spurious_pixels} vs {typical}"
+            band_seeds(&nan, &vec![false; w * h], &nan, 0.0)
+                .seeds
+                .is_empty()
         );
-        let r = identify_marker_cycle(&right, &e.relative_amplitude, centre_phase, period);
+    }
+
+    /// A small bright patch one cycle wide (10 rows: an eyebrow edge) and a broad one (five
+    /// cycles: no contrast with its neighbours) give no seeds; the band still does.
+    #[test]
+    fn spurious_marker_energy_is_not_a_band() {
+        let (w, h) = (300, 160);
+        let valid = vec![true; w * h];
+        let (wrapped, energy, _) = scene(w, h, Some((200..210, 100..110)), false);
+        let s = band_seeds(&wrapped, &valid, &energy, TAU * 20.0);
         assert!(
-            matches!(r, Err(DecodeError::MarkerNotFound(_))),
-            "right region: {r:?}"
+            s.seeds.is_empty(),
+            "{} seeds from a small patch",
+            s.seeds.len()
         );
+        let (wrapped, energy, _) = scene(w, h, Some((150..200, 20..140)), true);
+        let s = band_seeds(&wrapped, &valid, &energy, TAU * 6.0);
+        assert_eq!(s.clusters, 1);
+        let outside: Vec<_> = s
+            .seeds
+            .iter()
+            .map(|&(i, _)| (i as usize % w, i as usize / w))
+            .filter(|(x, _)| !(58..=61).contains(x))
+            .collect();
+        assert!(outside.is_empty(), "seeds outside the band: {outside:?}");
     }
 }

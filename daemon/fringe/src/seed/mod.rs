@@ -7,9 +7,10 @@
 //! 3. [`gabor`]: sine/cosine Gabor phase and modulation, then a local fit `c + a cos Φ` that
 //!    removes the fixed-frequency Gabor's bias (chirp, albedo and mask edges);
 //! 4. [`residues`]: 2×2-loop residues and greedy Goldstein branch cuts;
-//! 5. [`unwrap`]: centre-first flood fill or quality-guided unwrapping;
-//! 6. [`marker`]: marker-band energy, the marker's fringe cycle (absolute phase), and the
-//!    marker grating's subtraction before a final fit;
+//! 5. [`marker`]: marker-band energy and the band's own pixels, whose absolute phase the band
+//!    gives directly (seeds); optionally the marker grating's subtraction before a final fit;
+//! 6. [`unwrap`]: flood fill (breadth-first or quality-guided) outwards from the band seeds,
+//!    never across a cut; pixels no seed reaches are masked (their 2π offset is unknown);
 //! 7. projector column `x' = Φ λ / 2π` (`cos(2πx/λ)` has phase 0 at column 0).
 //!
 //! [`filter`] holds the image planes and the separable low-pass the Gabor filters are made of.
@@ -112,11 +113,6 @@ pub fn decode(
         observer,
     )
 }
-
-/// Regions smaller than this fraction of the valid pixels are not unwrapped separately.
-const MIN_REGION_FRACTION: f64 = 0.01;
-/// At most this many separately unwrapped regions.
-const MAX_REGIONS: usize = 16;
 
 /// Fewest pixels above the modulation threshold for a decode to be attempted.
 const MIN_SIGNAL_PIXELS: usize = 64;
@@ -241,7 +237,7 @@ pub fn decode_tuned(
     let cuts = residues::branch_cuts(&residues, &valid, w, h);
     observer.stage_done("residues");
 
-    // 5. Unwrapping.
+    // Unwrapping quality: modulation, discounted by the local fit's error.
     let quality = Plane {
         width: w,
         height: h,
@@ -257,54 +253,9 @@ pub fn decode_tuned(
             })
             .collect(),
     };
-    // Unwrap every connected region of at least MIN_REGION_FRACTION of the valid pixels, the
-    // centre one first; each region gets its own marker cycle (a region that does not see the
-    // marker with confidence stays masked: its 2π offset is unknown).
-    let valid_count = valid.iter().filter(|&&v| v).count();
-    let min_region = ((valid_count as f64 * MIN_REGION_FRACTION) as usize).max(MIN_SIGNAL_PIXELS);
-    let traversable: Vec<bool> = valid
-        .iter()
-        .zip(&cuts.cut)
-        .map(|(&v, &c)| v && !c)
-        .collect();
-    let (labels, sizes) = unwrap::connected_regions(&traversable, w, h);
-    // Largest first (the centre region is usually the largest; each has its own seed anyway).
-    let mut order: Vec<usize> = (0..sizes.len())
-        .filter(|&k| sizes[k] >= min_region)
-        .collect();
-    order.sort_by_key(|&k| std::cmp::Reverse(sizes[k]));
-    order.truncate(MAX_REGIONS);
-    let mut regions: Vec<unwrap::Unwrapped> = Vec::new();
-    for k in order {
-        let region_valid: Vec<bool> = (0..n)
-            .map(|i| valid[i] && (labels[i] == k as u32 || cuts.cut[i]))
-            .collect();
-        let region = match options.unwrap_order {
-            UnwrapOrder::CentreFlood => {
-                unwrap::unwrap_centre_flood(&phase, &region_valid, &cuts.cut)
-            }
-            UnwrapOrder::QualityGuided => {
-                unwrap::unwrap_quality_guided(&phase, &quality, &region_valid, &cuts.cut)
-            }
-        };
-        regions.extend(region);
-    }
-    if regions.is_empty() {
-        return Err(DecodeError::NoFringeSignal(
-            "no region large enough to unwrap".into(),
-        ));
-    }
-    let mut unwrapped_all = Plane::filled(w, h, f32::NAN);
-    for r in &regions {
-        for (o, &p) in unwrapped_all.data.iter_mut().zip(&r.phase.data) {
-            if p.is_finite() {
-                *o = p;
-            }
-        }
-    }
-    observer.stage_done("unwrap");
-
-    // 6. Marker: energy, cycle, absolute phase; subtract the marker grating and fit again.
+    // 5. and 6. Marker band seeds, then unwrapping outwards from them. The band gives the absolute
+    // phase of its own pixels directly (marker::band_seeds), so every surface that sees the
+    // band is anchored by its own band pixels; pixels no seed reaches stay masked.
     let period_ratio = seed.period_px / period; // projector px per camera px along x
     let marker_period_cam = seed.marker.period_px / period_ratio;
     // The marker grating is in the signal minus its main carrier (measured: slightly clearer
@@ -316,48 +267,29 @@ pub fn decode_tuned(
             .map(|i| normalised.data[i] - amplitude.data[i] * phase.data[i].cos())
             .collect(),
     };
-    let reached: Vec<bool> = unwrapped_all.data.iter().map(|p| p.is_finite()).collect();
-    let energy = marker::marker_energy(&carrier_residual, &reached, &amplitude, marker_period_cam);
+    let energy = marker::marker_energy(&carrier_residual, &valid, &amplitude, marker_period_cam);
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
-    let band_width_cam = seed.marker.width_px / period_ratio;
-    let mut absolute = vec![f32::NAN; n];
-    let mut cycle: Option<marker::MarkerCycle> = None;
-    let mut first_error: Option<DecodeError> = None;
-    for r in &regions {
-        match marker::identify_marker_cycle(
-            &r.phase,
-            &energy.relative_amplitude,
-            centre_phase,
-            band_width_cam,
-        ) {
-            Ok(c) => {
-                let shift = (TAU * c.cycle as f64) as f32;
-                for (a, &p) in absolute.iter_mut().zip(&r.phase.data) {
-                    if p.is_finite() {
-                        *a = p - shift;
-                    }
-                }
-                if cycle.is_none() {
-                    cycle = Some(c);
-                }
-            }
-            Err(e) => {
-                if first_error.is_none() {
-                    first_error = Some(e);
-                }
-            }
-        }
+    let band = marker::band_seeds(&phase, &valid, &energy.relative_amplitude, centre_phase);
+    observer.stage_done("marker");
+    if band.seeds.is_empty() {
+        return Err(DecodeError::MarkerNotFound(format!(
+            "no vertical strip of marker-band pixels ({} candidate pixels in clusters too small)",
+            band.rejected
+        )));
     }
-    let Some(cycle) = cycle else {
-        return Err(first_error.unwrap_or_else(|| {
-            DecodeError::MarkerNotFound("no unwrapped region sees the marker".into())
-        }));
-    };
-    let unwrapped = unwrap::Unwrapped {
-        phase: unwrapped_all,
-        seed: regions[0].seed,
-        count: regions.iter().map(|r| r.count).sum(),
-    };
+    let unwrapped = unwrap::unwrap_from_seeds(
+        &phase,
+        &valid,
+        &cuts.cut,
+        &band.seeds,
+        match options.unwrap_order {
+            UnwrapOrder::CentreFlood => None,
+            UnwrapOrder::QualityGuided => Some(&quality),
+        },
+    );
+    let mut absolute = unwrapped.phase.data.clone();
+    let reached: Vec<bool> = absolute.iter().map(|p| p.is_finite()).collect();
+    observer.stage_done("unwrap");
     let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
     let phase_per_px = f64::from(omega);
     let fraction: Vec<f32> = absolute
@@ -413,7 +345,7 @@ pub fn decode_tuned(
             }
         }
     }
-    observer.stage_done("marker");
+    observer.stage_done("final");
 
     // 7. Projector columns.
     let to_column = (seed.period_px / TAU) as f32;
@@ -452,6 +384,10 @@ pub fn decode_tuned(
         height: h,
         data: mask,
     };
+    let mut seed_labels = Plane::filled(w, h, 0.0);
+    for &(i, _) in &band.seeds {
+        seed_labels.data[i as usize] = 1.0;
+    }
     let mut intermediates = vec![
         intermediate("difference", IntermediateKind::Signed, &diff),
         intermediate("modulation", IntermediateKind::Scalar, &gabor.modulation),
@@ -464,6 +400,7 @@ pub fn decode_tuned(
         intermediate("wrapped_phase", IntermediateKind::Phase, &wrapped_out),
         intermediate("fit_error", IntermediateKind::Scalar, &fit_error),
         intermediate("residues", IntermediateKind::Labels, &residue_labels),
+        intermediate("band_seeds", IntermediateKind::Labels, &seed_labels),
         intermediate("unwrapped_phase", IntermediateKind::Phase, &unwrapped.phase),
         intermediate(
             "marker_energy",
@@ -485,8 +422,8 @@ pub fn decode_tuned(
         fringe_period_camera_px: Some(period),
         residues: Some(residues.len()),
         branch_cuts: Some(cuts.count),
-        marker_cycle: Some(cycle.cycle),
-        marker_confidence: Some(cycle.confidence),
+        marker_cycle: Some((centre_phase / TAU).round() as i64),
+        marker_confidence: Some(band.contrast),
         valid_fraction: decoded_count as f64 / n as f64,
     };
     Ok(Decoded {

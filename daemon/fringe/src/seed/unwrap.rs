@@ -1,7 +1,8 @@
-//! Stage 5: spatial phase unwrapping by flood fill, `Φ = Φ_nb + wrap(φ − Φ_nb)`, never across a
+//! Stage 6: spatial phase unwrapping by flood fill, `Φ = Φ_nb + wrap(φ − Φ_nb)`, never across a
 //! branch cut.
 //!
-//! Two orders:
+//! [`unwrap_from_seeds`] starts from many seeds of known absolute phase (the marker band's
+//! pixels, the decoder's path); the single-seed forms start from the centre. Two orders:
 //! - [`unwrap_centre_flood`]: breadth-first from the valid pixel nearest the image centre,
 //!   the centre column first (a ring-buffer queue of `u32` indices);
 //! - [`unwrap_quality_guided`]: the frontier pixel of highest quality first (a radix-bucket
@@ -109,77 +110,140 @@ pub fn unwrap_centre_flood(wrapped: &Plane, valid: &[bool], cut: &[bool]) -> Opt
     let (w, h) = (wrapped.width, wrapped.height);
     let trav = traversable(valid, cut);
     let (sx, sy) = seed_pixel(&trav, w, h)?;
-    let mut phase = Plane::filled(w, h, f32::NAN);
-    let (wu, hu) = (w as u32, h as u32);
-    let mut queue: VecDeque<u32> = VecDeque::with_capacity(w * h / 4);
-    let s = (sy * w + sx) as u32;
-    phase.data[s as usize] = wrapped.data[s as usize];
-    let mut count = 1usize;
-    // Centre column first: walk up and down from the seed.
-    queue.push_back(s);
+    // The centre column first: walk up and down from the seed; those pixels seed the flood.
+    let s = sy * w + sx;
+    let mut seeds = vec![(s as u32, wrapped.data[s])];
     for dir in [-1i64, 1] {
-        let mut prev = s as usize;
+        let mut prev = wrapped.data[s];
         let mut y = sy as i64 + dir;
         while y >= 0 && y < h as i64 {
             let i = y as usize * w + sx;
-            if !trav[i] || phase.data[i].is_finite() {
+            if !trav[i] {
                 break;
             }
-            let nb = phase.data[prev];
-            phase.data[i] = nb + wrap(wrapped.data[i] - nb);
-            count += 1;
-            queue.push_back(i as u32);
-            prev = i;
+            prev += wrap(wrapped.data[i] - prev);
+            seeds.push((i as u32, prev));
             y += dir;
         }
     }
-    while let Some(i) = queue.pop_front() {
+    let mut u = unwrap_from_seeds(wrapped, valid, cut, &seeds, None);
+    u.seed = (sx as u32, sy as u32);
+    Some(u)
+}
+
+/// Unwraps from many seeds at once, each given with its (absolute) phase: every reached pixel
+/// takes `Φ = Φ_nb + wrap(φ − Φ_nb)` from the neighbour it was reached from. With `quality`
+/// the frontier pixel of highest quality goes first (fronts from different seeds then meet
+/// along low-quality lines such as occlusion edges); without, breadth-first (each pixel from
+/// its nearest seed). Seeds that are not traversable are ignored.
+pub fn unwrap_from_seeds(
+    wrapped: &Plane,
+    valid: &[bool],
+    cut: &[bool],
+    seeds: &[(u32, f32)],
+    quality: Option<&Plane>,
+) -> Unwrapped {
+    let (w, h) = (wrapped.width, wrapped.height);
+    let trav = traversable(valid, cut);
+    let mut phase = Plane::filled(w, h, f32::NAN);
+    let mut count = 0usize;
+    let mut frontier = Frontier::new(quality, &trav);
+    for &(i, p) in seeds {
+        let iu = i as usize;
+        if iu < trav.len() && trav[iu] && !phase.data[iu].is_finite() && p.is_finite() {
+            phase.data[iu] = p;
+            count += 1;
+            frontier.push(i);
+        }
+    }
+    let (wu, hu) = (w as u32, h as u32);
+    while let Some(i) = frontier.pop() {
         let nb = phase.data[i as usize];
         for j in neighbours(i, wu, hu) {
             let ju = j as usize;
             if trav[ju] && !phase.data[ju].is_finite() {
                 phase.data[ju] = nb + wrap(wrapped.data[ju] - nb);
                 count += 1;
-                queue.push_back(j);
+                frontier.push(j);
             }
         }
     }
-    count += unwrap_cut_pixels(wrapped, valid, cut, None, &mut phase);
-    Some(Unwrapped {
-        phase,
-        seed: (sx as u32, sy as u32),
-        count,
-    })
+    count += unwrap_cut_pixels(wrapped, valid, cut, quality, &mut phase);
+    let seed = seeds
+        .first()
+        .map_or((0, 0), |&(i, _)| (i % wu.max(1), i / wu.max(1)));
+    Unwrapped { phase, seed, count }
 }
 
-/// Labels the 4-connected components of `traversable`: label per pixel (`u32::MAX` where not
-/// traversable) and the size of each component.
-pub fn connected_regions(traversable: &[bool], w: usize, h: usize) -> (Vec<u32>, Vec<usize>) {
-    let mut labels = vec![u32::MAX; w * h];
-    let mut sizes = Vec::new();
-    let mut queue: VecDeque<u32> = VecDeque::new();
-    let (wu, hu) = (w as u32, h as u32);
-    for start in 0..w * h {
-        if !traversable[start] || labels[start] != u32::MAX {
-            continue;
+/// The flood's frontier: a FIFO queue (breadth-first) or a radix-bucket priority queue over
+/// [`LEVELS`] quality levels, LIFO within a level.
+enum Frontier<'a> {
+    Fifo(VecDeque<u32>),
+    Buckets {
+        buckets: Vec<Vec<u32>>,
+        top: usize,
+        quality: &'a Plane,
+        scale: f32,
+    },
+}
+
+impl<'a> Frontier<'a> {
+    fn new(quality: Option<&'a Plane>, trav: &[bool]) -> Self {
+        let Some(quality) = quality else {
+            return Self::Fifo(VecDeque::with_capacity(trav.len() / 4));
+        };
+        // Quality on any non-negative scale, normalised by its maximum over traversable pixels.
+        let qmax = quality
+            .data
+            .iter()
+            .zip(trav)
+            .filter(|(q, t)| **t && q.is_finite())
+            .fold(0.0f32, |m, (&q, _)| m.max(q));
+        let scale = if qmax > 0.0 {
+            (LEVELS - 1) as f32 / qmax
+        } else {
+            0.0
+        };
+        Self::Buckets {
+            buckets: vec![Vec::new(); LEVELS],
+            top: 0,
+            quality,
+            scale,
         }
-        let label = sizes.len() as u32;
-        labels[start] = label;
-        queue.push_back(start as u32);
-        let mut size = 0usize;
-        while let Some(i) = queue.pop_front() {
-            size += 1;
-            for j in neighbours(i, wu, hu) {
-                let ju = j as usize;
-                if traversable[ju] && labels[ju] == u32::MAX {
-                    labels[ju] = label;
-                    queue.push_back(j);
-                }
+    }
+
+    fn push(&mut self, i: u32) {
+        match self {
+            Self::Fifo(q) => q.push_back(i),
+            Self::Buckets {
+                buckets,
+                top,
+                quality,
+                scale,
+            } => {
+                let q = quality.data[i as usize];
+                let l = if q.is_finite() {
+                    ((q * *scale) as usize).min(LEVELS - 1)
+                } else {
+                    0
+                };
+                buckets[l].push(i);
+                *top = (*top).max(l);
             }
         }
-        sizes.push(size);
     }
-    (labels, sizes)
+
+    fn pop(&mut self) -> Option<u32> {
+        match self {
+            Self::Fifo(q) => q.pop_front(),
+            Self::Buckets { buckets, top, .. } => {
+                while *top > 0 && buckets[*top].is_empty() {
+                    *top -= 1;
+                }
+                buckets[*top].pop()
+            }
+        }
+    }
 }
 
 /// Number of quality levels of the bucket queue.
@@ -197,59 +261,14 @@ pub fn unwrap_quality_guided(
     let (w, h) = (wrapped.width, wrapped.height);
     let trav = traversable(valid, cut);
     let (sx, sy) = seed_pixel(&trav, w, h)?;
-    let qmax = quality
-        .data
-        .iter()
-        .zip(&trav)
-        .filter(|(q, t)| **t && q.is_finite())
-        .fold(0.0f32, |m, (&q, _)| m.max(q));
-    let scale = if qmax > 0.0 {
-        (LEVELS - 1) as f32 / qmax
-    } else {
-        0.0
-    };
-    let level = |i: usize| {
-        let q = quality.data[i];
-        if q.is_finite() {
-            ((q * scale) as usize).min(LEVELS - 1)
-        } else {
-            0
-        }
-    };
-    let (wu, hu) = (w as u32, h as u32);
-    let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); LEVELS];
-    let mut top = 0usize;
-    let mut phase = Plane::filled(w, h, f32::NAN);
     let s = sy * w + sx;
-    phase.data[s] = wrapped.data[s];
-    let mut count = 1usize;
-    buckets[level(s)].push(s as u32);
-    top = top.max(level(s));
-    loop {
-        while top > 0 && buckets[top].is_empty() {
-            top -= 1;
-        }
-        let Some(i) = buckets[top].pop() else {
-            break;
-        };
-        let nb = phase.data[i as usize];
-        for j in neighbours(i, wu, hu) {
-            let ju = j as usize;
-            if trav[ju] && !phase.data[ju].is_finite() {
-                phase.data[ju] = nb + wrap(wrapped.data[ju] - nb);
-                count += 1;
-                let l = level(ju);
-                buckets[l].push(j);
-                top = top.max(l);
-            }
-        }
-    }
-    count += unwrap_cut_pixels(wrapped, valid, cut, Some(quality), &mut phase);
-    Some(Unwrapped {
-        phase,
-        seed: (sx as u32, sy as u32),
-        count,
-    })
+    Some(unwrap_from_seeds(
+        wrapped,
+        valid,
+        cut,
+        &[(s as u32, wrapped.data[s])],
+        Some(quality),
+    ))
 }
 
 #[cfg(test)]
