@@ -1,5 +1,6 @@
 //! Benchmark of the triangulation hot path: a 1280×1024 depth map from projector columns, with
-//! and without projector distortion, plus points and normals.
+//! and without projector distortion (exact secant search and the per-pixel column table),
+//! plus points and normals.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -88,6 +89,23 @@ fn bench(c: &mut Criterion) {
         c.bench_function(&format!("depth_from_columns 1280x1024, {name}"), |b| {
             b.iter(|| triangulator.depth_from_columns(black_box(&columns)))
         });
+        if !distortion.is_none() {
+            let (tabulated, report) = triangulator.clone().with_column_table();
+            println!(
+                "column table: {} px tabulated, {} exact, verified max |Δz| {:.2e} mm",
+                report.tabulated_px, report.exact_px, report.max_verified_error_mm
+            );
+            c.bench_function(
+                &format!("depth_from_columns 1280x1024, {name}, column table"),
+                |b| b.iter(|| tabulated.depth_from_columns(black_box(&columns))),
+            );
+            let mut group = c.benchmark_group("column table build");
+            group.sample_size(10);
+            group.bench_function("Triangulator::with_column_table 1280x1024", |b| {
+                b.iter(|| triangulator.clone().with_column_table())
+            });
+            group.finish();
+        }
         if distortion.is_none() {
             let Ok(depth) = triangulator.depth_from_columns(&columns) else {
                 panic!("lengths match");

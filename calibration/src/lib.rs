@@ -27,7 +27,10 @@ pub use opencv::{ImportHint, Naming, TextFormat, export_xml, export_yaml, load_c
 pub use response::ResponseCurve;
 
 pub use model::{Distortion, Intrinsics, RigidTransform};
-pub use triangulate::{TriangulationError, Triangulator, normals_from_points};
+pub use triangulate::{
+    COLUMN_TABLE_TOLERANCE_MM, ColumnTableReport, TriangulationError, Triangulator,
+    normals_from_points,
+};
 pub use validate::CalibrationError;
 
 use serde::{Deserialize, Serialize};

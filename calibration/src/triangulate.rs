@@ -115,6 +115,8 @@ pub struct Triangulator {
     /// distortion: a pinhole is valid everywhere).
     projector_field_radius2: f64,
     min_sin_angle2: f64,
+    /// Per-pixel column → undistorted-column fits ([`Triangulator::with_column_table`]).
+    column_table: Option<ColumnTable>,
 }
 
 impl Triangulator {
@@ -163,6 +165,7 @@ impl Triangulator {
             row_axis: ProjectorAxis::row(&projector),
             projector_field_radius2,
             min_sin_angle2: min_sin * min_sin,
+            column_table: None,
         })
     }
 
@@ -178,6 +181,167 @@ impl Triangulator {
         let s = angle_rad.sin();
         self.min_sin_angle2 = s * s;
         Ok(self)
+    }
+
+    /// Precomputes the per-pixel column table (a no-op without projector distortion, where the
+    /// closed form is already exact): afterwards [`Triangulator::depth_from_columns`] evaluates
+    /// a degree-8 Chebyshev series per pixel instead of searching along the epipolar line.
+    /// Every pixel's fit is checked against the exact lens model at 4 × 8 + 1 points spread
+    /// along its epipolar line and dropped (the exact solver serves that pixel) unless
+    /// depth agrees within [`COLUMN_TABLE_TOLERANCE_MM`] wherever the map gives a depth (in
+    /// front of both devices, not grazing at the minimum intersection angle in force when the
+    /// table is built; set [`Triangulator::with_min_intersection_angle`] first). Costs 9 exact solves and 33 lens evaluations per
+    /// pixel once, and 36 bytes per pixel: worth it when many depth maps are made with one
+    /// calibration (the daemon), not for a single one.
+    pub fn with_column_table(mut self) -> (Self, ColumnTableReport) {
+        if !self.projector_field_radius2.is_finite() {
+            self.column_table = None;
+            let report = ColumnTableReport {
+                tabulated_px: 0,
+                exact_px: 0,
+                max_verified_error_mm: 0.0,
+            };
+            return (self, report);
+        }
+        let lo = -0.5;
+        let hi = f64::from(self.projector.width) - 0.5;
+        let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+        let axis = self.column_axis;
+        let row_len = self.width as usize;
+        let mut fits = vec![[f32::NAN; TABLE_COEFFICIENTS]; self.rays.len()];
+        let this = &self;
+        let rows: Vec<(usize, usize, f64)> = fits
+            .par_chunks_mut(row_len)
+            .zip(self.rays.par_chunks(row_len))
+            .map(|(fit_row, ray_row)| {
+                let (mut tabulated, mut exact, mut worst) = (0usize, 0usize, 0.0f64);
+                for (fit, &[a, b]) in fit_row.iter_mut().zip(ray_row) {
+                    if !(a.is_finite() && b.is_finite()) {
+                        continue;
+                    }
+                    match this.fit_pixel(Vector3::new(a, b, 1.0), axis, mid, half) {
+                        Some((coefficients, error_mm)) => {
+                            *fit = coefficients;
+                            tabulated += 1;
+                            worst = worst.max(error_mm);
+                        }
+                        None => exact += 1,
+                    }
+                }
+                (tabulated, exact, worst)
+            })
+            .collect();
+        let report = rows.iter().fold(
+            ColumnTableReport {
+                tabulated_px: 0,
+                exact_px: 0,
+                max_verified_error_mm: 0.0,
+            },
+            |r, &(t, e, w)| ColumnTableReport {
+                tabulated_px: r.tabulated_px + t,
+                exact_px: r.exact_px + e,
+                max_verified_error_mm: r.max_verified_error_mm.max(w),
+            },
+        );
+        self.column_table = Some(ColumnTable { fits, mid, half });
+        (self, report)
+    }
+
+    /// Whether depth maps from columns use the precomputed table.
+    pub fn has_column_table(&self) -> bool {
+        self.column_table.is_some()
+    }
+
+    /// Fits one pixel's `w(u) − u` at the Chebyshev–Lobatto nodes and verifies it; the
+    /// coefficients and the largest depth error (mm) at the check points, or `None` when a
+    /// node has no solution (the ray's epipolar line leaves the lens's valid field) or the
+    /// check fails.
+    fn fit_pixel(
+        &self,
+        ray: Vector3<f64>,
+        axis: ProjectorAxis,
+        mid: f64,
+        half: f64,
+    ) -> Option<([f32; TABLE_COEFFICIENTS], f64)> {
+        let q = self.projector_from_camera_rotation * ray;
+        let line = self.epipolar_line(q, axis)?;
+        let d = TABLE_DEGREE as f64;
+        let solve = |u: f64, hint: &mut RefineHint| -> Option<f64> {
+            let solved = self
+                .secant(&line, u, axis, EXACT_RESIDUAL_PX, *hint)
+                .or_else(|| self.secant(&line, u, axis, EXACT_RESIDUAL_PX, RefineHint::START))?;
+            *hint = solved;
+            Some(solved.offset_px)
+        };
+        // Nodes t_k = cos(π k / d), k = 0..=d: both ends included, so the whole segment of the
+        // epipolar line between them lies in the (convex) valid field.
+        let mut hint = RefineHint::START;
+        let mut values = [0.0f64; TABLE_COEFFICIENTS];
+        for (k, v) in values.iter_mut().enumerate() {
+            let t = (std::f64::consts::PI * k as f64 / d).cos();
+            *v = solve(mid + half * t, &mut hint)?;
+        }
+        // Discrete Chebyshev transform (DCT-I); the end terms are halved in the sum and the
+        // first and last coefficients halved once more, so the series is a plain Σ c_j T_j.
+        let mut fit = [0.0f32; TABLE_COEFFICIENTS];
+        for (j, c) in fit.iter_mut().enumerate() {
+            let mut sum = 0.0;
+            for (k, v) in values.iter().enumerate() {
+                let weight = if k == 0 || k == TABLE_DEGREE {
+                    0.5
+                } else {
+                    1.0
+                };
+                sum += weight * v * (std::f64::consts::PI * (j * k) as f64 / d).cos();
+            }
+            let scale = if j == 0 || j == TABLE_DEGREE {
+                1.0 / d
+            } else {
+                2.0 / d
+            };
+            *c = (sum * scale) as f32;
+        }
+        // Check between the nodes, in depth where the map gives one. The check runs forwards
+        // (no solving): points w along the epipolar line between the end nodes' solutions
+        // are distorted to their column u, and the table must give back w at u.
+        let table = ColumnTable {
+            fits: Vec::new(),
+            mid,
+            half,
+        };
+        let t_vec = self.projector_from_camera_translation_mm;
+        let depth_for = |w: f64| {
+            let m_z = axis.offset - w;
+            -(axis.c0 * t_vec.x + axis.c1 * t_vec.y + m_z * t_vec.z)
+                / (axis.c0 * q.x + axis.c1 * q.y + m_z * q.z)
+        };
+        let (w_lo, w_hi) = (mid - half + values[TABLE_DEGREE], mid + half + values[0]);
+        let checks = 4 * TABLE_DEGREE;
+        let mut worst_mm = 0.0f64;
+        for k in 0..=checks {
+            let w = w_lo + (w_hi - w_lo) * (k as f64 + 0.5) / (checks + 1) as f64;
+            let u = self.distorted_coordinate(&line, w, axis)?;
+            let Some(table_w) = table.undistorted_column(&fit, u) else {
+                continue;
+            };
+            let z_exact = depth_for(w);
+            let in_front = z_exact > 0.0 && z_exact * q.z + t_vec.z > 0.0;
+            // Where the map would return a depth: the grazing test on the measured column's
+            // plane, as in `intersect`.
+            let m = Vector3::new(axis.c0, axis.c1, axis.offset - u);
+            let den = m.dot(&q);
+            let grazing_ok = den * den >= self.min_sin_angle2 * m.norm_squared() * q.norm_squared();
+            if in_front && grazing_ok && z_exact.is_finite() {
+                let error = (depth_for(table_w) - z_exact).abs();
+                if error.is_nan() || error > COLUMN_TABLE_TOLERANCE_MM {
+                    return None;
+                }
+                worst_mm = worst_mm.max(error);
+            } else if (table_w - w).is_nan() || (table_w - w).abs() > TABLE_TOLERANCE_PX {
+                return None;
+            }
+        }
+        Some((fit, worst_mm))
     }
 
     /// Camera image size `(width, height)` in pixels.
@@ -285,13 +449,44 @@ impl Triangulator {
         }
         let mut depth = vec![f32::NAN; expected];
         let row_len = self.width as usize;
+        let axis_is_columns = axis.c0 != 0.0;
         depth
             .par_chunks_mut(row_len)
             .zip(coordinates.par_chunks(row_len))
             .zip(self.rays.par_chunks(row_len))
-            .for_each(|((depth_row, coordinate_row), ray_row)| {
+            .enumerate()
+            .for_each(|(y, ((depth_row, coordinate_row), ray_row))| {
                 let pixels = depth_row.iter_mut().zip(coordinate_row).zip(ray_row);
-                if self.projector_field_radius2.is_finite() {
+                if let (Some(table), true) = (&self.column_table, axis_is_columns) {
+                    let plane = PinholePlanes::new(self, axis);
+                    let start = y * row_len;
+                    let fits = &table.fits[start..start + ray_row.len()];
+                    // Branch-free pass: NaN where there is no fit or the column is outside
+                    // the table (and where the depth is invalid).
+                    for (((z_out, &coordinate), &[a, b]), fit) in pixels.zip(fits) {
+                        let u = f64::from(coordinate);
+                        let w = table.undistorted_column_or_nan(fit, u);
+                        *z_out = plane.depth_distorted(a, b, u, w) as f32;
+                    }
+                    // The exact solver for the pixels the table does not cover.
+                    let mut hint = RefineHint::START;
+                    for (((z_out, &coordinate), &[a, b]), fit) in depth_row
+                        .iter_mut()
+                        .zip(coordinate_row)
+                        .zip(ray_row)
+                        .zip(fits)
+                    {
+                        let u = f64::from(coordinate);
+                        if coordinate.is_finite() && !table.covers(fit, u) {
+                            let ray = Vector3::new(a, b, 1.0);
+                            if let Some(z) =
+                                self.intersect(ray, u, axis, MAP_RESIDUAL_PX, &mut hint)
+                            {
+                                *z_out = z as f32;
+                            }
+                        }
+                    }
+                } else if self.projector_field_radius2.is_finite() {
                     let mut hint = RefineHint::START;
                     for ((z_out, &coordinate), &[a, b]) in pixels {
                         if coordinate.is_finite() {
@@ -372,19 +567,7 @@ impl Triangulator {
         hint: &mut RefineHint,
     ) -> Option<f64> {
         let t = self.projector_from_camera_translation_mm;
-        let epipolar = t.cross(&q);
-        let det = axis.c0 * epipolar.y - axis.c1 * epipolar.x;
-        if det == 0.0 || !det.is_finite() {
-            return None;
-        }
-        let inv_det = 1.0 / det;
-        // n(w) = base + w · per_w, from Cramer's rule with s = w − offset.
-        let per_w = Vector2::new(epipolar.y * inv_det, -epipolar.x * inv_det);
-        let base = Vector2::new(
-            (axis.c1 * epipolar.z) * inv_det,
-            (-axis.c0 * epipolar.z) * inv_det,
-        ) - per_w * axis.offset;
-        let line = EpipolarLine { base, per_w };
+        let line = self.epipolar_line(q, axis)?;
         let w = match self.secant(&line, coordinate, axis, tolerance_px, *hint) {
             Some(solved) => {
                 *hint = solved;
@@ -405,6 +588,43 @@ impl Triangulator {
         z.is_finite().then_some(z)
     }
 
+    /// The epipolar line of the camera ray direction `q` (projector frame) in the projector's
+    /// normalized plane, parametrised by the undistorted coordinate `w` on `axis`.
+    #[inline]
+    fn epipolar_line(&self, q: Vector3<f64>, axis: ProjectorAxis) -> Option<EpipolarLine> {
+        let t = self.projector_from_camera_translation_mm;
+        let epipolar = t.cross(&q);
+        let det = axis.c0 * epipolar.y - axis.c1 * epipolar.x;
+        if det == 0.0 || !det.is_finite() {
+            return None;
+        }
+        let inv_det = 1.0 / det;
+        // n(w) = base + w · per_w, from Cramer's rule with s = w − offset.
+        let per_w = Vector2::new(epipolar.y * inv_det, -epipolar.x * inv_det);
+        let base = Vector2::new(
+            (axis.c1 * epipolar.z) * inv_det,
+            (-axis.c0 * epipolar.z) * inv_det,
+        ) - per_w * axis.offset;
+        Some(EpipolarLine { base, per_w })
+    }
+
+    /// The distorted projector coordinate on `axis` of the point of `line` with undistorted
+    /// coordinate `w`; `None` outside the lens's valid field.
+    #[inline(always)]
+    fn distorted_coordinate(
+        &self,
+        line: &EpipolarLine,
+        w: f64,
+        axis: ProjectorAxis,
+    ) -> Option<f64> {
+        let n = line.base + line.per_w * w;
+        if n.norm_squared() > self.projector_field_radius2 {
+            return None;
+        }
+        let d = self.projector.distortion.distort(n);
+        Some(axis.c0 * d.x + axis.c1 * d.y + axis.offset)
+    }
+
     /// Secant iteration on `w` along `line`; returns the converged start for the next pixel
     /// (its `offset_px` is the solution `w − coordinate`).
     #[inline(always)]
@@ -416,15 +636,8 @@ impl Triangulator {
         tolerance_px: f64,
         start: RefineHint,
     ) -> Option<RefineHint> {
-        let distortion = &self.projector.distortion;
         let residual = |w: f64| -> Option<f64> {
-            let n = line.base + line.per_w * w;
-            let inside_field = n.norm_squared() <= self.projector_field_radius2;
-            if !inside_field {
-                return None;
-            }
-            let d = distortion.distort(n);
-            Some(axis.c0 * d.x + axis.c1 * d.y + axis.offset - coordinate)
+            Some(self.distorted_coordinate(line, w, axis)? - coordinate)
         };
         let mut w_previous = coordinate + start.offset_px;
         let mut g_previous = residual(w_previous)?;
@@ -527,6 +740,108 @@ impl PinholePlanes {
     }
 }
 
+impl PinholePlanes {
+    /// Depth (mm) along ray `(a, b, 1)` for the distorted coordinate `coordinate` whose
+    /// undistorted coordinate on this ray is `w`; NaN when invalid. Same tests, in the same
+    /// order, as [`Triangulator::intersect`] with projector distortion (the field test is the
+    /// table's domain).
+    #[inline(always)]
+    fn depth_distorted(&self, a: f64, b: f64, coordinate: f64, w: f64) -> f64 {
+        let q = self.r0 * a + self.r1 * b + self.r2;
+        let ray_norm2 = a * a + b * b + 1.0;
+        // Grazing test on the plane of the measured (distorted) coordinate.
+        let m_z = self.axis.offset - coordinate;
+        let den = self.axis.c0 * q.x + self.axis.c1 * q.y + m_z * q.z;
+        let grazing_ok = den * den >= self.min_sin_angle2 * (self.c_norm2 + m_z * m_z) * ray_norm2;
+        // Depth on the plane of the undistorted coordinate.
+        let m_z = self.axis.offset - w;
+        let den = self.axis.c0 * q.x + self.axis.c1 * q.y + m_z * q.z;
+        let z = (w * self.t.z - self.c_dot_t) / den;
+        let z_in_projector = z * q.z + self.t.z;
+        if grazing_ok && z > 0.0 && z_in_projector > 0.0 {
+            z
+        } else {
+            f64::NAN
+        }
+    }
+}
+
+/// Degree of the per-pixel Chebyshev fit of `w(u) − u` (undistorted minus distorted projector
+/// column along one camera ray's epipolar line).
+const TABLE_DEGREE: usize = 8;
+
+/// Coefficients per pixel.
+const TABLE_COEFFICIENTS: usize = TABLE_DEGREE + 1;
+
+/// What the column table is verified to, against the exact solver, per pixel: depth within
+/// this (mm) at every verification point with a valid depth.
+pub const COLUMN_TABLE_TOLERANCE_MM: f64 = 1e-3;
+
+/// Verification is in depth, but pixels whose rays see no valid depth at a check point are
+/// held to this undistorted-column error (px) there instead.
+const TABLE_TOLERANCE_PX: f64 = 1e-4;
+
+/// The per-pixel column table: for each camera pixel, the undistorted projector column `w` as
+/// a Chebyshev series in the distorted column `u` over the projector image's columns, so a
+/// depth map with a distorted projector costs one series evaluation and the pinhole closed
+/// form per pixel instead of a secant search. Built and verified once per calibration.
+#[derive(Debug, Clone)]
+struct ColumnTable {
+    /// Chebyshev coefficients of `w(u) − u` in `t = (u − mid) / half`; NaN first coefficient:
+    /// no fit for this pixel (the exact solver is used).
+    fits: Vec<[f32; TABLE_COEFFICIENTS]>,
+    mid: f64,
+    half: f64,
+}
+
+/// Figures about a column table.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ColumnTableReport {
+    /// Pixels with a verified fit.
+    pub tabulated_px: usize,
+    /// Pixels with a finite camera ray but no verified fit (the exact solver serves them).
+    pub exact_px: usize,
+    /// Largest depth difference (mm) from the exact solver at the verification points.
+    pub max_verified_error_mm: f64,
+}
+
+impl ColumnTable {
+    /// The undistorted column for distorted column `u` from a pixel's fit; `None` without a
+    /// fit or outside the tabulated columns.
+    #[inline(always)]
+    fn undistorted_column(&self, fit: &[f32; TABLE_COEFFICIENTS], u: f64) -> Option<f64> {
+        self.covers(fit, u)
+            .then(|| u + clenshaw(fit, (u - self.mid) / self.half))
+    }
+
+    /// Whether the fit exists and `u` lies in the tabulated columns.
+    #[inline(always)]
+    fn covers(&self, fit: &[f32; TABLE_COEFFICIENTS], u: f64) -> bool {
+        !fit[0].is_nan() && (u - self.mid).abs() <= self.half
+    }
+
+    /// [`ColumnTable::undistorted_column`] without branches: NaN where it gives `None`.
+    #[inline(always)]
+    fn undistorted_column_or_nan(&self, fit: &[f32; TABLE_COEFFICIENTS], u: f64) -> f64 {
+        let w = u + clenshaw(fit, (u - self.mid) / self.half);
+        if (u - self.mid).abs() <= self.half {
+            w
+        } else {
+            f64::NAN
+        }
+    }
+}
+
+/// `Σ c_j T_j(t)` by Clenshaw's recurrence.
+#[inline(always)]
+fn clenshaw(c: &[f32; TABLE_COEFFICIENTS], t: f64) -> f64 {
+    let (mut b1, mut b2) = (0.0f64, 0.0f64);
+    for &cj in c[1..].iter().rev() {
+        (b1, b2) = (2.0 * t * b1 - b2 + f64::from(cj), b1);
+    }
+    t * b1 - b2 + f64::from(c[0])
+}
+
 /// Unit normals (camera frame) facing the camera, one per point of an organized `width × height`
 /// point grid; NaN where undefined (the point or both neighbours along an axis missing).
 ///
@@ -539,62 +854,90 @@ pub fn normals_from_points(width: u32, height: u32, points: &[[f32; 3]]) -> Vec<
     if w == 0 || points.len() < w * h {
         return normals;
     }
-    let at = |x: usize, y: usize| -> Option<Vector3<f64>> {
-        let p = points[y * w + x];
-        let v = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-        (v.x.is_finite() && v.y.is_finite() && v.z.is_finite()).then_some(v)
-    };
+    let points = &points[..w * h];
+    // f32 throughout (the points are f32): one pass per row reading three rows, no
+    // conversions; the differences of neighbouring points lose nothing in f32.
     normals[..w * h]
         .par_chunks_mut(w)
         .enumerate()
         .for_each(|(y, row)| {
+            let here = &points[y * w..(y + 1) * w];
+            let above = (y > 0).then(|| &points[(y - 1) * w..y * w]);
+            let below = (y + 1 < h).then(|| &points[(y + 1) * w..(y + 2) * w]);
+            let finite = |p: &[f32; 3]| p[0].is_finite() && p[1].is_finite() && p[2].is_finite();
+            let pick = |p: Option<&[f32; 3]>| p.filter(|p| finite(p)).copied();
             for (x, normal) in row.iter_mut().enumerate() {
-                let Some(centre) = at(x, y) else { continue };
-                let previous_x = if x > 0 { at(x - 1, y) } else { None };
-                let next_x = if x + 1 < w { at(x + 1, y) } else { None };
-                let previous_y = if y > 0 { at(x, y - 1) } else { None };
-                let next_y = if y + 1 < h { at(x, y + 1) } else { None };
+                let centre = here[x];
+                if !finite(&centre) {
+                    continue;
+                }
+                let previous_x = if x > 0 { pick(here.get(x - 1)) } else { None };
+                let next_x = pick(here.get(x + 1));
+                let previous_y = pick(above.and_then(|r| r.get(x)));
+                let next_y = pick(below.and_then(|r| r.get(x)));
                 let (Some(tx), Some(ty)) = (
                     tangent(previous_x, centre, next_x),
                     tangent(previous_y, centre, next_y),
                 ) else {
                     continue;
                 };
-                let n = tx.cross(&ty);
-                let length = n.norm();
-                if length.is_nan() || length <= 0.0 {
+                let n = cross(tx, ty);
+                let length2 = dot(n, n);
+                if length2.is_nan() || length2 <= 0.0 {
                     continue;
                 }
                 // Face the camera: the normal points against the viewing ray.
-                let n = if n.dot(&centre) > 0.0 { -n } else { n } / length;
-                *normal = [n.x as f32, n.y as f32, n.z as f32];
+                let sign = if dot(n, centre) > 0.0 { -1.0 } else { 1.0 };
+                let scale = sign / length2.sqrt();
+                *normal = [n[0] * scale, n[1] * scale, n[2] * scale];
             }
         });
     normals
 }
 
+#[inline(always)]
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+#[inline(always)]
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+#[inline(always)]
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
 /// Tangent along one grid axis from the neighbours before and after `centre`.
+#[inline(always)]
 fn tangent(
-    previous: Option<Vector3<f64>>,
-    centre: Vector3<f64>,
-    next: Option<Vector3<f64>>,
-) -> Option<Vector3<f64>> {
+    previous: Option<[f32; 3]>,
+    centre: [f32; 3],
+    next: Option<[f32; 3]>,
+) -> Option<[f32; 3]> {
     match (previous, next) {
         (Some(p), Some(n)) => {
-            let backward = centre - p;
-            let forward = n - centre;
+            let backward = sub(centre, p);
+            let forward = sub(n, centre);
             // Compare squared lengths: |longer| ≤ 2 |shorter| ⇔ |longer|² ≤ 4 |shorter|².
-            let (lb, lf) = (backward.norm_squared(), forward.norm_squared());
+            let (lb, lf) = (dot(backward, backward), dot(forward, forward));
             if lb.max(lf) <= 4.0 * lb.min(lf) {
-                Some((n - p) * 0.5)
+                let d = sub(n, p);
+                Some([0.5 * d[0], 0.5 * d[1], 0.5 * d[2]])
             } else if lb < lf {
                 Some(backward)
             } else {
                 Some(forward)
             }
         }
-        (Some(p), None) => Some(centre - p),
-        (None, Some(n)) => Some(n - centre),
+        (Some(p), None) => Some(sub(centre, p)),
+        (None, Some(n)) => Some(sub(n, centre)),
         (None, None) => None,
     }
 }
@@ -879,6 +1222,123 @@ mod tests {
             assert!(compared > 10_000);
             eprintln!("rows {from_rows}: max |dz| = {worst:.2e} mm over {compared} pixels");
         }
+    }
+
+    /// A booth-like rig at half the booth's camera resolution: 640×512 camera (f 750 px), a
+    /// 1280×800 projector (f 1800 px, principal point near the bottom edge as on real
+    /// projectors), 180 mm baseline converging at ~600 mm.
+    fn booth_like(projector_distortion: Distortion) -> Calibration {
+        Calibration {
+            camera: Intrinsics {
+                width: 640,
+                height: 512,
+                fx: 750.0,
+                fy: 750.0,
+                cx: 319.5,
+                cy: 255.5,
+                skew: 0.0,
+                distortion: CAMERA_DISTORTION,
+            },
+            projector: Intrinsics {
+                width: 1280,
+                height: 800,
+                fx: 1800.0,
+                fy: 1800.0,
+                cx: 640.0,
+                cy: 780.0,
+                skew: 0.0,
+                distortion: projector_distortion,
+            },
+            projector_from_camera: RigidTransform {
+                rotation: Rotation3::from_euler_angles(0.02, 0.25, 0.01),
+                translation_mm: Vector3::new(-180.0, 5.0, 30.0),
+            },
+        }
+    }
+
+    #[test]
+    fn column_table_agrees_with_the_exact_solver_within_1e_3_mm() {
+        // Every pixel × 33 columns across the projector, plus a tilted plane's and a sphere's
+        // true columns: the table's depth against the exact solver's (both f32 maps; their own
+        // f32 rounding of z, ≤ 3e-5 mm at 600 mm, is inside the tolerance). Depths compared up
+        // to 5 m.
+        // (distortion, smallest tabulated fraction: the rest is served by the exact solver).
+        for (projector_distortion, min_tabulated) in [
+            (PROJECTOR_DISTORTION, 0.99),
+            // Three times the real SLStudio projector's k1 (−0.031), with tangential terms.
+            (
+                Distortion {
+                    k1: -0.1,
+                    k2: 0.03,
+                    p1: 0.001,
+                    p2: -0.0015,
+                    k3: 0.0,
+                },
+                0.8,
+            ),
+        ] {
+            let cal = booth_like(projector_distortion);
+            let exact = Triangulator::new(&cal).expect("valid");
+            let (table, report) = exact.clone().with_column_table();
+            assert!(table.has_column_table());
+            let pixels = (cal.camera.width * cal.camera.height) as usize;
+            assert_eq!(report.tabulated_px + report.exact_px, pixels);
+            assert!(report.max_verified_error_mm <= COLUMN_TABLE_TOLERANCE_MM);
+            let mut inputs: Vec<Vec<f32>> = (0..=32u8)
+                .map(|k| vec![-0.5 + f32::from(k) * 1280.0 / 32.0; pixels])
+                .collect();
+            let ground_truth_columns = |scene: &dyn Scene| -> Vec<f32> {
+                (0..pixels)
+                    .map(|i| {
+                        let px = Point2::new((i % 640) as f64, (i / 640) as f64);
+                        let ray = cal.camera.ray(px).expect("ray");
+                        scene
+                            .hit(ray)
+                            .and_then(|z| {
+                                let p = cal.projector_from_camera.apply(&Point3::from(ray * z));
+                                cal.projector.project(&p)
+                            })
+                            .map_or(f32::NAN, |p| p.x as f32)
+                    })
+                    .collect()
+            };
+            inputs.push(ground_truth_columns(&tilted_plane()));
+            inputs.push(ground_truth_columns(&Sphere {
+                centre: Point3::new(-20.0, 10.0, 600.0),
+                radius_mm: 150.0,
+            }));
+            let (mut worst, mut compared) = (0.0f64, 0usize);
+            for columns in &inputs {
+                let a = exact.depth_from_columns(columns).expect("length");
+                let b = table.depth_from_columns(columns).expect("length");
+                for (&za, &zb) in a.iter().zip(&b) {
+                    if za.is_finite() && za < 5000.0 {
+                        worst = worst.max(f64::from((za - zb).abs()));
+                        compared += 1;
+                    } else {
+                        assert!(za.is_nan() == zb.is_nan() || za >= 5000.0, "{za} vs {zb}");
+                    }
+                }
+            }
+            eprintln!(
+                "column table: {} of {pixels} px tabulated, max |Δz| {worst:.2e} mm over \
+                 {compared} depths (verified at build: {:.2e} mm)",
+                report.tabulated_px, report.max_verified_error_mm
+            );
+            assert!(
+                report.tabulated_px as f64 >= min_tabulated * pixels as f64,
+                "only {} of {pixels} pixels tabulated",
+                report.tabulated_px
+            );
+            assert!(compared > 1_000_000);
+            assert!(worst <= COLUMN_TABLE_TOLERANCE_MM, "max |Δz| {worst} mm");
+        }
+        // Without projector distortion there is nothing to tabulate.
+        let pinhole = Triangulator::new(&booth_like(Distortion::NONE))
+            .expect("valid")
+            .with_column_table()
+            .0;
+        assert!(!pinhole.has_column_table());
     }
 
     #[test]

@@ -32,6 +32,12 @@ pub struct ReconOptions {
     /// [`FrameLineariser`]); `None` decodes the frames as they are (a linear rig, or slides
     /// that were pre-distorted for the response instead).
     pub linearise_with: Option<ResponseCurve>,
+    /// Precompute the triangulator's per-pixel column table
+    /// ([`Triangulator::with_column_table`]): about 2.6 s CPU and 36 bytes per camera pixel
+    /// once, then a 1280×1024 depth map with a distorted projector costs ~26 ms CPU instead of
+    /// ~50 ms. For a [`Reconstructor`] kept across captures (the daemon), not for one-shot
+    /// runs; no effect without projector distortion.
+    pub column_table: bool,
 }
 
 /// Figures about one reconstruction (what `report.json` holds besides timings).
@@ -130,12 +136,16 @@ pub struct Reconstructor {
 }
 
 impl Reconstructor {
-    /// Validates the calibration and precomputes its camera rays.
+    /// Validates the calibration and precomputes its camera rays (and the column table when
+    /// [`ReconOptions::column_table`] is set).
     pub fn new(calibration: &Calibration, options: ReconOptions) -> Result<Self, ReconError> {
-        Ok(Self::from_triangulator(
-            Triangulator::new(calibration)?,
-            options,
-        ))
+        let triangulator = Triangulator::new(calibration)?;
+        let triangulator = if options.column_table {
+            triangulator.with_column_table().0
+        } else {
+            triangulator
+        };
+        Ok(Self::from_triangulator(triangulator, options))
     }
 
     /// Uses an existing triangulator.
