@@ -37,6 +37,24 @@ impl ApiError {
         }
     }
 
+    /// A 401 with `code` (no or expired session, wrong credentials).
+    pub fn unauthorized(code: &'static str, message: impl Into<String>) -> Self {
+        Self {
+            status: StatusCode::UNAUTHORIZED,
+            code,
+            message: message.into(),
+        }
+    }
+
+    /// A 403: the caller's role may not do this.
+    pub fn forbidden(message: impl Into<String>) -> Self {
+        Self {
+            status: StatusCode::FORBIDDEN,
+            code: "forbidden",
+            message: message.into(),
+        }
+    }
+
     /// A 500 (the details go to the log, not the client).
     pub fn internal(message: impl std::fmt::Display) -> Self {
         tracing::error!("internal error: {message}");
@@ -62,6 +80,7 @@ impl From<StoreError> for ApiError {
             StoreError::InvalidCaptureId { .. } => (StatusCode::BAD_REQUEST, "invalid_id"),
             StoreError::InvalidCursor(_) => (StatusCode::BAD_REQUEST, "invalid_cursor"),
             StoreError::InvalidPageLimit(_) => (StatusCode::BAD_REQUEST, "invalid_limit"),
+            StoreError::InvalidTimestamp(_) => (StatusCode::BAD_REQUEST, "invalid_date"),
             StoreError::LowDiskSpace { .. } | StoreError::DiskFull { .. } => {
                 (StatusCode::INSUFFICIENT_STORAGE, "disk_full")
             }
@@ -92,9 +111,30 @@ impl From<TriggerError> for ApiError {
     }
 }
 
+/// The body of every error answer: `{"error": {"code": "...", "message": "..."}}`.
+#[derive(Debug, serde::Serialize, utoipa::ToSchema)]
+pub struct ErrorBody {
+    /// The error.
+    pub error: ErrorDetail,
+}
+
+/// What went wrong.
+#[derive(Debug, serde::Serialize, utoipa::ToSchema)]
+pub struct ErrorDetail {
+    /// Stable machine-readable code (`invalid_id`, `not_found`, `busy`, `unauthenticated`, …).
+    pub code: String,
+    /// Human-readable message.
+    pub message: String,
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        let body = serde_json::json!({"error": {"code": self.code, "message": self.message}});
+        let body = ErrorBody {
+            error: ErrorDetail {
+                code: self.code.to_owned(),
+                message: self.message,
+            },
+        };
         (self.status, Json(body)).into_response()
     }
 }

@@ -1,28 +1,50 @@
 //! `rig-web`: rigd's HTTP API. The only crate that knows URLs and JSON shapes.
 //!
-//! Routes (all JSON unless noted; errors are `{"error": {"code": "...", "message": "..."}}`):
+//! Routes (all JSON unless noted; errors are `{"error": {"code": "...", "message": "..."}}`; the
+//! full description is the OpenAPI document at `/api/v1/openapi.json`, see [`openapi`]):
 //!
 //! | method | path | |
 //! |---|---|---|
-//! | GET | `/healthz` | liveness, `{"status": "ok"}` |
+//! | GET | `/healthz` | liveness, `{"status": "ok"}` (never needs a login) |
+//! | GET | `/metrics` | Prometheus text exposition |
+//! | GET | `/api/v1/openapi.json` | the OpenAPI document |
 //! | GET | `/api/v1/status` | devices, capture state, last error |
+//! | POST | `/api/v1/login` | `{"name", "password"}` → `rigd_session` cookie |
+//! | POST | `/api/v1/logout` | ends the session |
+//! | GET | `/api/v1/session` | who the caller is |
 //! | POST | `/api/v1/captures` | trigger (optional body `{"subject": "..."}`): 202 + id, 409 busy, 503 device down |
-//! | GET | `/api/v1/captures?subject=&limit=&after=` | newest first, paged by cursor |
+//! | GET | `/api/v1/captures?subject=&session=&from=&before=&limit=&after=` | newest first, paged by cursor |
 //! | GET | `/api/v1/captures/{id}` | one capture with its files |
-//! | GET | `/api/v1/captures/{id}/files/{name}` | file download with its content type |
-//! | DELETE | `/api/v1/captures/{id}` | 204 |
+//! | DELETE | `/api/v1/captures/{id}` | 204 (role `admin`) |
+//! | GET | `/api/v1/captures/{id}/files/{name}` | file download with its content type, `Range` support |
+//! | GET | `/api/v1/captures/{id}/archive` | the capture as one streamed tar |
+//! | GET | `/api/v1/subjects` | subjects with counts |
+//! | GET | `/api/v1/subjects/{subject}/sessions` | sessions of a subject |
 //! | GET | `/api/v1/events` | server-sent events; slow clients get a `lagged` event and lose events |
 //!
-//! Ids, file names, subjects and cursors are parsed into `rig-store`'s validated types before
-//! anything touches the disk, so a path can never escape the store.
+//! Ids, file names, subjects, sessions, dates and cursors are parsed into `rig-store`'s validated
+//! types before anything touches the disk; files are looked up in the capture's manifest, so a
+//! path can never escape the store.
 //!
-//! The server listens on loopback only: there is no authentication yet.
+//! Authentication ([`auth`]): with no accounts in the data folder the API is open and listens on
+//! loopback only; once `rigd user add` created one, every route but `/healthz` needs a login
+//! (401), deleting needs the `admin` role (403), and non-loopback listeners are allowed.
+//!
+//! Wiring: build an [`AppState`] (with [`HttpSettings`], which the daemon's TOML `[http]` table
+//! maps onto) and run [`serve_api`].
 
+pub mod auth;
 mod dto;
 mod error;
+mod events;
+mod files;
+mod metrics;
 mod routes;
 mod server;
+mod settings;
 
+pub use auth::{AuthError, add_user};
 pub use error::ApiError;
-pub use routes::{AppState, router};
-pub use server::{ListenError, check_listen_address, serve};
+pub use routes::{AppState, openapi, router};
+pub use server::{ListenError, check_listen_address, serve, serve_api};
+pub use settings::{DEFAULT_LISTEN, DEFAULT_SESSION_TTL_S, HttpSettings};

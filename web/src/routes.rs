@@ -1,45 +1,110 @@
-//! The router and its handlers. Store calls (SQLite, files) run on blocking threads.
+//! The router and its handlers. Every handler carries a `#[utoipa::path]` and is registered
+//! through `utoipa_axum::routes!`, so a route cannot exist without appearing in the OpenAPI
+//! document. Store calls (SQLite, files) run on blocking threads.
 
-use crate::dto;
-use crate::error::ApiError;
-use axum::body::{Body, Bytes};
+use std::net::SocketAddr;
+use std::sync::{Arc, OnceLock};
+
+use axum::body::Bytes;
 use axum::extract::rejection::{PathRejection, QueryRejection};
 use axum::extract::{Path, Query, State};
-use axum::http::{StatusCode, header};
-use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::sse::{KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
-use axum::routing::get;
-use axum::{Json, Router};
-use futures_util::Stream;
+use axum::{Extension, Json, Router};
 use rig_capture::CaptureService;
 use rig_store::{
-    CaptureFilter, CaptureId, FileName, MAX_PAGE_LIMIT, PageCursor, PageRequest, Store, SubjectId,
+    CaptureFilter, CaptureId, MAX_PAGE_LIMIT, PageCursor, PageRequest, SessionId, Store, SubjectId,
+    Timestamp, UserRole, UsersError,
 };
-use std::convert::Infallible;
-use std::sync::Arc;
-use tokio::sync::{broadcast, watch};
+use tokio::sync::watch;
+use utoipa::{IntoParams, OpenApi};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
-/// What the handlers share.
+use crate::auth::{Authenticator, Caller};
+use crate::dto;
+use crate::error::{ApiError, ErrorBody};
+use crate::metrics::Metrics;
+use crate::server::ListenError;
+use crate::settings::HttpSettings;
+
+/// What the handlers share. Cheap to clone.
 #[derive(Clone)]
 pub struct AppState {
     service: CaptureService,
     store: Store,
     shutdown: Arc<watch::Sender<bool>>,
+    auth: Arc<Authenticator>,
+    metrics: Arc<Metrics>,
+    openapi: Arc<OnceLock<String>>,
 }
 
 impl std::fmt::Debug for AppState {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("AppState").finish_non_exhaustive()
+        f.debug_struct("AppState")
+            .field("auth_required", &self.auth_required())
+            .finish_non_exhaustive()
     }
 }
 
 impl AppState {
-    /// State for `service` and `store`.
+    /// State for `service` and `store` with [`HttpSettings::default`]. If the accounts file of
+    /// the store cannot be read, authentication is enforced with no usable account (fail closed;
+    /// the cause is logged) — use [`AppState::with_settings`] to see the error.
     pub fn new(service: CaptureService, store: Store) -> Self {
+        let settings = HttpSettings::default();
+        match Self::with_settings(service.clone(), store.clone(), &settings) {
+            Ok(state) => state,
+            Err(e) => {
+                tracing::error!("{e}: every request but /healthz will be refused");
+                let auth = Authenticator::closed(
+                    store.root(),
+                    settings.session_ttl(),
+                    settings.secure_cookies,
+                );
+                Self::build(service, store, auth)
+            }
+        }
+    }
+
+    /// State for `service` and `store` with `settings`; reads the accounts of the store's data
+    /// folder (authentication is enforced when there is at least one). Must be called inside a
+    /// Tokio runtime: it starts the task feeding `/metrics` from the service's events.
+    pub fn with_settings(
+        service: CaptureService,
+        store: Store,
+        settings: &HttpSettings,
+    ) -> Result<Self, UsersError> {
+        let auth = Authenticator::load(
+            store.root(),
+            settings.session_ttl(),
+            settings.secure_cookies,
+        )?;
+        Ok(Self::build(service, store, auth))
+    }
+
+    fn build(service: CaptureService, store: Store, auth: Authenticator) -> Self {
+        let metrics = Arc::new(Metrics::default());
+        match tokio::runtime::Handle::try_current() {
+            Ok(runtime) => {
+                runtime.spawn(crate::metrics::collect(
+                    metrics.clone(),
+                    service.subscribe(),
+                    store.clone(),
+                ));
+            }
+            Err(_) => tracing::warn!(
+                "API state built outside a Tokio runtime: /metrics will not count capture events"
+            ),
+        }
         Self {
             service,
             store,
             shutdown: Arc::new(watch::Sender::new(false)),
+            auth: Arc::new(auth),
+            metrics,
+            openapi: Arc::new(OnceLock::new()),
         }
     }
 
@@ -48,25 +113,109 @@ impl AppState {
     pub fn close_streams(&self) {
         self.shutdown.send_replace(true);
     }
+
+    /// Whether requests need a login (the data folder had accounts when the state was built).
+    pub fn auth_required(&self) -> bool {
+        self.auth.enforced()
+    }
+
+    /// Refuses a non-loopback `addr` unless authentication is required.
+    pub fn check_listen(&self, addr: SocketAddr) -> Result<(), ListenError> {
+        if addr.ip().is_loopback() || self.auth_required() {
+            Ok(())
+        } else {
+            Err(ListenError::NotLoopback(addr))
+        }
+    }
+
+    pub(crate) fn auth(&self) -> &Authenticator {
+        &self.auth
+    }
+
+    pub(crate) fn metrics(&self) -> &Metrics {
+        &self.metrics
+    }
+
+    pub(crate) fn store(&self) -> &Store {
+        &self.store
+    }
 }
 
 /// Default page size of `GET /api/v1/captures`.
 const DEFAULT_LIMIT: u32 = 50;
 
-/// The API router.
+/// The API's description (paths are added by the router).
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "rigd",
+        description = "HTTP API of the structured-light face-capture daemon. Errors are \
+                       `{\"error\": {\"code\", \"message\"}}`. When accounts exist, every route \
+                       but `/healthz` and `/api/v1/login` needs the `rigd_session` cookie from \
+                       `POST /api/v1/login`."
+    ),
+    tags(
+        (name = "captures", description = "Trigger, browse, download and delete captures"),
+        (name = "browse", description = "Subjects and sessions"),
+        (name = "live", description = "Status and the live event stream"),
+        (name = "auth", description = "Login sessions"),
+        (name = "ops", description = "Health, metrics, this document")
+    )
+)]
+struct ApiDoc;
+
+/// Every route, documented.
+fn api_router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .routes(routes!(healthz))
+        .routes(routes!(metrics))
+        .routes(routes!(openapi_json))
+        .routes(routes!(status))
+        .routes(routes!(login))
+        .routes(routes!(logout))
+        .routes(routes!(session))
+        .routes(routes!(list_captures, trigger))
+        .routes(routes!(get_capture, delete_capture))
+        .routes(routes!(crate::files::get_file))
+        .routes(routes!(crate::files::get_archive))
+        .routes(routes!(list_subjects))
+        .routes(routes!(list_sessions))
+        .routes(routes!(events))
+}
+
+/// The OpenAPI document of the API (what `GET /api/v1/openapi.json` serves).
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    let (_, api) = api_router().split_for_parts();
+    tidy_openapi(api)
+}
+
+/// Axum's catch-all `{*name}` is OpenAPI's `{name}`.
+fn tidy_openapi(mut api: utoipa::openapi::OpenApi) -> utoipa::openapi::OpenApi {
+    api.paths.paths = std::mem::take(&mut api.paths.paths)
+        .into_iter()
+        .map(|(path, item)| (path.replace("{*", "{"), item))
+        .collect();
+    api
+}
+
+/// The API router: every route, the auth and metrics middleware, typed 404/405 bodies.
 pub fn router(state: AppState) -> Router {
-    Router::new()
-        .route("/healthz", get(healthz))
-        .route("/api/v1/status", get(status))
-        .route("/api/v1/captures", get(list_captures).post(trigger))
-        .route(
-            "/api/v1/captures/{id}",
-            get(get_capture).delete(delete_capture),
-        )
-        .route("/api/v1/captures/{id}/files/{*name}", get(get_file))
-        .route("/api/v1/events", get(events))
+    let (routes, api) = api_router().split_for_parts();
+    let json = tidy_openapi(api)
+        .to_pretty_json()
+        .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+    let _ = state.openapi.set(json);
+    routes
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            crate::auth::authenticate,
+        ))
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            crate::metrics::track_requests,
+        ))
         .with_state(state)
 }
 
@@ -82,16 +231,60 @@ async fn method_not_allowed() -> ApiError {
     }
 }
 
-async fn healthz() -> Json<serde_json::Value> {
-    Json(serde_json::json!({"status": "ok"}))
+/// Liveness (never needs a login).
+#[utoipa::path(get, path = "/healthz", tag = "ops",
+    responses((status = 200, description = "The daemon is up", body = dto::Health)))]
+async fn healthz() -> Json<dto::Health> {
+    Json(dto::Health { status: "ok" })
 }
 
-async fn status(State(state): State<AppState>) -> Json<serde_json::Value> {
-    Json(dto::status(&state.service.status()))
+/// Prometheus metrics (text exposition format).
+#[utoipa::path(get, path = "/metrics", tag = "ops",
+    responses((status = 200, description = "Prometheus text format 0.0.4", content_type = "text/plain; version=0.0.4", body = String),
+              (status = 401, description = "Not logged in", body = ErrorBody)))]
+async fn metrics(State(state): State<AppState>) -> Response {
+    let status = state.service.status();
+    let store = state.store.clone();
+    let count = tokio::task::spawn_blocking(move || store.count(&CaptureFilter::default()))
+        .await
+        .ok()
+        .and_then(Result::ok);
+    let text = state.metrics.render(&status, count);
+    (
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
+        )],
+        text,
+    )
+        .into_response()
+}
+
+/// This document.
+#[utoipa::path(get, path = "/api/v1/openapi.json", tag = "ops",
+    responses((status = 200, description = "OpenAPI 3.1 document", content_type = "application/json", body = Object)))]
+async fn openapi_json(State(state): State<AppState>) -> Response {
+    let json = state.openapi.get().cloned().unwrap_or_default();
+    (
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/json"),
+        )],
+        json,
+    )
+        .into_response()
+}
+
+/// Devices, capture state, last error.
+#[utoipa::path(get, path = "/api/v1/status", tag = "live",
+    responses((status = 200, description = "Service status", body = dto::Status),
+              (status = 401, description = "Not logged in", body = ErrorBody)))]
+async fn status(State(state): State<AppState>) -> Json<dto::Status> {
+    Json(dto::Status::from(&state.service.status()))
 }
 
 /// Runs a store call on a blocking thread.
-async fn blocking<T: Send + 'static>(
+pub(crate) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
     tokio::task::spawn_blocking(f)
@@ -100,168 +293,284 @@ async fn blocking<T: Send + 'static>(
 }
 
 /// A path parameter, or a typed 400 (e.g. invalid percent-encoding).
-fn path_param<T>(path: Result<Path<T>, PathRejection>) -> Result<T, ApiError> {
+pub(crate) fn path_param<T>(path: Result<Path<T>, PathRejection>) -> Result<T, ApiError> {
     path.map(|Path(v)| v)
         .map_err(|e| ApiError::bad_request("invalid_path", e.body_text()))
 }
 
-fn parse_id(raw: &str) -> Result<CaptureId, ApiError> {
+pub(crate) fn parse_id(raw: &str) -> Result<CaptureId, ApiError> {
     CaptureId::new(raw).map_err(|e| ApiError::bad_request("invalid_id", e.to_string()))
 }
 
-#[derive(Debug, serde::Deserialize)]
+fn parse_subject(raw: String) -> Result<SubjectId, ApiError> {
+    SubjectId::new(raw).map_err(|e| ApiError::bad_request("invalid_subject", e.to_string()))
+}
+
+/// Logs in; sets the HttpOnly, SameSite=Strict `rigd_session` cookie.
+#[utoipa::path(post, path = "/api/v1/login", tag = "auth", request_body = dto::Login,
+    responses((status = 200, description = "Logged in (Set-Cookie: rigd_session)", body = dto::Me),
+              (status = 400, description = "Malformed body", body = ErrorBody),
+              (status = 401, description = "Wrong name or password", body = ErrorBody)))]
+async fn login(State(state): State<AppState>, body: Bytes) -> Result<Response, ApiError> {
+    let login: dto::Login = serde_json::from_slice(&body)
+        .map_err(|e| ApiError::bad_request("invalid_body", e.to_string()))?;
+    let auth = state.auth.clone();
+    let (token, name, role) = blocking(move || auth.login(&login.name, &login.password)).await?;
+    let cookie =
+        HeaderValue::from_str(&state.auth.session_cookie(&token)).map_err(ApiError::internal)?;
+    Ok((
+        [(header::SET_COOKIE, cookie)],
+        Json(dto::Me {
+            auth_required: state.auth_required(),
+            name: Some(name.to_string()),
+            role: Some(role.to_string()),
+        }),
+    )
+        .into_response())
+}
+
+/// Ends the caller's session and clears its cookie.
+#[utoipa::path(post, path = "/api/v1/logout", tag = "auth",
+    responses((status = 204, description = "Logged out"),
+              (status = 401, description = "Not logged in", body = ErrorBody)))]
+async fn logout(State(state): State<AppState>, headers: axum::http::HeaderMap) -> Response {
+    if let Some(token) = crate::auth::session_token(&headers) {
+        state.auth.logout(&token);
+    }
+    let cleared = HeaderValue::from_str(&state.auth.cleared_cookie())
+        .unwrap_or_else(|_| HeaderValue::from_static("rigd_session=; Max-Age=0"));
+    (StatusCode::NO_CONTENT, [(header::SET_COOKIE, cleared)]).into_response()
+}
+
+/// Who the caller is.
+#[utoipa::path(get, path = "/api/v1/session", tag = "auth",
+    responses((status = 200, description = "The caller", body = dto::Me),
+              (status = 401, description = "Not logged in", body = ErrorBody)))]
+async fn session(
+    State(state): State<AppState>,
+    Extension(caller): Extension<Caller>,
+) -> Json<dto::Me> {
+    let (name, role) = match caller {
+        Caller::Open => (None, None),
+        Caller::User { name, role } => (Some(name.to_string()), Some(role.to_string())),
+    };
+    Json(dto::Me {
+        auth_required: state.auth_required(),
+        name,
+        role,
+    })
+}
+
+#[derive(Debug, serde::Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 struct TriggerBody {
+    /// Subject of the capture (default: the daemon's default subject).
     subject: Option<String>,
 }
 
-async fn trigger(State(state): State<AppState>, body: Bytes) -> Result<Response, ApiError> {
+/// Triggers a capture (role `operator`).
+#[utoipa::path(post, path = "/api/v1/captures", tag = "captures",
+    request_body(content = Option<TriggerBody>, description = "Optional; empty body for the default subject"),
+    responses((status = 202, description = "Capture started; follow the event stream", body = dto::Triggered),
+              (status = 400, description = "Malformed body or subject", body = ErrorBody),
+              (status = 401, description = "Not logged in", body = ErrorBody),
+              (status = 409, description = "A capture is in progress", body = ErrorBody),
+              (status = 503, description = "A device is down", body = ErrorBody),
+              (status = 507, description = "Disk floor reached", body = ErrorBody)))]
+async fn trigger(
+    State(state): State<AppState>,
+    Extension(caller): Extension<Caller>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    caller.require(UserRole::Operator)?;
     let subject = if body.iter().all(u8::is_ascii_whitespace) {
         None
     } else {
         let parsed: TriggerBody = serde_json::from_slice(&body)
             .map_err(|e| ApiError::bad_request("invalid_body", e.to_string()))?;
-        match parsed.subject {
-            Some(s) => Some(
-                SubjectId::new(s)
-                    .map_err(|e| ApiError::bad_request("invalid_subject", e.to_string()))?,
-            ),
-            None => None,
-        }
+        parsed.subject.map(parse_subject).transpose()?
     };
     let id = state.service.trigger(subject).await?;
     let url = dto::capture_url(id.as_str());
     Ok((
         StatusCode::ACCEPTED,
         [(header::LOCATION, url.clone())],
-        Json(serde_json::json!({"id": id.as_str(), "url": url})),
+        Json(dto::Triggered {
+            id: id.to_string(),
+            url,
+        }),
     )
         .into_response())
 }
 
-#[derive(Debug, serde::Deserialize)]
+/// Filters and paging of the capture list.
+#[derive(Debug, serde::Deserialize, IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 struct ListParams {
+    /// Only this subject.
     subject: Option<String>,
+    /// Only this session.
+    session: Option<String>,
+    /// Created at or after (`YYYY-MM-DD` or `YYYY-MM-DDTHH:MM:SS[.mmm]Z`, UTC).
+    from: Option<String>,
+    /// Created strictly before (same forms).
+    before: Option<String>,
+    /// Page size, 1..=1000 (default 50).
     limit: Option<String>,
+    /// The `next` cursor of the previous page.
     after: Option<String>,
 }
 
+fn non_empty(v: Option<String>) -> Option<String> {
+    v.filter(|s| !s.is_empty())
+}
+
+fn parse_time(raw: Option<String>) -> Result<Option<Timestamp>, ApiError> {
+    non_empty(raw)
+        .map(|s| {
+            s.parse::<Timestamp>()
+                .map_err(|e| ApiError::bad_request("invalid_date", e.to_string()))
+        })
+        .transpose()
+}
+
+impl ListParams {
+    fn into_request(self) -> Result<(CaptureFilter, PageRequest), ApiError> {
+        let filter = CaptureFilter {
+            subject: non_empty(self.subject).map(parse_subject).transpose()?,
+            session: non_empty(self.session)
+                .map(|s| {
+                    SessionId::new(s)
+                        .map_err(|e| ApiError::bad_request("invalid_session", e.to_string()))
+                })
+                .transpose()?,
+            created_from: parse_time(self.from)?,
+            created_before: parse_time(self.before)?,
+        };
+        if let (Some(from), Some(before)) = (filter.created_from, filter.created_before)
+            && from >= before
+        {
+            return Err(ApiError::bad_request(
+                "invalid_date",
+                "`from` must be earlier than `before`",
+            ));
+        }
+        let limit = match non_empty(self.limit) {
+            None => DEFAULT_LIMIT,
+            Some(raw) => match raw.parse::<u32>() {
+                Ok(n) if (1..=MAX_PAGE_LIMIT).contains(&n) => n,
+                _ => {
+                    return Err(ApiError::bad_request(
+                        "invalid_limit",
+                        format!("limit must be an integer in 1..={MAX_PAGE_LIMIT}"),
+                    ));
+                }
+            },
+        };
+        let after = non_empty(self.after)
+            .map(|raw| {
+                raw.parse::<PageCursor>()
+                    .map_err(|e| ApiError::bad_request("invalid_cursor", e.to_string()))
+            })
+            .transpose()?;
+        Ok((filter, PageRequest { limit, after }))
+    }
+}
+
+/// Captures, newest first, filtered and paged by cursor.
+#[utoipa::path(get, path = "/api/v1/captures", tag = "captures", params(ListParams),
+    responses((status = 200, description = "One page", body = dto::CapturePage),
+              (status = 400, description = "Invalid filter, limit or cursor", body = ErrorBody),
+              (status = 401, description = "Not logged in", body = ErrorBody)))]
 async fn list_captures(
     State(state): State<AppState>,
     params: Result<Query<ListParams>, QueryRejection>,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Json<dto::CapturePage>, ApiError> {
     let Query(params) =
         params.map_err(|e| ApiError::bad_request("invalid_query", e.body_text()))?;
-    let mut filter = CaptureFilter::default();
-    if let Some(s) = params.subject.filter(|s| !s.is_empty()) {
-        filter.subject = Some(
-            SubjectId::new(s)
-                .map_err(|e| ApiError::bad_request("invalid_subject", e.to_string()))?,
-        );
-    }
-    let limit = match params.limit.as_deref() {
-        None | Some("") => DEFAULT_LIMIT,
-        Some(raw) => match raw.parse::<u32>() {
-            Ok(n) if (1..=MAX_PAGE_LIMIT).contains(&n) => n,
-            _ => {
-                return Err(ApiError::bad_request(
-                    "invalid_limit",
-                    format!("limit must be an integer in 1..={MAX_PAGE_LIMIT}"),
-                ));
-            }
-        },
-    };
-    let after = match params.after.as_deref() {
-        None | Some("") => None,
-        Some(raw) => Some(
-            raw.parse::<PageCursor>()
-                .map_err(|e| ApiError::bad_request("invalid_cursor", e.to_string()))?,
-        ),
-    };
+    let (filter, request) = params.into_request()?;
     let store = state.store.clone();
-    let page = blocking(move || Ok(store.list(&filter, &PageRequest { limit, after })?)).await?;
-    Ok(Json(dto::page(&page)))
+    let page = blocking(move || Ok(store.list(&filter, &request)?)).await?;
+    Ok(Json(dto::CapturePage::from(&page)))
 }
 
+/// One capture with its files.
+#[utoipa::path(get, path = "/api/v1/captures/{id}", tag = "captures",
+    params(("id" = String, Path, description = "Capture id (`YYYYMMDDTHHMMSSZ-xxxxxx`)")),
+    responses((status = 200, description = "The capture", body = dto::Capture),
+              (status = 400, description = "Invalid id", body = ErrorBody),
+              (status = 401, description = "Not logged in", body = ErrorBody),
+              (status = 404, description = "No such capture", body = ErrorBody)))]
 async fn get_capture(
     State(state): State<AppState>,
     path: Result<Path<String>, PathRejection>,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Json<dto::Capture>, ApiError> {
     let id = parse_id(&path_param(path)?)?;
     let store = state.store.clone();
     let record = blocking(move || Ok(store.get(&id)?)).await?;
-    Ok(Json(dto::record(&record)))
+    Ok(Json(dto::Capture::from(&record)))
 }
 
+/// Deletes a capture (role `admin`).
+#[utoipa::path(delete, path = "/api/v1/captures/{id}", tag = "captures",
+    params(("id" = String, Path, description = "Capture id")),
+    responses((status = 204, description = "Deleted"),
+              (status = 400, description = "Invalid id", body = ErrorBody),
+              (status = 401, description = "Not logged in", body = ErrorBody),
+              (status = 403, description = "Needs the admin role", body = ErrorBody),
+              (status = 404, description = "No such capture", body = ErrorBody)))]
 async fn delete_capture(
     State(state): State<AppState>,
+    Extension(caller): Extension<Caller>,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<StatusCode, ApiError> {
+    caller.require(UserRole::Admin)?;
     let id = parse_id(&path_param(path)?)?;
     let store = state.store.clone();
     blocking(move || Ok(store.delete(&id)?)).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 
-async fn get_file(
-    State(state): State<AppState>,
-    path: Result<Path<(String, String)>, PathRejection>,
-) -> Result<Response, ApiError> {
-    let (raw_id, raw_name) = path_param(path)?;
-    let id = parse_id(&raw_id)?;
-    let name = FileName::new(raw_name)
-        .map_err(|e| ApiError::bad_request("invalid_file_name", e.to_string()))?;
+/// Subjects with their capture and session counts.
+#[utoipa::path(get, path = "/api/v1/subjects", tag = "browse",
+    responses((status = 200, description = "By subject id", body = dto::SubjectList),
+              (status = 401, description = "Not logged in", body = ErrorBody)))]
+async fn list_subjects(State(state): State<AppState>) -> Result<Json<dto::SubjectList>, ApiError> {
     let store = state.store.clone();
-    let (file, entry) = blocking(move || Ok(store.open_file(&id, name.as_str())?)).await?;
-    let stream = tokio_util::io::ReaderStream::new(tokio::fs::File::from_std(file));
-    Ok((
-        [
-            (header::CONTENT_TYPE, entry.content_type.clone()),
-            (header::CONTENT_LENGTH, entry.size.to_string()),
-            (
-                header::CACHE_CONTROL,
-                "private, max-age=31536000, immutable".to_owned(),
-            ),
-        ],
-        Body::from_stream(stream),
-    )
-        .into_response())
+    let subjects = blocking(move || Ok(store.subjects()?)).await?;
+    Ok(Json(dto::SubjectList {
+        items: subjects.iter().map(dto::Subject::from).collect(),
+    }))
 }
 
-async fn events(
+/// Sessions of a subject, newest first.
+#[utoipa::path(get, path = "/api/v1/subjects/{subject}/sessions", tag = "browse",
+    params(("subject" = String, Path, description = "Subject id")),
+    responses((status = 200, description = "Newest first (empty for an unknown subject)", body = dto::SessionList),
+              (status = 400, description = "Invalid subject", body = ErrorBody),
+              (status = 401, description = "Not logged in", body = ErrorBody)))]
+async fn list_sessions(
     State(state): State<AppState>,
-) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
-    let receiver = state.service.subscribe();
-    let closing = state.shutdown.subscribe();
-    let stream =
-        futures_util::stream::unfold((receiver, closing), |(mut rx, mut closing)| async move {
-            if *closing.borrow_and_update() {
-                return None;
-            }
-            let received = tokio::select! {
-                r = rx.recv() => r,
-                _ = closing.changed() => return None,
-            };
-            let event = match received {
-                Ok(ev) => {
-                    let kind = match &ev {
-                        rig_capture::ServiceEvent::CaptureStarted { .. } => "capture_started",
-                        rig_capture::ServiceEvent::FramesGrabbed { .. } => "frames_grabbed",
-                        rig_capture::ServiceEvent::CaptureStored { .. } => "capture_stored",
-                        rig_capture::ServiceEvent::CaptureFailed { .. } => "capture_failed",
-                        rig_capture::ServiceEvent::DeviceDown { .. } => "device_down",
-                        rig_capture::ServiceEvent::DeviceUp { .. } => "device_up",
-                    };
-                    let data = serde_json::to_string(&ev).unwrap_or_else(|_| "{}".into());
-                    Event::default().event(kind).data(data)
-                }
-                Err(broadcast::error::RecvError::Lagged(missed)) => Event::default()
-                    .event("lagged")
-                    .data(serde_json::json!({"type": "lagged", "missed": missed}).to_string()),
-                Err(broadcast::error::RecvError::Closed) => return None,
-            };
-            Some((Ok(event), (rx, closing)))
-        });
-    Sse::new(stream).keep_alive(KeepAlive::default())
+    path: Result<Path<String>, PathRejection>,
+) -> Result<Json<dto::SessionList>, ApiError> {
+    let subject = parse_subject(path_param(path)?)?;
+    let store = state.store.clone();
+    let sessions = blocking(move || Ok(store.sessions(&subject)?)).await?;
+    Ok(Json(dto::SessionList {
+        items: sessions.iter().map(dto::Session::from).collect(),
+    }))
+}
+
+/// Live events (server-sent events): `capture_started`, `frames_grabbed`, `capture_stored`,
+/// `capture_failed`, `device_down`, `device_up`; a client that falls behind gets `lagged` and
+/// loses the oldest events (capture never waits for a client).
+#[utoipa::path(get, path = "/api/v1/events", tag = "live",
+    responses((status = 200, description = "text/event-stream; each event's data is the JSON of the service event", content_type = "text/event-stream", body = String),
+              (status = 401, description = "Not logged in", body = ErrorBody)))]
+async fn events(State(state): State<AppState>) -> Response {
+    let stream = crate::events::sse(state.service.subscribe(), state.shutdown.subscribe());
+    Sse::new(stream)
+        .keep_alive(KeepAlive::default())
+        .into_response()
 }

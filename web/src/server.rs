@@ -1,4 +1,4 @@
-//! Binding and serving: loopback only, graceful shutdown.
+//! Binding and serving: loopback unless authentication is configured, graceful shutdown.
 
 use axum::Router;
 use std::future::Future;
@@ -8,11 +8,11 @@ use tokio::net::TcpListener;
 /// Why the server cannot listen.
 #[derive(Debug, thiserror::Error)]
 pub enum ListenError {
-    /// A non-loopback address was asked for.
+    /// A non-loopback address was asked for without authentication configured.
     #[error(
-        "refusing to listen on {0}: the API has no authentication yet, so rigd listens on \
-         loopback only (127.0.0.1 or ::1); put an authenticating reverse proxy in front for \
-         LAN access"
+        "refusing to listen on {0}: without operator accounts the API is open, so rigd listens \
+         on loopback only (127.0.0.1 or ::1); create an account with `rigd user add NAME --role \
+         admin` to require logins and allow other addresses"
     )]
     NotLoopback(SocketAddr),
     /// Binding or serving failed.
@@ -26,7 +26,8 @@ pub enum ListenError {
     },
 }
 
-/// Refuses any address that is not loopback.
+/// Refuses any address that is not loopback (the rule without authentication; with it, see
+/// [`crate::AppState::check_listen`]).
 pub fn check_listen_address(addr: SocketAddr) -> Result<(), ListenError> {
     if addr.ip().is_loopback() {
         Ok(())
@@ -35,22 +36,47 @@ pub fn check_listen_address(addr: SocketAddr) -> Result<(), ListenError> {
     }
 }
 
-/// Serves `router` on `listener` until `shutdown` completes (in-flight requests finish; open
+/// Serves the API of `state` on `listener` until `shutdown` completes, refusing a non-loopback
+/// listener unless authentication is configured ([`crate::AppState::check_listen`]).
+pub async fn serve_api(
+    listener: TcpListener,
+    state: crate::AppState,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ListenError> {
+    let addr = local_addr(&listener)?;
+    state.check_listen(addr)?;
+    run(listener, addr, crate::router(state), shutdown).await
+}
+
+fn local_addr(listener: &TcpListener) -> Result<SocketAddr, ListenError> {
+    listener.local_addr().map_err(|source| ListenError::Io {
+        addr: SocketAddr::from(([127, 0, 0, 1], 0)),
+        source,
+    })
+}
+
+async fn run(
+    listener: TcpListener,
+    addr: SocketAddr,
+    router: Router,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ListenError> {
+    axum::serve(listener, router)
+        .with_graceful_shutdown(shutdown)
+        .await
+        .map_err(|source| ListenError::Io { addr, source })
+}
+
+/// Serves `router` on a loopback `listener` until `shutdown` completes (in-flight requests finish; open
 /// event streams are closed).
 pub async fn serve(
     listener: TcpListener,
     router: Router,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ListenError> {
-    let addr = listener.local_addr().map_err(|source| ListenError::Io {
-        addr: SocketAddr::from(([127, 0, 0, 1], 0)),
-        source,
-    })?;
+    let addr = local_addr(&listener)?;
     check_listen_address(addr)?;
-    axum::serve(listener, router)
-        .with_graceful_shutdown(shutdown)
-        .await
-        .map_err(|source| ListenError::Io { addr, source })
+    run(listener, addr, router, shutdown).await
 }
 
 #[cfg(test)]
@@ -62,7 +88,7 @@ mod tests {
         assert!(check_listen_address("127.0.0.1:8080".parse().unwrap()).is_ok());
         assert!(check_listen_address("[::1]:8080".parse().unwrap()).is_ok());
         let err = check_listen_address("0.0.0.0:8080".parse().unwrap()).unwrap_err();
-        assert!(err.to_string().contains("authentication"), "{err}");
+        assert!(err.to_string().contains("rigd user add"), "{err}");
         assert!(check_listen_address("192.168.1.5:80".parse().unwrap()).is_err());
     }
 }

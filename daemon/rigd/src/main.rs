@@ -10,6 +10,7 @@ mod cmd_pedal_sim;
 mod cmd_reconstruct;
 mod cmd_serve;
 mod cmd_simulate;
+mod cmd_user;
 mod common;
 
 use clap::{Parser, Subcommand};
@@ -41,6 +42,8 @@ enum Command {
     Calibrate(cmd_calibrate::Args),
     /// Run the simulated pedal box on a pseudo-terminal.
     PedalSim(cmd_pedal_sim::Args),
+    /// Manage the operator accounts of the HTTP API.
+    User(cmd_user::Args),
 }
 
 fn main() -> ExitCode {
@@ -53,6 +56,7 @@ fn main() -> ExitCode {
         Command::Simulate(args) => cmd_simulate::run(&args),
         Command::Calibrate(args) => cmd_calibrate::run(&args),
         Command::PedalSim(args) => cmd_pedal_sim::run(&args),
+        Command::User(args) => cmd_user::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -63,6 +63,9 @@ pub enum StoreError {
     /// A timestamp before 1970 or after 9999 (milliseconds since the epoch given).
     #[error("timestamp {0} ms is outside 1970..=9999")]
     TimestampOutOfRange(i64),
+    /// A string that is neither a date `YYYY-MM-DD` nor an instant `YYYY-MM-DDTHH:MM:SS[.mmm]Z`.
+    #[error("invalid timestamp {0:?}: expected YYYY-MM-DD or YYYY-MM-DDTHH:MM:SS[.mmm]Z (UTC)")]
+    InvalidTimestamp(String),
     /// The operating system's random source failed.
     #[error("random source failed: {0}")]
     Random(String),

@@ -8,6 +8,8 @@
 //! them when missing, corrupt or of another schema, and reconciled with them at startup, when
 //! half-written folders are removed and invalid ones quarantined.
 //!
+//! Operator accounts live beside the index in `users.json` ([`UsersFile`]), never in it.
+//!
 //! The store knows files only by name, size, content type and checksum. Time is always passed in.
 //!
 //! ```no_run
@@ -34,6 +36,7 @@ mod query;
 mod staging;
 mod store;
 mod time;
+mod users;
 
 pub use error::{Defect, StoreError};
 pub use ids::{CaptureId, SessionId, SubjectId};
@@ -52,6 +55,9 @@ pub use store::{
     Quarantined, ReconcileReport, STAGING_PREFIX, Store, StoreConfig,
 };
 pub use time::Timestamp;
+pub use users::{
+    USERS_FILE, USERS_LOCK_FILE, UserAccount, UserName, UserRole, UsersError, UsersFile,
+};
 
 #[cfg(test)]
 mod tests {

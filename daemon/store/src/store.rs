@@ -379,6 +379,18 @@ impl Store {
 
     /// Opens one file of a capture for reading, with its manifest entry.
     pub fn open_file(&self, id: &CaptureId, name: &str) -> Result<(File, FileEntry), StoreError> {
+        let (path, entry) = self.locate_file(id, name)?;
+        let file = File::open(&path).map_err(|e| StoreError::io(&path, e))?;
+        Ok((file, entry))
+    }
+
+    /// Where one file of a capture is, with its manifest entry: the name is looked up in the
+    /// capture's manifest and the path built from the manifest's entry, never from `name`.
+    pub fn locate_file(
+        &self,
+        id: &CaptureId,
+        name: &str,
+    ) -> Result<(PathBuf, FileEntry), StoreError> {
         let record = self.get(id)?;
         let entry = record
             .file(name)
@@ -388,8 +400,7 @@ impl Store {
                 name: name.to_owned(),
             })?;
         let path = self.capture_dir(id).join(entry.name.to_relative_path());
-        let file = File::open(&path).map_err(|e| StoreError::io(&path, e))?;
-        Ok((file, entry))
+        Ok((path, entry))
     }
 
     /// Checks every file of the capture against its checksum. A corrupt capture is moved to the

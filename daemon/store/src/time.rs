@@ -94,6 +94,78 @@ impl Timestamp {
     }
 }
 
+impl std::str::FromStr for Timestamp {
+    type Err = StoreError;
+
+    /// Parses a UTC date `YYYY-MM-DD` (its midnight) or an instant
+    /// `YYYY-MM-DDTHH:MM:SS[.mmm]Z` (what [`Timestamp::to_rfc3339`] writes).
+    fn from_str(s: &str) -> Result<Self, StoreError> {
+        let bad = || StoreError::InvalidTimestamp(s.to_owned());
+        let b = s.as_bytes();
+        let number = |range: std::ops::Range<usize>| -> Result<i64, StoreError> {
+            let part = b.get(range).ok_or_else(bad)?;
+            if part.is_empty() || !part.iter().all(u8::is_ascii_digit) {
+                return Err(bad());
+            }
+            Ok(part.iter().fold(0i64, |n, d| n * 10 + i64::from(d - b'0')))
+        };
+        if b.len() < 10 || b[4] != b'-' || b[7] != b'-' {
+            return Err(bad());
+        }
+        let (year, month, day) = (number(0..4)?, number(5..7)?, number(8..10)?);
+        if !(1..=12).contains(&month) || day < 1 || day > days_in_month(year, month) {
+            return Err(bad());
+        }
+        let mut ms_of_day = 0;
+        if b.len() > 10 {
+            let time_ok = b.len() >= 20
+                && b[10] == b'T'
+                && b[13] == b':'
+                && b[16] == b':'
+                && b[b.len() - 1] == b'Z';
+            if !time_ok {
+                return Err(bad());
+            }
+            let (hour, minute, second) = (number(11..13)?, number(14..16)?, number(17..19)?);
+            let millis = match b.len() {
+                20 => 0,
+                24 if b[19] == b'.' => number(20..23)?,
+                _ => return Err(bad()),
+            };
+            if hour > 23 || minute > 59 || second > 59 {
+                return Err(bad());
+            }
+            ms_of_day = ((hour * 60 + minute) * 60 + second) * 1000 + millis;
+        }
+        let days = days_from_civil(year, month, day);
+        Self::from_unix_ms(days * 86_400_000 + ms_of_day).map_err(|_| bad())
+    }
+}
+
+fn is_leap(year: i64) -> bool {
+    (year % 4 == 0 && year % 100 != 0) || year % 400 == 0
+}
+
+fn days_in_month(year: i64, month: i64) -> i64 {
+    match month {
+        2 if is_leap(year) => 29,
+        2 => 28,
+        4 | 6 | 9 | 11 => 30,
+        _ => 31,
+    }
+}
+
+/// (year, month, day) to days since 1970-01-01 (Howard Hinnant's `days_from_civil`).
+fn days_from_civil(year: i64, month: i64, day: i64) -> i64 {
+    let y = if month <= 2 { year - 1 } else { year };
+    let era = y.div_euclid(400);
+    let yoe = y.rem_euclid(400);
+    let mp = (month + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + day - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    era * 146_097 + doe - 719_468
+}
+
 impl fmt::Display for Timestamp {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(&self.to_rfc3339())
@@ -150,6 +222,35 @@ mod tests {
         assert!(
             Timestamp::from_system_time(UNIX_EPOCH - std::time::Duration::from_secs(1)).is_err()
         );
+    }
+
+    #[test]
+    fn dates_and_instants_parse() {
+        let t: Timestamp = "2026-12-13T12:01:02.345Z".parse().unwrap();
+        assert_eq!(t.unix_ms(), 1_797_163_262_345);
+        let t: Timestamp = "2024-02-29T23:59:59Z".parse().unwrap();
+        assert_eq!(t.unix_ms(), 1_709_251_199_000);
+        let t: Timestamp = "2000-03-01".parse().unwrap();
+        assert_eq!(t.unix_ms(), 951_868_800_000);
+        for bad in [
+            "",
+            "2026-13-01",
+            "2023-02-29",
+            "2026-12-13T24:00:00Z",
+            "2026-12-13T12:00:00",
+            "2026-12-13T12:00:00.1Z",
+            "2026-12-13 12:00:00Z",
+            "+026-12-13",
+            "1969-12-31",
+        ] {
+            assert!(
+                matches!(
+                    bad.parse::<Timestamp>(),
+                    Err(StoreError::InvalidTimestamp(_))
+                ),
+                "{bad:?}"
+            );
+        }
     }
 
     #[test]
