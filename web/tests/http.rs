@@ -61,6 +61,7 @@ fn service(store: &Store, event_capacity: usize) -> CaptureService {
         object: SimObject::Face,
         devices: SimDeviceConfig::default(),
         seed: 5,
+        pattern: None,
     };
     let booth = build_sim_booth(options, clock.clone()).unwrap();
     let calibration = booth.world.rig().calibration.clone();
@@ -661,21 +662,27 @@ async fn a_client_that_never_reads_events_does_not_stall_capture() {
     let status = api.json("/api/v1/status").await;
     let finished = status["stored"].as_u64().unwrap() + status["failed"].as_u64().unwrap();
     assert_eq!(finished, captures);
-    let metrics = api.get("/metrics").await.text().await.unwrap();
-    assert!(
-        metrics.contains(&format!("rigd_captures_started_total {captures}")),
-        "{metrics}"
-    );
+    // The metrics collector follows the event stream on its own task: wait until it caught up.
     let stored = outcomes.iter().filter(|o| o.0 == "capture_stored").count();
-    assert!(
-        metrics.contains(&format!("rigd_captures_stored_total {stored}")),
-        "{metrics}"
-    );
+    let mut expected = vec![
+        format!("rigd_captures_started_total {captures}"),
+        format!("rigd_captures_stored_total {stored}"),
+    ];
     if stored > 0 {
+        expected.push(format!("rigd_capture_seconds_count {stored}"));
+        expected.push("rigd_capture_stage_seconds_count{stage=".to_owned());
+    }
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let metrics = api.get("/metrics").await.text().await.unwrap();
+        if expected.iter().all(|e| metrics.contains(e.as_str())) {
+            break;
+        }
         assert!(
-            metrics.contains("rigd_capture_stage_seconds_count{stage="),
-            "{metrics}"
+            Instant::now() < deadline,
+            "{expected:?} not all in\n{metrics}"
         );
+        tokio::time::sleep(Duration::from_millis(100)).await;
     }
     drop(stalled);
 }
