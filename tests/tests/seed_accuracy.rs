@@ -37,6 +37,9 @@ struct Figures {
 struct Condition {
     noise_dn: f64,
     gamma: f64,
+    /// Undo the camera response before decoding (`v^γ`), as `rigd reconstruct` does with a
+    /// calibrated response curve.
+    linearise: bool,
     texture: TextureSlide,
     marker: MarkerMode,
     order: UnwrapOrder,
@@ -48,6 +51,7 @@ impl Default for Condition {
         Self {
             noise_dn: 2.0,
             gamma: 1.0,
+            linearise: false,
             texture: TextureSlide::Black,
             marker: MarkerMode::Added,
             order: UnwrapOrder::QualityGuided,
@@ -103,6 +107,19 @@ fn measure(
                 .map_err(|e| e.to_string())
         })
         .collect::<Result<_, _>>()?;
+    let frames: Vec<rig_fringe::GrayF32> = if c.linearise {
+        frames
+            .into_iter()
+            .map(|mut f: rig_fringe::GrayF32| {
+                for v in f.iter_mut() {
+                    *v = v.powf(c.gamma as f32);
+                }
+                f
+            })
+            .collect()
+    } else {
+        frames
+    };
     let options = DecodeOptions {
         unwrap_order: c.order,
         ..DecodeOptions::default()
@@ -187,7 +204,7 @@ fn trace(s: &Setup, scene: &Scene) -> GeometryBuffer {
 }
 
 #[test]
-#[ignore = "target not met yet: face σ 2 DN median 0.104 mm, RMS 3.37 mm, coverage 84.2 %, gross 2.33 %"]
+#[ignore = "target not met yet: face σ 2 DN median 0.074 mm (met), RMS 0.89 mm, coverage 77.9 %, gross 0.98 %"]
 fn face_meets_the_issue_targets() {
     let s = setup();
     let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
@@ -212,7 +229,7 @@ fn face_meets_the_issue_targets() {
 }
 
 #[test]
-#[ignore = "target not met yet: plane RMS 0.138 mm ok; sphere RMS 0.352 mm, gross 0.186 %, coverage 89.4 %"]
+#[ignore = "target not met yet: plane RMS 0.128 mm ok; sphere RMS 0.219 mm, gross 0.088 %, coverage 87.6 %"]
 fn plane_and_sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
     let s = setup();
     for (name, scene) in [
@@ -266,6 +283,14 @@ fn seed_accuracy_table() {
                 },
             ),
             ("σ 2 DN, camera γ 2.2", Condition { gamma: 2.2, ..d() }),
+            (
+                "σ 2 DN, γ 2.2 linearised",
+                Condition {
+                    gamma: 2.2,
+                    linearise: true,
+                    ..d()
+                },
+            ),
         ] {
             lines.push(row(
                 &format!("{name}, {label}"),
@@ -408,14 +433,41 @@ fn dump_face_intermediates() {
         .map(|(i, sl)| face.capture(&sl.image, 11 + i as u64).normalized)
         .collect();
     let gt = face.ground_truth();
+    let env = |name: &str, default: f64| {
+        std::env::var(name)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    let d = SeedTuning::default();
+    let tuning = SeedTuning {
+        marker_subtraction_iterations: env("SEED_MSI", d.marker_subtraction_iterations as f64)
+            as usize,
+        fit_iterations: env("SEED_FIT", d.fit_iterations as f64) as usize,
+        sigma_x_periods: env("SEED_SX", d.sigma_x_periods),
+        sigma_y_px: env("SEED_SY", d.sigma_y_px),
+        fit_sigma_x_periods: env("SEED_FSX", d.fit_sigma_x_periods),
+        max_fit_error: env("SEED_MFE", f64::from(d.max_fit_error)) as f32,
+        ..d
+    };
     let decoded = decode_tuned(
         &pattern,
         &seed,
         &frames,
         &DecodeOptions::default(),
-        &SeedTuning::default(),
+        &tuning,
         &mut (),
     );
+    let figures = measure(
+        &s.rig,
+        &face,
+        &s.tri,
+        &Condition {
+            tuning: tuning.clone(),
+            ..Condition::default()
+        },
+    );
+    println!("{HEADER}\n{}", row("face, σ 2 DN (this tuning)", &figures));
     let save = |name: &str, data: &[f32], lo: f32, hi: f32| {
         let img = image::GrayImage::from_fn(1280, 1024, |x, y| {
             let v = data[(y * 1280 + x) as usize];
@@ -510,17 +562,22 @@ fn dump_face_intermediates() {
             }
             save("error_px", &err, -1.0, 1.0);
             save("error_cycles", &err, -50.0, 50.0);
+            save("error_5px", &err, -5.0, 5.0);
             let (mut low_mod, mut bad_fit, mut other_invalid, mut unreached, mut dropped, mut seen) =
                 (0, 0, 0, 0, 0, 0);
             let mut gross_by_row = std::collections::BTreeMap::<usize, usize>::new();
+            let mut loss = vec![0.0f32; err.len()];
             for i in 0..err.len() {
                 if !gt.both_see[i] {
                     continue;
                 }
                 seen += 1;
+                loss[i] = 0.2;
                 if mo[i].is_nan() || mo[i] < 0.02 {
+                    loss[i] = 1.0;
                     low_mod += 1;
                 } else if fe[i].is_nan() || fe[i] > 0.6 {
+                    loss[i] = 0.6;
                     bad_fit += 1;
                 } else if !wr[i].is_finite() {
                     other_invalid += 1;
@@ -533,6 +590,25 @@ fn dump_face_intermediates() {
                 }
             }
             let seeds = get("band_seeds");
+            let mut clusters =
+                std::collections::BTreeMap::<i64, (usize, usize, usize, usize)>::new();
+            for i in 0..seeds.len() {
+                if seeds[i] != 0.0 {
+                    let c = clusters
+                        .entry(seeds[i] as i64)
+                        .or_insert((usize::MAX, 0, 0, 0));
+                    c.0 = c.0.min(i / 1280);
+                    c.1 = c.1.max(i / 1280);
+                    if gt.both_see[i] && (gt.projector_x[i] - 480.0).abs() < 10.0 {
+                        c.2 += 1;
+                    } else {
+                        c.3 += 1;
+                    }
+                }
+            }
+            for (k, (y0, y1, good, bad)) in &clusters {
+                println!("cluster {k}: rows {y0}..={y1}, {good} in the band, {bad} not");
+            }
             let (mut seed_ok, mut seed_bad) = (0, 0);
             let mut bad_rows = std::collections::BTreeMap::<usize, usize>::new();
             for i in 0..seeds.len() {
@@ -579,6 +655,35 @@ fn dump_face_intermediates() {
                     far.push(e[i]);
                 }
             }
+            let mut zones: [Vec<f32>; 3] = Default::default();
+            for i in 0..err.len() {
+                if gt.both_see[i] && err[i].is_finite() {
+                    let d = (gt.projector_x[i] - 480.0).abs();
+                    let z = if d < 10.0 {
+                        0
+                    } else if d < 30.0 {
+                        1
+                    } else {
+                        2
+                    };
+                    zones[z].push(err[i].abs());
+                }
+            }
+            for (name, v) in ["band", "band ± 20", "elsewhere"]
+                .iter()
+                .zip(zones.iter_mut())
+            {
+                v.sort_by(f32::total_cmp);
+                let q = |f: f64| v[((v.len() - 1) as f64 * f) as usize];
+                println!(
+                    "|err| px {name}: n {} p50 {:.3} p90 {:.3} p99 {:.3}, > 2 px {}",
+                    v.len(),
+                    q(0.5),
+                    q(0.9),
+                    q(0.99),
+                    v.iter().filter(|&&e| e > 2.0).count()
+                );
+            }
             for (name, v) in [("core", &mut core), ("near", &mut near), ("far", &mut far)] {
                 v.sort_by(f32::total_cmp);
                 let q = |f: f64| v[((v.len() - 1) as f64 * f) as usize];
@@ -593,6 +698,7 @@ fn dump_face_intermediates() {
                     q(0.999)
                 );
             }
+            save("loss", &loss, 0.0, 1.0);
             println!(
                 "both_see {seen}: low modulation {low_mod}, bad fit {bad_fit}, other invalid {other_invalid}, unreached {unreached}, dropped {dropped}; |err| > 2 px by 64-row band {gross_by_row:?}"
             );

@@ -103,10 +103,12 @@ pub fn marker_energy(
 pub struct BandSeeds {
     /// `(pixel index, absolute phase Φ (rad))` of every accepted seed.
     pub seeds: Vec<(u32, f32)>,
+    /// Cluster (0-based) of each seed, in the order of `seeds`.
+    pub cluster_of_seed: Vec<u32>,
     /// Accepted clusters (vertical strips of band pixels).
     pub clusters: usize,
     /// Candidate pixels dropped with their too small clusters.
-    pub rejected: usize,
+    pub rejected: Vec<u32>,
     /// Median over the accepted seeds' row segments of `1 − E_neighbours / E_band`.
     pub contrast: f64,
 }
@@ -115,12 +117,22 @@ pub struct BandSeeds {
 pub const MIN_SEED_ENERGY: f32 = 0.12;
 /// ... and this many times the mean core energy of both neighbouring cycles in the row.
 pub const MIN_SEED_CONTRAST: f32 = 2.0;
-/// A seed cluster must span at least this many rows ...
+/// A seed cluster must span at least this many marker periods in rows (and
+/// [`MIN_CLUSTER_ROWS`]): the band crosses whole surfaces, spurious energy (an eyebrow's albedo
+/// edge gives a 32-row cluster on the simulated face) does not ...
+pub const MIN_CLUSTER_MARKER_PERIODS: f64 = 0.5;
+/// ... and at least this many rows whatever the marker period ...
 pub const MIN_CLUSTER_ROWS: usize = 12;
 /// ... and hold at least this many pixels.
 pub const MIN_CLUSTER_PIXELS: usize = 120;
-/// Largest |Δ wrap(φ − φ_c)| (rad) between 4-neighbour seeds of one cluster.
+/// Largest |Δ wrap(φ − φ_c)| (rad) between linked seeds of one cluster.
 const MAX_CLUSTER_STEP: f32 = 1.0;
+/// Seeds link to seeds up to this many rows below ...
+const CLUSTER_GAP_ROWS: usize = 8;
+/// ... and this many columns to either side (the band moves by a whole period, ~20 px, at an
+/// occlusion; linking two true band pieces would be harmless anyway, every seed carries its
+/// own absolute phase).
+const CLUSTER_GAP_COLUMNS: usize = 3;
 
 /// One fringe cycle of a row: `[start, end)` between two wraps of `φ − φ_c`.
 #[derive(Debug, Clone, Copy)]
@@ -141,7 +153,8 @@ struct RowCycle {
 /// [`MIN_SEED_ENERGY`] and [`MIN_SEED_CONTRAST`] times that of both neighbouring cycles of the
 /// same run (a one-period strip, not a bright patch). Candidates are then grouped into
 /// 4-connected clusters (continuous `φ − φ_c` across neighbours) and only clusters that form a
-/// vertical strip ([`MIN_CLUSTER_ROWS`] rows, [`MIN_CLUSTER_PIXELS`] pixels) are kept: spurious
+/// vertical strip ([`MIN_CLUSTER_MARKER_PERIODS`] of `marker_period_px` camera rows,
+/// [`MIN_CLUSTER_PIXELS`] pixels) are kept: spurious
 /// energy (an eyebrow edge, a nostril) is small, while the band crosses the whole surface, so
 /// every surface that sees the band (the face, the neck below the chin's occlusion) gets its
 /// own seeds and no cycle has to be guessed or carried across an occlusion.
@@ -150,7 +163,10 @@ pub fn band_seeds(
     valid: &[bool],
     energy: &Plane,
     band_centre_phase: f64,
+    marker_period_px: f64,
 ) -> BandSeeds {
+    let min_rows =
+        MIN_CLUSTER_ROWS.max((MIN_CLUSTER_MARKER_PERIODS * marker_period_px).ceil() as usize);
     let (w, h) = (wrapped.width, wrapped.height);
     let centre = (band_centre_phase % TAU) as f32;
     let offset = |i: usize| super::gabor::wrap(wrapped.data[i] - centre);
@@ -204,47 +220,73 @@ pub fn band_seeds(
         }
         contrasts.extend_from_slice(k);
     }
-    // Clusters.
+    // Clusters: candidates linked across small gaps (the band is interrupted where a row's
+    // cycles are cut by the mask), never across a phase step.
     let mut out = BandSeeds::default();
-    let mut seen = vec![false; w * h];
-    let mut stack = Vec::new();
-    let mut members = Vec::new();
-    for &start in rows.iter().flat_map(|(c, _)| c) {
-        let s = start as usize;
-        if seen[s] {
-            continue;
+    let candidates: Vec<usize> = rows
+        .iter()
+        .flat_map(|(c, _)| c.iter().map(|&i| i as usize))
+        .collect();
+    let mut slot = vec![u32::MAX; w * h];
+    for (k, &i) in candidates.iter().enumerate() {
+        slot[i] = k as u32;
+    }
+    let mut parent: Vec<u32> = (0..candidates.len() as u32).collect();
+    fn root(parent: &mut [u32], mut k: u32) -> u32 {
+        while parent[k as usize] != k {
+            let p = parent[parent[k as usize] as usize];
+            parent[k as usize] = p;
+            k = p;
         }
-        seen[s] = true;
-        stack.push(s);
-        members.clear();
-        let (mut y0, mut y1) = (usize::MAX, 0);
-        while let Some(i) = stack.pop() {
-            members.push(i);
-            y0 = y0.min(i / w);
-            y1 = y1.max(i / w);
-            let (x, y) = (i % w, i / w);
-            let around = [
-                (x > 0).then(|| i - 1),
-                (x + 1 < w).then(|| i + 1),
-                (y > 0).then(|| i - w),
-                (y + 1 < h).then(|| i + w),
-            ];
-            for j in around.into_iter().flatten() {
-                if is_candidate[j] && !seen[j] && (offset(j) - offset(i)).abs() < MAX_CLUSTER_STEP {
-                    seen[j] = true;
-                    stack.push(j);
+        k
+    }
+    for (k, &i) in candidates.iter().enumerate() {
+        let (x, y) = (i % w, i / w);
+        for dy in 0..=CLUSTER_GAP_ROWS {
+            if y + dy >= h {
+                break;
+            }
+            let (lo, hi) = if dy == 0 {
+                (x + 1, (x + 1).min(w - 1))
+            } else {
+                (
+                    x.saturating_sub(CLUSTER_GAP_COLUMNS),
+                    (x + CLUSTER_GAP_COLUMNS).min(w - 1),
+                )
+            };
+            for xx in lo..=hi {
+                let j = (y + dy) * w + xx;
+                let l = slot[j];
+                if l != u32::MAX && (offset(j) - offset(i)).abs() < MAX_CLUSTER_STEP {
+                    let (a, b) = (root(&mut parent, k as u32), root(&mut parent, l));
+                    if a != b {
+                        parent[a.max(b) as usize] = a.min(b);
+                    }
                 }
             }
         }
-        if y1 + 1 - y0 >= MIN_CLUSTER_ROWS && members.len() >= MIN_CLUSTER_PIXELS {
+    }
+    let mut members: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
+    for (k, &i) in candidates.iter().enumerate() {
+        members
+            .entry(root(&mut parent, k as u32))
+            .or_default()
+            .push(i);
+    }
+    for m in members.values() {
+        let (y0, y1) = m
+            .iter()
+            .fold((usize::MAX, 0), |(a, b), &i| (a.min(i / w), b.max(i / w)));
+        if y1 + 1 - y0 >= min_rows && m.len() >= MIN_CLUSTER_PIXELS {
+            out.cluster_of_seed
+                .extend(std::iter::repeat_n(out.clusters as u32, m.len()));
             out.clusters += 1;
             out.seeds.extend(
-                members
-                    .iter()
+                m.iter()
                     .map(|&i| (i as u32, (band_centre_phase as f32) + offset(i))),
             );
         } else {
-            out.rejected += members.len();
+            out.rejected.extend(m.iter().map(|&i| i as u32));
         }
     }
     out.contrast = f64::from(super::difference::median(&mut contrasts).unwrap_or(0.0));
@@ -370,7 +412,7 @@ mod tests {
     fn seeds_sit_in_the_band_core_with_their_absolute_phase() {
         let (w, h) = (200, 120);
         let (wrapped, energy, truth) = scene(w, h, None, true);
-        let s = band_seeds(&wrapped, &vec![true; w * h], &energy, TAU * 6.0);
+        let s = band_seeds(&wrapped, &vec![true; w * h], &energy, TAU * 6.0, 20.0);
         assert_eq!(s.clusters, 1);
         // The band core (|Φ − Φ_c| < π/2) is pixel centres 57.5 < x + 0.5 < 62.5: columns
         // 58..=61 over 120 rows.
@@ -388,11 +430,11 @@ mod tests {
     fn no_band_gives_no_seeds() {
         let (w, h) = (200, 120);
         let (wrapped, energy, _) = scene(w, h, None, false);
-        let s = band_seeds(&wrapped, &vec![true; w * h], &energy, TAU * 6.0);
+        let s = band_seeds(&wrapped, &vec![true; w * h], &energy, TAU * 6.0, 20.0);
         assert!(s.seeds.is_empty());
         let nan = Plane::filled(w, h, f32::NAN);
         assert!(
-            band_seeds(&nan, &vec![false; w * h], &nan, 0.0)
+            band_seeds(&nan, &vec![false; w * h], &nan, 0.0, 20.0)
                 .seeds
                 .is_empty()
         );
@@ -405,14 +447,14 @@ mod tests {
         let (w, h) = (300, 160);
         let valid = vec![true; w * h];
         let (wrapped, energy, _) = scene(w, h, Some((200..210, 100..110)), false);
-        let s = band_seeds(&wrapped, &valid, &energy, TAU * 20.0);
+        let s = band_seeds(&wrapped, &valid, &energy, TAU * 20.0, 20.0);
         assert!(
             s.seeds.is_empty(),
             "{} seeds from a small patch",
             s.seeds.len()
         );
         let (wrapped, energy, _) = scene(w, h, Some((150..200, 20..140)), true);
-        let s = band_seeds(&wrapped, &valid, &energy, TAU * 6.0);
+        let s = band_seeds(&wrapped, &valid, &energy, TAU * 6.0, 20.0);
         assert_eq!(s.clusters, 1);
         let outside: Vec<_> = s
             .seeds

@@ -40,6 +40,11 @@ use std::f64::consts::TAU;
 pub struct SeedTuning {
     /// Gabor envelope σ along x, in camera fringe periods.
     pub sigma_x_periods: f64,
+    /// Local-fit window σ along x, in camera fringe periods. Measured on the simulated face
+    /// (σ 2 DN, 2 iterations): 0.5 → median 0.075 mm, RMS 1.59 mm, 1.17 % gross (0.6); 0.75 →
+    /// 0.074 mm, 0.89 mm, 0.98 % (but 78 % instead of 81 % coverage: a wider window fits
+    /// curved fringes less well and more pixels fail `max_fit_error`); 1.0 → 1.37 mm.
+    pub fit_sigma_x_periods: f64,
     /// Gabor envelope σ along y, in camera pixels (0 = one row).
     pub sigma_y_px: f64,
     /// Divide ΔI by the texture frame when the texture slide is white (then the texture frame
@@ -49,6 +54,8 @@ pub struct SeedTuning {
     /// it is never used then.
     pub albedo_normalisation: bool,
     /// Backfitting iterations of the local fit before the marker stage (0 = Gabor phase only).
+    /// Measured on the simulated face (window 0.75 periods): 1 → RMS 1.76 mm, 2 → 0.89 mm,
+    /// 4 → 1.14 mm (the iteration drifts on curved fringes).
     pub fit_iterations: usize,
     /// Subtract the demodulated marker grating and fit again with this many iterations
     /// (0 = off, the default: measured on the simulated face it raised the median column error
@@ -68,9 +75,10 @@ impl Default for SeedTuning {
     fn default() -> Self {
         Self {
             sigma_x_periods: 0.5,
+            fit_sigma_x_periods: 0.75,
             sigma_y_px: 1.5,
             albedo_normalisation: true,
-            fit_iterations: 4,
+            fit_iterations: 2,
             marker_subtraction_iterations: 0,
             max_fit_error: 0.6,
             local_frequency_range: (0.3, 2.5),
@@ -85,6 +93,7 @@ impl SeedTuning {
     pub fn textbook() -> Self {
         Self {
             sigma_x_periods: 1.0,
+            fit_sigma_x_periods: 1.0,
             sigma_y_px: 0.0,
             albedo_normalisation: false,
             fit_iterations: 0,
@@ -143,6 +152,7 @@ pub fn decode_tuned(
     // 3. Gabor phase, modulation, local fit, mask.
     let envelope = LowPass::gaussian(tuning.sigma_x_periods * period, tuning.sigma_y_px);
     let gabor = gabor::gabor_wrapped_phase(&diff, period, envelope);
+    let fit_window = LowPass::gaussian(tuning.fit_sigma_x_periods * period, tuning.sigma_y_px);
     let min_mod = options.min_modulation.max(0.0);
     let signal: Vec<bool> = gabor
         .modulation
@@ -167,7 +177,7 @@ pub fn decode_tuned(
             &normalised,
             &signal,
             &gabor.phase,
-            envelope,
+            fit_window,
             tuning.fit_iterations,
         );
         (fit.phase, fit.amplitude, fit.fit_error)
@@ -269,12 +279,18 @@ pub fn decode_tuned(
     };
     let energy = marker::marker_energy(&carrier_residual, &valid, &amplitude, marker_period_cam);
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
-    let band = marker::band_seeds(&phase, &valid, &energy.relative_amplitude, centre_phase);
+    let band = marker::band_seeds(
+        &phase,
+        &valid,
+        &energy.relative_amplitude,
+        centre_phase,
+        marker_period_cam,
+    );
     observer.stage_done("marker");
     if band.seeds.is_empty() {
         return Err(DecodeError::MarkerNotFound(format!(
             "no vertical strip of marker-band pixels ({} candidate pixels in clusters too small)",
-            band.rejected
+            band.rejected.len()
         )));
     }
     let unwrapped = unwrap::unwrap_from_seeds(
@@ -302,29 +318,34 @@ pub fn decode_tuned(
             }
         })
         .collect();
-    let final_phase = if tuning.marker_subtraction_iterations > 0 {
-        let model = marker::marker_model(&energy, &fraction);
-        let cleaned = Plane {
-            width: w,
-            height: h,
-            data: normalised
-                .data
-                .iter()
-                .zip(&model.data)
-                .map(|(s, m)| s - m)
-                .collect(),
+    let final_phase =
+        if tuning.marker_subtraction_iterations > 0 && seed.marker.mode == MarkerMode::Added {
+            let model = marker::marker_model(&energy, &fraction);
+            // Inside an added band the main grating has half its amplitude: without the marker
+            // grating, ΔI/(1 − f/2) is the same stationary fringe `a(1 + cos Φ)` on both sides of
+            // the band's edges, which a fit with one offset and one amplitude per window needs.
+            let cleaned = Plane {
+                width: w,
+                height: h,
+                data: normalised
+                    .data
+                    .iter()
+                    .zip(&model.data)
+                    .zip(&fraction)
+                    .map(|((s, m), f)| (s - m) / (1.0 - 0.5 * f))
+                    .collect(),
+            };
+            let fit = gabor::refine_phase_by_local_fit(
+                &cleaned,
+                &reached,
+                &phase,
+                fit_window,
+                tuning.marker_subtraction_iterations,
+            );
+            Some(fit.phase)
+        } else {
+            None
         };
-        let fit = gabor::refine_phase_by_local_fit(
-            &cleaned,
-            &reached,
-            &phase,
-            envelope,
-            tuning.marker_subtraction_iterations,
-        );
-        Some(fit.phase)
-    } else {
-        None
-    };
     if let Some(fp) = &final_phase {
         for (a, &p) in absolute.iter_mut().zip(&fp.data) {
             if a.is_finite() {
@@ -384,9 +405,13 @@ pub fn decode_tuned(
         height: h,
         data: mask,
     };
+    // Band seeds: cluster number (1, 2, …); rejected candidates −1.
     let mut seed_labels = Plane::filled(w, h, 0.0);
-    for &(i, _) in &band.seeds {
-        seed_labels.data[i as usize] = 1.0;
+    for (&(i, _), &k) in band.seeds.iter().zip(&band.cluster_of_seed) {
+        seed_labels.data[i as usize] = (k + 1) as f32;
+    }
+    for &i in &band.rejected {
+        seed_labels.data[i as usize] = -1.0;
     }
     let mut intermediates = vec![
         intermediate("difference", IntermediateKind::Signed, &diff),
@@ -484,8 +509,9 @@ mod tests {
             if v.is_finite() {
                 let (x, y) = (i % 400, i / 400);
                 let e = (f64::from(v) - (300.0 + 0.9 * x as f64)).abs();
-                // The marker band covers camera columns 189..=211 (projector 470..490).
-                let in_band = (180..=220).contains(&x);
+                // The marker band covers camera columns 189..=211 (projector 470..490); the
+                // local fit's windows (σ 0.75 periods ≈ 17 px) reach ~2σ beyond its edges.
+                let in_band = (160..=240).contains(&x);
                 if (30..370).contains(&x) && (30..270).contains(&y) {
                     if in_band {
                         band_worst = band_worst.max(e);
@@ -499,20 +525,21 @@ mod tests {
         }
         errors.sort_by(f64::total_cmp);
         let p99 = errors[errors.len() * 99 / 100];
-        // Measured 0.20 px: the marker band's edges still bias the windows reaching into it.
+        // Measured: worst 0.055 px outside the band zone (0.285 px at the 99th percentile with
+        // the zone 180..=220: windows reaching into the band are biased by its edges).
         assert!(
-            p99 < 0.25,
-            "99th percentile interior column error {p99} px (tolerance 0.25 px)"
+            p99 < 0.1,
+            "99th percentile interior column error {p99} px (tolerance 0.1 px)"
         );
         assert!(n > 400 * 300 * 8 / 10, "only {n} pixels decoded");
         eprintln!("interior worst {worst} px, marker band worst {band_worst} px");
         assert!(
             band_worst < 1.5,
-            "marker band worst column error {band_worst} px (tolerance 1.5 px; measured 1.16)"
+            "marker band worst column error {band_worst} px (tolerance 1.5 px; measured 0.76)"
         );
         assert!(
-            worst < 1.0,
-            "worst interior column error {worst} px (tolerance 1 px)"
+            worst < 0.25,
+            "worst interior column error {worst} px (tolerance 0.25 px)"
         );
         assert!((d.report.fringe_period_camera_px.unwrap() - 20.0 / 0.9).abs() < 0.05);
         assert_eq!(d.report.residues, Some(0));
