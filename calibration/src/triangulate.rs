@@ -461,9 +461,13 @@ impl Triangulator {
                     let plane = PinholePlanes::new(self, axis);
                     let start = y * row_len;
                     let fits = &table.fits[start..start + ray_row.len()];
-                    // Branch-free pass: NaN where there is no fit or the column is outside
-                    // the table (and where the depth is invalid).
+                    // Table pass: NaN where there is no fit or the column is outside the table
+                    // (and where the depth is invalid); undecoded pixels (NaN) are skipped, so
+                    // a partly covered image costs what it covers.
                     for (((z_out, &coordinate), &[a, b]), fit) in pixels.zip(fits) {
+                        if coordinate.is_nan() {
+                            continue;
+                        }
                         let u = f64::from(coordinate);
                         let w = table.undistorted_column_or_nan(fit, u);
                         *z_out = plane.depth_distorted(a, b, u, w) as f32;

@@ -88,6 +88,19 @@ fn print_triangulation_cpu_times() {
             cal.projector.project(&p).map_or(f32::NAN, |px| px.x as f32)
         })
         .collect();
+    // A face-like coverage: only an ellipse of the image is decoded.
+    let partial: Vec<f32> = columns
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| {
+            let (x, y) = ((i % 1280) as f64 - 640.0, (i / 1280) as f64 - 512.0);
+            if (x / 330.0).powi(2) + (y / 430.0).powi(2) < 1.0 {
+                c
+            } else {
+                f32::NAN
+            }
+        })
+        .collect();
     let start = cpu_seconds();
     let (table, report) = exact.clone().with_column_table();
     let build_ms = (cpu_seconds() - start) * 1e3;
@@ -97,6 +110,12 @@ fn print_triangulation_cpu_times() {
     });
     let table_ms = cpu_ms_per_run(runs, || {
         black_box(table.depth_from_columns(&columns).unwrap());
+    });
+    let exact_partial_ms = cpu_ms_per_run(runs, || {
+        black_box(exact.depth_from_columns(&partial).unwrap());
+    });
+    let table_partial_ms = cpu_ms_per_run(runs, || {
+        black_box(table.depth_from_columns(&partial).unwrap());
     });
     let depth = table.depth_from_columns(&columns).unwrap();
     let points = table.points(&depth);
@@ -112,7 +131,8 @@ fn print_triangulation_cpu_times() {
     });
     println!(
         "1280x1024 CPU ms per run (all threads): depth_from_columns pinhole {pinhole_ms:.1}, \
-         distorted exact {exact_ms:.1}, distorted column table {table_ms:.1}; points \
+         distorted exact {exact_ms:.1}, distorted column table {table_ms:.1}; face-sized ellipse (34 % of pixels): exact \
+         {exact_partial_ms:.1}, column table {table_partial_ms:.1}; points \
          {points_ms:.1}; normals {normals_ms:.1}; table build {build_ms:.0} ({} px tabulated, \
          {} exact, verified max |Δz| {:.1e} mm)",
         report.tabulated_px, report.exact_px, report.max_verified_error_mm
