@@ -59,6 +59,13 @@ impl Codec {
 }
 
 /// What the projector shows while the texture frame is captured.
+///
+/// Default black, chosen by measurement (simulated face at 600 mm, σ 2 DN, seed decoder
+/// defaults, `tests/tests/seed_accuracy.rs`): black gives median |Δz| 0.074 mm, RMS 0.89 mm,
+/// 0.98 % of pixels off by > 2 mm over 77.9 % of the both-see pixels; white gives 0.075 mm,
+/// 1.76 mm, 1.82 % over 83.9 %. White's albedo-normalised difference keeps more fringe in dark
+/// and grazing areas, but what it adds there is mostly wrong (eyebrows, silhouette), and gross
+/// errors cost more than holes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TextureSlide {
@@ -70,6 +77,12 @@ pub enum TextureSlide {
 }
 
 /// How the marker grating sits in the main grating.
+///
+/// Default added, chosen by measurement: the seed decoder anchors the absolute phase on the
+/// band's own pixels (`seed::marker::band_seeds`), which needs the main phase inside the band.
+/// With a replacing band the simulated face decodes to "marker band not found" (black or white
+/// texture slide) — and the band itself would be a one-period hole across the face; DESIGN.md
+/// §2 records the older failure mode too (unwrapping across a replacing band one period off).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum MarkerMode {

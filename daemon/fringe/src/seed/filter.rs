@@ -255,28 +255,118 @@ pub fn gaussian_kernel(sigma: f64) -> Vec<f32> {
 }
 
 /// Convolves every row of `K`-channel samples with a symmetric FIR `kernel` (zero outside the
-/// image), in place. Parallel over rows. Unlike the box cascade its frequency response has no
-/// side lobes, which matters where the filter output is used directly (the first Gabor pass).
+/// image), in place, through the FFT: channels are packed in pairs as complex rows, zero-padded
+/// to a power of two ≥ width + kernel radius (so the circular convolution is the linear one),
+/// multiplied by the kernel's (real) spectrum and transformed back. Same result as the direct
+/// sum up to rounding, at O(log n) instead of O(kernel length) per sample: the Gaussian of the
+/// first Gabor pass is 81 taps wide at λ_cam ≈ 22 px. Parallel over rows. Unlike the box
+/// cascade its frequency response has no side lobes, which matters where the filter output is
+/// used directly (the first Gabor pass).
 pub fn fir_rows<const K: usize>(data: &mut [[f32; K]], width: usize, kernel: &[f32]) {
+    use rustfft::{FftPlanner, num_complex::Complex32};
     if width == 0 || kernel.len() <= 1 {
         return;
     }
     let r = kernel.len() / 2;
+    let n = (width + r + 1).next_power_of_two();
+    let mut planner = FftPlanner::<f32>::new();
+    let forward = planner.plan_fft_forward(n);
+    let inverse = planner.plan_fft_inverse(n);
+    // The kernel centred on index 0, wrapped; its spectrum is real because it is symmetric.
+    let mut spectrum = vec![Complex32::new(0.0, 0.0); n];
+    for (j, &k) in kernel.iter().enumerate() {
+        spectrum[(j + n - r) % n] = Complex32::new(k, 0.0);
+    }
+    forward.process(&mut spectrum);
+    let gain: Vec<f32> = spectrum.iter().map(|c| c.re / n as f32).collect();
+    let scratch_len = forward
+        .get_inplace_scratch_len()
+        .max(inverse.get_inplace_scratch_len());
     data.par_chunks_mut(width).for_each_init(
-        || vec![[0.0f32; K]; width + 2 * r],
-        |padded, row| {
-            padded.fill([0.0; K]);
-            padded[r..r + width].copy_from_slice(row);
-            for (x, out) in row.iter_mut().enumerate() {
-                let window = &padded[x..x + kernel.len()];
-                let mut acc = [0.0f32; K];
-                for (v, &k) in window.iter().zip(kernel) {
-                    for c in 0..K {
-                        acc[c] += v[c] * k;
+        || {
+            (
+                vec![Complex32::new(0.0, 0.0); n],
+                vec![Complex32::new(0.0, 0.0); scratch_len],
+            )
+        },
+        |(buffer, scratch), row| {
+            for c in (0..K).step_by(2) {
+                buffer.fill(Complex32::new(0.0, 0.0));
+                for (b, v) in buffer.iter_mut().zip(row.iter()) {
+                    *b = Complex32::new(v[c], if c + 1 < K { v[c + 1] } else { 0.0 });
+                }
+                forward.process_with_scratch(buffer, scratch);
+                for (b, &g) in buffer.iter_mut().zip(&gain) {
+                    *b *= g;
+                }
+                inverse.process_with_scratch(buffer, scratch);
+                for (v, b) in row.iter_mut().zip(buffer.iter()) {
+                    v[c] = b.re;
+                    if c + 1 < K {
+                        v[c + 1] = b.im;
                     }
                 }
-                *out = acc;
             }
         },
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The direct sum `Σ_j k_j s_{x+j−r}` (zero outside the row).
+    fn direct<const K: usize>(row: &[[f32; K]], kernel: &[f32]) -> Vec<[f32; K]> {
+        let r = kernel.len() as i64 / 2;
+        (0..row.len() as i64)
+            .map(|x| {
+                let mut acc = [0.0f32; K];
+                for (j, &k) in kernel.iter().enumerate() {
+                    let xi = x + j as i64 - r;
+                    if (0..row.len() as i64).contains(&xi) {
+                        for c in 0..K {
+                            acc[c] += k * row[xi as usize][c];
+                        }
+                    }
+                }
+                acc
+            })
+            .collect()
+    }
+
+    #[test]
+    fn fft_row_filter_equals_the_direct_sum() {
+        let (w, h) = (301, 3);
+        let data: Vec<[f32; 3]> = (0..w * h)
+            .map(|i| {
+                let x = i as f32;
+                [
+                    (0.37 * x).sin(),
+                    (0.11 * x).cos() + 0.5,
+                    if i % 7 == 0 { 0.0 } else { 1.0 },
+                ]
+            })
+            .collect();
+        let kernel = gaussian_kernel(9.0);
+        let mut fast = data.clone();
+        fir_rows(&mut fast, w, &kernel);
+        for (row, out) in data.chunks(w).zip(fast.chunks(w)) {
+            for (a, b) in direct(row, &kernel).iter().zip(out) {
+                for c in 0..3 {
+                    assert!((a[c] - b[c]).abs() < 1e-5, "{} vs {}", a[c], b[c]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn box_cascade_matches_its_sigma() {
+        for sigma in [1.5, 5.0, 11.3] {
+            let widths = box_widths_for_sigma(sigma);
+            assert!(
+                (cascade_sigma(widths) - sigma).abs() < 0.5,
+                "{widths:?} for σ {sigma}"
+            );
+        }
+    }
 }
