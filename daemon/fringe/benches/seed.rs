@@ -1,7 +1,8 @@
 //! Seed decoder speed on a 1280×1024 pair: the whole decode (both unwrapping orders) and each
-//! stage on its own. The frames are the seed slides seen through an analytic camera mapping
-//! (a perspective-like stretch plus a face-sized bump, albedo spots, 8-bit quantisation) so the
-//! bench needs no simulator.
+//! stage on its own (the decoder itself unwraps from the band seeds, stages 6 and 7; the
+//! centre-seeded orders of stage 5 are kept for comparison). The frames are the seed slides
+//! seen through an analytic camera mapping (a perspective-like stretch plus a face-sized bump,
+//! albedo spots, 8-bit quantisation) so the bench needs no simulator.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rig_fringe::seed::filter::{LowPass, Plane};
@@ -153,6 +154,37 @@ fn bench(c: &mut Criterion) {
     };
     g.bench_function("6 marker energy", |b| {
         b.iter(|| marker::marker_energy(black_box(&residual), &valid, &fit.amplitude, 2.0 * period))
+    });
+    let energy = marker::marker_energy(&residual, &valid, &fit.amplitude, 2.0 * period);
+    let centre_phase = std::f64::consts::TAU * seed.marker.center_column / seed.period_px;
+    g.bench_function("6 band seeds", |b| {
+        b.iter(|| {
+            marker::band_seeds(
+                black_box(&fit.phase),
+                &valid,
+                &energy.relative_amplitude,
+                centre_phase,
+                2.0 * period,
+            )
+        })
+    });
+    let band = marker::band_seeds(
+        &fit.phase,
+        &valid,
+        &energy.relative_amplitude,
+        centre_phase,
+        2.0 * period,
+    );
+    g.bench_function("7 unwrap from the band seeds (quality-guided)", |b| {
+        b.iter(|| {
+            unwrap::unwrap_from_seeds(
+                black_box(&fit.phase),
+                &valid,
+                &cuts.cut,
+                &band.seeds,
+                Some(&gab.modulation),
+            )
+        })
     });
     g.finish();
 }
