@@ -159,21 +159,10 @@ impl Index {
 
     /// Every row.
     pub(crate) fn all_rows(&self) -> rusqlite::Result<Vec<IndexRow>> {
-        let mut stmt = self.conn.prepare(
-            "SELECT id, subject, session, created_ms, file_count, total_bytes, metadata \
-             FROM captures",
-        )?;
-        let rows = stmt.query_map([], |r| {
-            Ok(IndexRow {
-                id: r.get(0)?,
-                subject: r.get(1)?,
-                session: r.get(2)?,
-                created_ms: r.get(3)?,
-                file_count: r.get(4)?,
-                total_bytes: r.get(5)?,
-                metadata: r.get(6)?,
-            })
-        })?;
+        let mut stmt = self
+            .conn
+            .prepare(&format!("SELECT {ROW_COLUMNS} FROM captures"))?;
+        let rows = stmt.query_map([], IndexRow::from_row)?;
         rows.collect()
     }
 
@@ -191,21 +180,11 @@ impl Index {
             args.push(Value::Text(c.id.as_str().to_owned()));
         }
         let sql = format!(
-            "SELECT id, subject, session, created_ms, file_count, total_bytes, metadata \
-             FROM captures WHERE {sql} ORDER BY created_ms DESC, id DESC LIMIT {limit}"
+            "SELECT {ROW_COLUMNS} FROM captures WHERE {sql} \
+             ORDER BY created_ms DESC, id DESC LIMIT {limit}"
         );
         let mut stmt = self.conn.prepare_cached(&sql)?;
-        let rows = stmt.query_map(rusqlite::params_from_iter(args), |r| {
-            Ok(IndexRow {
-                id: r.get(0)?,
-                subject: r.get(1)?,
-                session: r.get(2)?,
-                created_ms: r.get(3)?,
-                file_count: r.get(4)?,
-                total_bytes: r.get(5)?,
-                metadata: r.get(6)?,
-            })
-        })?;
+        let rows = stmt.query_map(rusqlite::params_from_iter(args), IndexRow::from_row)?;
         let mut out = Vec::new();
         for row in rows {
             out.push(row?.into_summary()?);
@@ -334,7 +313,23 @@ pub(crate) struct IndexRow {
     pub metadata: String,
 }
 
+/// The columns of an [`IndexRow`], in the order [`IndexRow::from_row`] reads them.
+const ROW_COLUMNS: &str = "id, subject, session, created_ms, file_count, total_bytes, metadata";
+
 impl IndexRow {
+    /// Reads a row selected with [`ROW_COLUMNS`].
+    fn from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Self> {
+        Ok(Self {
+            id: r.get(0)?,
+            subject: r.get(1)?,
+            session: r.get(2)?,
+            created_ms: r.get(3)?,
+            file_count: r.get(4)?,
+            total_bytes: r.get(5)?,
+            metadata: r.get(6)?,
+        })
+    }
+
     /// Whether the row says what `record` says.
     pub(crate) fn matches(&self, record: &CaptureRecord) -> bool {
         self.subject == record.subject.as_str()

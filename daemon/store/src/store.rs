@@ -99,6 +99,20 @@ pub struct ReconcileReport {
     pub rows_removed: usize,
 }
 
+impl ReconcileReport {
+    /// A report of nothing found yet, on a reused index.
+    fn empty() -> Self {
+        Self {
+            index: IndexState::Reused,
+            removed_temporary: Vec::new(),
+            quarantined: Vec::new(),
+            captures: 0,
+            rows_written: 0,
+            rows_removed: 0,
+        }
+    }
+}
+
 /// The capture store. Cloning gives another handle to the same store.
 #[derive(Clone)]
 pub struct Store {
@@ -156,14 +170,7 @@ impl Store {
             index: Mutex::new(index),
             writer: Mutex::new(()),
             min_free_bytes: AtomicU64::new(config.min_free_bytes),
-            startup: ReconcileReport {
-                index: IndexState::Reused,
-                removed_temporary: Vec::new(),
-                quarantined: Vec::new(),
-                captures: 0,
-                rows_written: 0,
-                rows_removed: 0,
-            },
+            startup: ReconcileReport::empty(),
             _lock: lock_file,
         };
         let mut report = inner.reconcile(config.startup_verification, true)?;
@@ -578,14 +585,7 @@ impl<R: Read> Read for HashingReader<R> {
 impl Inner {
     fn reconcile(&self, level: Verification, startup: bool) -> Result<ReconcileReport, StoreError> {
         let _writer = lock(&self.writer);
-        let mut report = ReconcileReport {
-            index: IndexState::Reused,
-            removed_temporary: Vec::new(),
-            quarantined: Vec::new(),
-            captures: 0,
-            rows_written: 0,
-            rows_removed: 0,
-        };
+        let mut report = ReconcileReport::empty();
         let mut folders = Vec::new();
         let entries =
             fs::read_dir(&self.captures_dir).map_err(|e| StoreError::io(&self.captures_dir, e))?;

@@ -58,8 +58,9 @@ fn commit_one(store: &Store, subj: &str, sess: &str, created_ms: i64) -> Capture
         .unwrap()
 }
 
-fn capture_dirs(root: &Path) -> Vec<String> {
-    let mut names: Vec<String> = fs::read_dir(root.join("captures"))
+/// The entries of `dir`, sorted by name.
+fn sorted_names(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
@@ -67,10 +68,30 @@ fn capture_dirs(root: &Path) -> Vec<String> {
     names
 }
 
-#[test]
-fn commit_then_get_verify_and_list() {
+/// Commits `N` captures of subject `anna`, session `v`, 1 ms apart from `T0`.
+fn commit_anna<const N: usize>(store: &Store) -> [CaptureId; N] {
+    std::array::from_fn(|i| commit_one(store, "anna", "v", T0 + i as i64))
+}
+
+fn capture_dirs(root: &Path) -> Vec<String> {
+    sorted_names(&root.join("captures"))
+}
+
+/// A new store in a new temporary folder.
+fn fresh() -> (tempfile::TempDir, Store) {
     let dir = tempfile::tempdir().unwrap();
     let store = open(dir.path());
+    (dir, store)
+}
+
+/// Every listed capture id, newest first.
+fn all_ids(store: &Store) -> Vec<CaptureId> {
+    store.list_all_ids(&CaptureFilter::default()).unwrap()
+}
+
+#[test]
+fn commit_then_get_verify_and_list() {
+    let (dir, store) = fresh();
     let id = commit_one(&store, "anna", "visit-1", T0);
     assert!(id.as_str().starts_with("20261213T120102Z-"));
 
@@ -122,8 +143,7 @@ fn commit_then_get_verify_and_list() {
 
 #[test]
 fn listing_filters_and_pages() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (_dir, store) = fresh();
     let mut all = Vec::new();
     for i in 0..25i64 {
         let subj = if i % 2 == 0 { "anna" } else { "ben" };
@@ -137,7 +157,7 @@ fn listing_filters_and_pages() {
         24,
     ));
 
-    let everything = store.list_all_ids(&CaptureFilter::default()).unwrap();
+    let everything = all_ids(&store);
     assert_eq!(everything.len(), 26);
     // Pages of 7 walk the same sequence, without gaps or repeats.
     let mut paged = Vec::new();
@@ -211,8 +231,7 @@ fn listing_filters_and_pages() {
 
 #[test]
 fn store_capture_commits_named_buffers() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (dir, store) = fresh();
     let id = store
         .store_capture(
             subject("anna"),
@@ -244,16 +263,12 @@ fn store_capture_commits_named_buffers() {
 
 #[test]
 fn delete_removes_folder_and_row() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (dir, store) = fresh();
     let keep = commit_one(&store, "anna", "v", T0);
     let gone = commit_one(&store, "anna", "v", T0 + 1000);
     store.delete(&gone).unwrap();
     assert_eq!(capture_dirs(dir.path()), [keep.to_string()]);
-    assert_eq!(
-        store.list_all_ids(&CaptureFilter::default()).unwrap(),
-        std::slice::from_ref(&keep)
-    );
+    assert_eq!(all_ids(&store), std::slice::from_ref(&keep));
     assert!(matches!(store.get(&gone), Err(StoreError::NotFound(_))));
     assert!(matches!(store.delete(&gone), Err(StoreError::NotFound(_))));
     drop(store);
@@ -265,20 +280,14 @@ fn delete_removes_folder_and_row() {
     .unwrap();
     let store = open(dir.path());
     assert!(capture_dirs(dir.path()).is_empty());
-    assert!(
-        store
-            .list_all_ids(&CaptureFilter::default())
-            .unwrap()
-            .is_empty()
-    );
+    assert!(all_ids(&store).is_empty());
     assert_eq!(store.startup_report().removed_temporary.len(), 1);
     assert_eq!(store.startup_report().rows_removed, 1);
 }
 
 #[test]
 fn export_is_a_tar_with_every_file() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (_dir, store) = fresh();
     let id = commit_one(&store, "anna", "v", T0);
     let archive = store.export_tar(&id, Vec::new()).unwrap();
     let mut tar = tar::Archive::new(archive.as_slice());
@@ -330,8 +339,7 @@ fn export_is_a_tar_with_every_file() {
 
 #[test]
 fn invalid_file_names_are_refused() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (dir, store) = fresh();
     let mut staged = store.stage(subject("anna"), session("v"), ts(T0)).unwrap();
     for bad in [
         "../escape.png",
@@ -381,12 +389,7 @@ fn invalid_file_names_are_refused() {
     ));
     // The refused commit discarded the staging folder.
     assert!(capture_dirs(dir.path()).is_empty());
-    assert!(
-        store
-            .list_all_ids(&CaptureFilter::default())
-            .unwrap()
-            .is_empty()
-    );
+    assert!(all_ids(&store).is_empty());
 }
 
 #[test]
@@ -409,8 +412,7 @@ fn invalid_subject_and_session_ids_are_refused() {
 
 #[test]
 fn dropped_staged_capture_leaves_nothing() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (dir, store) = fresh();
     let mut staged = store.stage(subject("anna"), session("v"), ts(T0)).unwrap();
     staged.write_file("depth.tiff", b"x").unwrap();
     assert_eq!(capture_dirs(dir.path()).len(), 1);
@@ -423,8 +425,7 @@ fn dropped_staged_capture_leaves_nothing() {
 
 #[test]
 fn leftover_staging_folder_is_removed_and_never_listed() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (dir, store) = fresh();
     let done = commit_one(&store, "anna", "v", T0);
     let mut staged = store
         .stage(subject("anna"), session("v"), ts(T0 + 5))
@@ -432,10 +433,7 @@ fn leftover_staging_folder_is_removed_and_never_listed() {
     staged.write_file("depth.tiff", b"half").unwrap();
     let staging_dir = staged.staging_dir().to_owned();
     assert!(staging_dir.is_dir());
-    assert_eq!(
-        store.list_all_ids(&CaptureFilter::default()).unwrap(),
-        std::slice::from_ref(&done)
-    );
+    assert_eq!(all_ids(&store), std::slice::from_ref(&done));
     // Keep a copy of the half-written folder and put it back after the store is closed, as a
     // crash would have left it.
     let saved = dir.path().join("saved-staging");
@@ -448,28 +446,17 @@ fn leftover_staging_folder_is_removed_and_never_listed() {
     assert!(!staging_dir.exists());
     assert_eq!(store.startup_report().removed_temporary.len(), 1);
     assert_eq!(capture_dirs(dir.path()), [done.to_string()]);
-    assert_eq!(
-        store.list_all_ids(&CaptureFilter::default()).unwrap(),
-        [done]
-    );
+    assert_eq!(all_ids(&store), [done]);
 }
 
 fn quarantine_names(root: &Path) -> Vec<String> {
-    let mut v: Vec<String> = fs::read_dir(root.join("quarantine"))
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
+    sorted_names(&root.join("quarantine"))
 }
 
 #[test]
 fn corrupt_capture_json_is_quarantined() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
-    let good = commit_one(&store, "anna", "v", T0);
-    let bad = commit_one(&store, "anna", "v", T0 + 1);
-    let missing = commit_one(&store, "anna", "v", T0 + 2);
+    let (dir, store) = fresh();
+    let [good, bad, missing] = commit_anna(&store);
     fs::write(
         store.capture_dir(&bad).join("capture.json"),
         b"{\"format\": \"rigd-cap",
@@ -495,10 +482,7 @@ fn corrupt_capture_json_is_quarantined() {
             .iter()
             .any(|q| q.original_name == missing.as_str() && q.defect == Defect::MissingManifest)
     );
-    assert_eq!(
-        store.list_all_ids(&CaptureFilter::default()).unwrap(),
-        std::slice::from_ref(&good)
-    );
+    assert_eq!(all_ids(&store), std::slice::from_ref(&good));
     assert_eq!(capture_dirs(dir.path()), [good.to_string()]);
     let q = quarantine_names(dir.path());
     assert!(q.contains(&bad.to_string()));
@@ -514,12 +498,8 @@ fn corrupt_capture_json_is_quarantined() {
 
 #[test]
 fn checksum_mismatch_is_quarantined() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
-    let good = commit_one(&store, "anna", "v", T0);
-    let flipped = commit_one(&store, "anna", "v", T0 + 1);
-    let truncated = commit_one(&store, "anna", "v", T0 + 2);
-    let extra = commit_one(&store, "anna", "v", T0 + 3);
+    let (dir, store) = fresh();
+    let [good, flipped, truncated, extra] = commit_anna(&store);
     // Same size, different content: only a checksum finds it.
     fs::write(
         store.capture_dir(&flipped).join("depth.tiff"),
@@ -553,10 +533,7 @@ fn checksum_mismatch_is_quarantined() {
         store.verify(&flipped),
         Err(StoreError::Corrupt { defect: Defect::ChecksumMismatch(ref n), .. }) if n == "depth.tiff"
     ));
-    assert_eq!(
-        store.list_all_ids(&CaptureFilter::default()).unwrap(),
-        std::slice::from_ref(&good)
-    );
+    assert_eq!(all_ids(&store), std::slice::from_ref(&good));
     assert!(matches!(
         store.verify(&flipped),
         Err(StoreError::NotFound(_))
@@ -574,16 +551,12 @@ fn checksum_mismatch_is_quarantined() {
     let q = &store.startup_report().quarantined;
     assert_eq!(q.len(), 1);
     assert_eq!(q[0].defect, Defect::ChecksumMismatch("depth.tiff".into()));
-    assert_eq!(
-        store.list_all_ids(&CaptureFilter::default()).unwrap(),
-        [good]
-    );
+    assert_eq!(all_ids(&store), [good]);
 }
 
 #[test]
 fn foreign_entries_in_captures_folder_are_quarantined() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (dir, store) = fresh();
     let good = commit_one(&store, "anna", "v", T0);
     drop(store);
     fs::create_dir(dir.path().join("captures").join("not-a-capture")).unwrap();
@@ -591,31 +564,32 @@ fn foreign_entries_in_captures_folder_are_quarantined() {
     let store = open(dir.path());
     assert_eq!(store.startup_report().quarantined.len(), 2);
     assert_eq!(capture_dirs(dir.path()), [good.to_string()]);
-    assert_eq!(
-        store.list_all_ids(&CaptureFilter::default()).unwrap(),
-        [good]
-    );
+    assert_eq!(all_ids(&store), [good]);
 }
 
 fn index_path(root: &Path) -> PathBuf {
     root.join("index.sqlite")
 }
 
+/// Removes the index database's files with these suffixes (`""` is the database itself).
+fn remove_index_files(root: &Path, suffixes: &[&str]) {
+    for suffix in suffixes {
+        let _ = fs::remove_file(format!("{}{suffix}", index_path(root).display()));
+    }
+}
+
 #[test]
 fn missing_index_is_rebuilt_from_folders() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (dir, store) = fresh();
     let ids: Vec<CaptureId> = (0..5)
         .map(|i| commit_one(&store, "anna", "v", T0 + i))
         .collect();
     drop(store);
-    for suffix in ["", "-wal", "-shm"] {
-        let _ = fs::remove_file(format!("{}{suffix}", index_path(dir.path()).display()));
-    }
+    remove_index_files(dir.path(), &["", "-wal", "-shm"]);
     let store = open(dir.path());
     assert_eq!(store.startup_report().index, IndexState::Created);
     assert_eq!(store.startup_report().rows_written, 5);
-    let mut listed = store.list_all_ids(&CaptureFilter::default()).unwrap();
+    let mut listed = all_ids(&store);
     listed.reverse();
     assert_eq!(listed, ids);
     assert_eq!(store.count(&CaptureFilter::default()).unwrap(), 5);
@@ -623,31 +597,25 @@ fn missing_index_is_rebuilt_from_folders() {
 
 #[test]
 fn corrupt_index_is_rebuilt_from_folders() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (dir, store) = fresh();
     let id = commit_one(&store, "anna", "v", T0);
     drop(store);
-    for suffix in ["-wal", "-shm"] {
-        let _ = fs::remove_file(format!("{}{suffix}", index_path(dir.path()).display()));
-    }
+    remove_index_files(dir.path(), &["-wal", "-shm"]);
     fs::write(index_path(dir.path()), vec![0xA5u8; 8192]).unwrap();
     let store = open(dir.path());
     assert!(matches!(
         store.startup_report().index,
         IndexState::Rebuilt { .. }
     ));
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [id]);
+    assert_eq!(all_ids(&store), [id]);
 }
 
 #[test]
 fn index_of_older_schema_is_rebuilt() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (dir, store) = fresh();
     let id = commit_one(&store, "anna", "v", T0);
     drop(store);
-    for suffix in ["", "-wal", "-shm"] {
-        let _ = fs::remove_file(format!("{}{suffix}", index_path(dir.path()).display()));
-    }
+    remove_index_files(dir.path(), &["", "-wal", "-shm"]);
     {
         // An index as an earlier version might have written it: other table, version 0.
         let conn = rusqlite::Connection::open(index_path(dir.path())).unwrap();
@@ -663,15 +631,13 @@ fn index_of_older_schema_is_rebuilt() {
         IndexState::Rebuilt { reason } => assert!(reason.contains("schema version 0"), "{reason}"),
         other => panic!("expected a rebuild, got {other:?}"),
     }
-    assert_eq!(store.list_all_ids(&CaptureFilter::default()).unwrap(), [id]);
+    assert_eq!(all_ids(&store), [id]);
 }
 
 #[test]
 fn index_rows_are_reconciled_with_folders() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
-    let a = commit_one(&store, "anna", "v", T0);
-    let b = commit_one(&store, "anna", "v", T0 + 1);
+    let (dir, store) = fresh();
+    let [a, b] = commit_anna(&store);
     drop(store);
     // Folder b vanishes behind the store's back; a stale row for a never-existing id appears;
     // row a is altered.
@@ -730,12 +696,7 @@ fn free_space_floor_refuses_staging_and_commit() {
     assert!(matches!(err, StoreError::LowDiskSpace { .. }), "{err}");
     assert!(err.is_out_of_space());
     assert!(capture_dirs(dir.path()).is_empty());
-    assert!(
-        store
-            .list_all_ids(&CaptureFilter::default())
-            .unwrap()
-            .is_empty()
-    );
+    assert!(all_ids(&store).is_empty());
 }
 
 #[test]
@@ -750,8 +711,7 @@ fn second_open_of_same_store_is_refused() {
 
 #[test]
 fn readers_list_while_the_writer_commits() {
-    let dir = tempfile::tempdir().unwrap();
-    let store = open(dir.path());
+    let (_dir, store) = fresh();
     std::thread::scope(|s| {
         let writer = store.clone();
         s.spawn(move || {
@@ -825,17 +785,11 @@ fn full_disk_while_writing_leaves_nothing_visible() {
     assert!(matches!(err, StoreError::DiskFull { .. }), "{err}");
     drop(staged);
     assert_eq!(capture_dirs(&root), [kept.to_string()]);
-    assert_eq!(
-        store.list_all_ids(&CaptureFilter::default()).unwrap(),
-        std::slice::from_ref(&kept)
-    );
+    assert_eq!(all_ids(&store), std::slice::from_ref(&kept));
     // The space is back and the store still works.
     let again = commit_one(&store, "anna", "v", T0 + 2);
     drop(store);
     let store = open(&root);
     assert!(store.startup_report().quarantined.is_empty());
-    assert_eq!(
-        store.list_all_ids(&CaptureFilter::default()).unwrap(),
-        [again, kept]
-    );
+    assert_eq!(all_ids(&store), [again, kept]);
 }
