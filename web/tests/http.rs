@@ -870,3 +870,128 @@ async fn sessions_expire() {
     let resp = request(&api, "get", "/api/v1/status", Some(&ada)).await;
     assert_eq!(error_code(resp, 401).await, "unauthenticated");
 }
+
+// ---- load (measured, not asserted) ----
+
+fn percentile(sorted_ms: &[f64], p: f64) -> f64 {
+    let i = ((sorted_ms.len() as f64 - 1.0) * p).round() as usize;
+    sorted_ms[i]
+}
+
+/// 50 clients listing and downloading on loopback while captures run back to back; prints
+/// latency percentiles, errors and capture timings. `RIGD_LOAD_SECONDS` (default 30) sets the
+/// duration. Run with `cargo test --release -p rig-web --test http -- --ignored --nocapture`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+#[ignore = "load measurement: prints figures, asserts nothing about time"]
+async fn api_under_load() {
+    let seconds: u64 = std::env::var("RIGD_LOAD_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(30);
+    let api = Arc::new(start(OPEN).await);
+    let stored_ids: Vec<CaptureId> = (0..1000)
+        .map(|i| {
+            put_capture(
+                &api.store,
+                &format!("S-{}", i % 40),
+                "load",
+                DEC_1_MS + i * 1000,
+            )
+        })
+        .collect();
+    let file = format!("/api/v1/captures/{}/files/depth.tiff", stored_ids[500]);
+
+    let cpu_start = cpu_seconds();
+    let stop = Instant::now() + Duration::from_secs(seconds);
+    let capture_api = api.clone();
+    let captures = tokio::spawn(async move {
+        let mut elapsed = Vec::new();
+        let mut watcher = capture_api.get("/api/v1/events").await;
+        let mut buffer = String::new();
+        while Instant::now() < stop {
+            let resp = capture_api
+                .client
+                .post(capture_api.url("/api/v1/captures"))
+                .send()
+                .await
+                .unwrap();
+            if resp.status() != 202 {
+                continue;
+            }
+            let finished = ["capture_stored", "capture_failed"];
+            let (_, data) = next_event(&mut watcher, &mut buffer, &finished).await;
+            let event: serde_json::Value = serde_json::from_str(&data).unwrap();
+            elapsed.push(event["elapsed_ms"].as_u64().unwrap_or(0));
+        }
+        elapsed
+    });
+    let mut clients = Vec::new();
+    for c in 0..50u32 {
+        let api = api.clone();
+        let file = file.clone();
+        clients.push(tokio::spawn(async move {
+            let (mut list_ms, mut file_ms, mut errors) = (Vec::new(), Vec::new(), 0u32);
+            let mut n = 0u32;
+            while Instant::now() < stop {
+                let listing = c.is_multiple_of(2) || n.is_multiple_of(2);
+                let path = if listing {
+                    format!("/api/v1/captures?limit=50&subject=S-{}", n % 40)
+                } else {
+                    file.clone()
+                };
+                let t = Instant::now();
+                let ok = match api.client.get(api.url(&path)).send().await {
+                    Ok(resp) => resp.status() == 200 && resp.bytes().await.is_ok(),
+                    Err(_) => false,
+                };
+                let ms = t.elapsed().as_secs_f64() * 1e3;
+                if !ok {
+                    errors += 1;
+                } else if listing {
+                    list_ms.push(ms);
+                } else {
+                    file_ms.push(ms);
+                }
+                n += 1;
+            }
+            (list_ms, file_ms, errors)
+        }));
+    }
+    let (mut list_ms, mut file_ms, mut errors) = (Vec::new(), Vec::new(), 0);
+    for c in clients {
+        let (l, f, e) = c.await.unwrap();
+        list_ms.extend(l);
+        file_ms.extend(f);
+        errors += e;
+    }
+    let capture_ms = captures.await.unwrap();
+    let cpu = cpu_seconds() - cpu_start;
+    list_ms.sort_by(f64::total_cmp);
+    file_ms.sort_by(f64::total_cmp);
+    println!(
+        "load {seconds} s, 50 clients, 1000 captures indexed: listing n={} p50 {:.2} ms p99 {:.2} ms; \
+         download n={} p50 {:.2} ms p99 {:.2} ms; errors {errors}; captures during load (ms): {capture_ms:?}; \
+         process CPU {cpu:.1} s",
+        list_ms.len(),
+        percentile(&list_ms, 0.5),
+        percentile(&list_ms, 0.99),
+        file_ms.len(),
+        percentile(&file_ms, 0.5),
+        percentile(&file_ms, 0.99),
+    );
+}
+
+/// User + system CPU seconds of this process so far (from `/proc/self/stat`).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after_name = stat.rsplit_once(')').map_or("", |(_, rest)| rest);
+    let fields: Vec<&str> = after_name.split_whitespace().collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    // Fields 14 and 15 (utime, stime) are at 11 and 12 after the name; 100 ticks per second.
+    (ticks(11) + ticks(12)) / 100.0
+}
