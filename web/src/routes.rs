@@ -38,6 +38,9 @@ pub struct AppState {
     auth: Arc<Authenticator>,
     metrics: Arc<Metrics>,
     openapi: Arc<OnceLock<String>>,
+    /// Password checks allowed at once: a flood of logins queues instead of taking every core
+    /// from capture (each argon2 check is tens of milliseconds of CPU).
+    login_slots: Arc<tokio::sync::Semaphore>,
 }
 
 impl std::fmt::Debug for AppState {
@@ -105,6 +108,7 @@ impl AppState {
             auth: Arc::new(auth),
             metrics,
             openapi: Arc::new(OnceLock::new()),
+            login_slots: Arc::new(tokio::sync::Semaphore::new(LOGIN_CONCURRENCY)),
         }
     }
 
@@ -140,6 +144,9 @@ impl AppState {
         &self.store
     }
 }
+
+/// Password checks run at once (see `AppState::login_slots`).
+const LOGIN_CONCURRENCY: usize = 1;
 
 /// Default page size of `GET /api/v1/captures`.
 const DEFAULT_LIMIT: u32 = 50;
@@ -314,6 +321,11 @@ fn parse_subject(raw: String) -> Result<SubjectId, ApiError> {
 async fn login(State(state): State<AppState>, body: Bytes) -> Result<Response, ApiError> {
     let login: dto::Login = serde_json::from_slice(&body)
         .map_err(|e| ApiError::bad_request("invalid_body", e.to_string()))?;
+    let _slot = state
+        .login_slots
+        .acquire()
+        .await
+        .map_err(ApiError::internal)?;
     let auth = state.auth.clone();
     let (token, name, role) = blocking(move || auth.login(&login.name, &login.password)).await?;
     let cookie =
