@@ -228,33 +228,40 @@ fn face_meets_the_issue_targets() {
     );
 }
 
-#[test]
-#[ignore = "target not met yet: plane RMS 0.128 mm ok; sphere RMS 0.219 mm, gross 0.088 %, coverage 87.6 %"]
-fn plane_and_sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
+/// Decodes `scene` under the default condition and checks the issue's plane/sphere targets:
+/// RMS ≤ 0.15 mm, no pixel off by > 2 mm (the sphere's limb included), ≥ 95 % coverage.
+fn check_rms_within_0_15_mm_and_no_gross_errors(name: &str, scene: Scene) {
     let s = setup();
-    for (name, scene) in [
-        ("plane", Scene::default_plane()),
-        ("sphere", Scene::default_sphere()),
-    ] {
-        let g = trace(&s, &scene);
-        let f = measure(&s.rig, &g, &s.tri, &Condition::default()).expect("scene decodes");
-        println!("{HEADER}\n{}", row(name, &Ok(f)));
-        assert!(
-            f.rms_mm <= 0.15,
-            "{name} RMS |Δz| {:.3} mm > 0.15 mm",
-            f.rms_mm
-        );
-        assert!(
-            f.gross_fraction == 0.0 || (name == "plane" && f.gross_fraction < 1e-4),
-            "{name}: {:.4} % of reconstructed pixels off by > 2 mm (want none, e.g. at the limb)",
-            100.0 * f.gross_fraction
-        );
-        assert!(
-            f.coverage >= 0.95,
-            "{name} coverage {:.2} % < 95 %",
-            100.0 * f.coverage
-        );
-    }
+    let g = trace(&s, &scene);
+    let f = measure(&s.rig, &g, &s.tri, &Condition::default()).expect("scene decodes");
+    println!("{HEADER}\n{}", row(name, &Ok(f)));
+    assert!(
+        f.rms_mm <= 0.15,
+        "{name} RMS |Δz| {:.3} mm > 0.15 mm",
+        f.rms_mm
+    );
+    assert!(
+        f.gross_fraction == 0.0,
+        "{name}: {:.4} % of reconstructed pixels off by > 2 mm (want none, e.g. at the limb)",
+        100.0 * f.gross_fraction
+    );
+    assert!(
+        f.coverage >= 0.95,
+        "{name} coverage {:.2} % < 95 %",
+        100.0 * f.coverage
+    );
+}
+
+/// Measured: RMS 0.128 mm, 100 % coverage, no gross errors.
+#[test]
+fn plane_rms_within_0_15_mm_and_no_gross_errors() {
+    check_rms_within_0_15_mm_and_no_gross_errors("plane", Scene::default_plane());
+}
+
+#[test]
+#[ignore = "target not met yet: sphere σ 2 DN RMS 0.219 mm, gross 0.088 %, coverage 87.6 %"]
+fn sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
+    check_rms_within_0_15_mm_and_no_gross_errors("sphere", Scene::default_sphere());
 }
 
 #[test]
@@ -427,18 +434,26 @@ fn dump_face_intermediates() {
     let Codec::Seed(seed) = pattern.codec else {
         unreachable!()
     };
-    let frames: Vec<_> = slides(&pattern)
-        .iter()
-        .enumerate()
-        .map(|(i, sl)| face.capture(&sl.image, 11 + i as u64).normalized)
-        .collect();
-    let gt = face.ground_truth();
     let env = |name: &str, default: f64| {
         std::env::var(name)
             .ok()
             .and_then(|v| v.parse().ok())
             .unwrap_or(default)
     };
+    let camera = CameraSettings {
+        response_gamma: env("SEED_GAMMA", 1.0),
+        ..s.rig.camera
+    };
+    let frames: Vec<_> = slides(&pattern)
+        .iter()
+        .enumerate()
+        .map(|(i, sl)| {
+            face.capture_with(&sl.image, 11 + i as u64, &camera, &s.rig.projector)
+                .expect("capture")
+                .normalized
+        })
+        .collect();
+    let gt = face.ground_truth();
     let d = SeedTuning::default();
     let tuning = SeedTuning {
         marker_subtraction_iterations: env("SEED_MSI", d.marker_subtraction_iterations as f64)
