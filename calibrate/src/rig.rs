@@ -235,8 +235,12 @@ pub fn calibrate_rig(
     }
     let first_axis_frame = ps.axis_first_frames().first().copied().unwrap_or(0);
     let steps0 = ps.axes[0].steps as usize;
+    // No coarse-level smoothing: it makes the level-consistency test agree with noisy fine
+    // phases, which at this low modulation threshold (dark board squares) then reach the
+    // corner fits (on the real SLStudio set one pose went to 1.85 px projector RMS).
     let decode_opts = DecodeOptions {
         min_modulation: options.min_modulation,
+        smooth_coarse_levels: false,
         ..DecodeOptions::default()
     };
     let decoded: Vec<Result<DecodedView, RejectReason>> = views

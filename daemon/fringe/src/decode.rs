@@ -26,6 +26,12 @@ pub struct DecodeOptions {
     /// from the next coarser one, in fine periods (in `(0, 0.5]`); pixels beyond it are masked
     /// and counted as unwrap failures.
     pub max_unwrap_disagreement: f32,
+    /// Phase-shift codec: average every level but the finest over a 5×5 window before it
+    /// picks the next level's period (rescues dim pixels on faces). The smoothed phase follows
+    /// the pixel's own finer phase, so the disagreement test no longer catches pixels whose
+    /// finer phase is noise; calibration, which keeps pixels down to a lower modulation, turns
+    /// it off.
+    pub smooth_coarse_levels: bool,
 }
 
 impl Default for DecodeOptions {
@@ -34,6 +40,7 @@ impl Default for DecodeOptions {
             unwrap_order: UnwrapOrder::default(),
             min_modulation: 0.02,
             max_unwrap_disagreement: 0.25,
+            smooth_coarse_levels: true,
         }
     }
 }

@@ -274,7 +274,7 @@ pub fn decode(
     }
     // Every level but the finest only has to pick the next level's period: average its phase
     // over a small window (modulation-weighted phasors) so that dim pixels unwrap safely.
-    {
+    if options.smooth_coarse_levels {
         let weight: Vec<f32> = min_mod
             .iter()
             .map(|&m| if m >= min_modulation { m } else { 0.0 })
