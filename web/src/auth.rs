@@ -30,7 +30,8 @@ pub const SESSION_COOKIE: &str = "rigd_session";
 /// Shortest password `add_user` accepts.
 pub const MIN_PASSWORD_LEN: usize = 8;
 /// Paths answered without a session even when authentication is enforced.
-const PUBLIC_PATHS: [&str; 2] = ["/healthz", "/api/v1/login"];
+/// `/` is the static UI shell, which holds no data (see `crate::ui`).
+const PUBLIC_PATHS: [&str; 3] = ["/healthz", "/api/v1/login", "/"];
 
 /// Why an account could not be created or checked.
 #[derive(Debug, thiserror::Error)]

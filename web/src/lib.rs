@@ -5,6 +5,7 @@
 //!
 //! | method | path | |
 //! |---|---|---|
+//! | GET | `/` | the review UI (static HTML; public, like the login: it holds no data) |
 //! | GET | `/healthz` | liveness, `{"status": "ok"}` (never needs a login) |
 //! | GET | `/metrics` | Prometheus text exposition |
 //! | GET | `/api/v1/openapi.json` | the OpenAPI document |
@@ -42,6 +43,7 @@ mod metrics;
 mod routes;
 mod server;
 mod settings;
+mod ui;
 
 pub use auth::{AuthError, add_user};
 pub use error::ApiError;

@@ -490,6 +490,7 @@ async fn a_capture_exports_as_one_tar_and_deletes() {
 
 /// Every route of the API: (method, path with sample parameters, documented path).
 const ROUTES: &[(&str, &str, &str)] = &[
+    ("get", "/", "/"),
     ("get", "/healthz", "/healthz"),
     ("get", "/metrics", "/metrics"),
     ("get", "/api/v1/openapi.json", "/api/v1/openapi.json"),
@@ -757,6 +758,18 @@ async fn on_a_non_loopback_listener_every_route_but_healthz_needs_a_login() {
         let resp = request(&api, method, &concrete(path), None).await;
         match *path {
             "/healthz" => assert_eq!(resp.status(), 200),
+            // The UI shell holds no data: it answers, and its API calls then need the login.
+            "/" => {
+                assert_eq!(resp.status(), 200);
+                assert!(
+                    resp.headers()["content-type"]
+                        .to_str()
+                        .unwrap()
+                        .starts_with("text/html")
+                );
+                let page = resp.text().await.unwrap();
+                assert!(page.contains("id=\"login-form\""));
+            }
             // The login itself answers (here: a malformed body), never anything else.
             "/api/v1/login" => assert_eq!(error_code(resp, 400).await, "invalid_body"),
             _ => {
