@@ -33,6 +33,9 @@ pub struct Devices {
     pub camera: DeviceState,
     /// The projector.
     pub projector: DeviceState,
+    /// Pedal link (absent: no pedal configured).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pedal: Option<DeviceState>,
 }
 
 /// A failure with its stable code.
@@ -75,6 +78,7 @@ impl From<&ServiceStatus> for Status {
             devices: Devices {
                 camera: DeviceState { up: s.camera_up },
                 projector: DeviceState { up: s.projector_up },
+                pedal: s.pedal_up.map(|up| DeviceState { up }),
             },
             last_error: s.last_error.as_ref().map(|(code, message)| Failure {
                 code: code.clone(),

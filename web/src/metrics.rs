@@ -428,6 +428,7 @@ mod tests {
             slide_count: 12,
             camera_up: false,
             projector_up: true,
+            pedal_up: None,
             last_error: None,
             stored: 1,
             failed: 1,

@@ -26,6 +26,7 @@ async fn start() -> Server {
             object: SimObject::Face,
             devices: SimDeviceConfig::default(),
             seed: 3,
+            camera_binning: 1,
             pattern: None,
         },
         clock.clone(),

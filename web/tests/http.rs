@@ -61,6 +61,7 @@ fn service(store: &Store, event_capacity: usize) -> CaptureService {
         object: SimObject::Face,
         devices: SimDeviceConfig::default(),
         seed: 5,
+        camera_binning: 1,
         pattern: None,
     };
     let booth = build_sim_booth(options, clock.clone()).unwrap();

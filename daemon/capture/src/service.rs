@@ -20,7 +20,7 @@ use rig_hal::{Camera, Clock, DeviceError, DeviceKind, Frame, MonoTime, Projector
 use rig_recon::Reconstructor;
 use rig_store::{CaptureId, SessionId, StagedCapture, Store, SubjectId, Timestamp};
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, mpsc};
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -134,6 +134,9 @@ pub struct ServiceStatus {
     pub camera_up: bool,
     /// Projector up.
     pub projector_up: bool,
+    /// Pedal link up (`None`: no pedal configured). Captures do not need it (the API can
+    /// trigger), so a pedal down refuses nothing.
+    pub pedal_up: Option<bool>,
     /// The last failure: `(code, message)`.
     pub last_error: Option<(String, String)>,
     /// Captures stored since start.
@@ -149,6 +152,19 @@ struct Shared {
     events: broadcast::Sender<ServiceEvent>,
     clock: Arc<dyn Clock>,
     stopping: AtomicBool,
+    /// The pedal's link state, as last reported by [`CaptureService::set_pedal_up`].
+    pedal_up: Mutex<Option<bool>>,
+    /// When the worker loop last made progress (clock's monotonic time, µs).
+    heartbeat_us: AtomicU64,
+    /// Set when the worker thread has left its loop.
+    worker_done: AtomicBool,
+}
+
+impl Shared {
+    fn beat(&self) {
+        let now = u64::try_from(self.clock.now().0.as_micros()).unwrap_or(u64::MAX);
+        self.heartbeat_us.store(now, Ordering::SeqCst);
+    }
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -219,7 +235,11 @@ impl CaptureService {
             events,
             clock,
             stopping: AtomicBool::new(false),
+            pedal_up: Mutex::new(None),
+            heartbeat_us: AtomicU64::new(0),
+            worker_done: AtomicBool::new(false),
         });
+        shared.beat();
         let (commands, receiver) = mpsc::channel();
         let default_subject = config.default_subject.clone();
         let slides: Vec<GrayF32> = rig_fringe::slides(&config.pattern)
@@ -302,12 +322,39 @@ impl CaptureService {
             slide_count: machine.config().slide_count,
             camera_up: machine.device_up(DeviceKind::Camera),
             projector_up: machine.device_up(DeviceKind::Projector),
+            pedal_up: *lock(&self.shared.pedal_up),
             last_error: machine
                 .last_failure()
                 .map(|f| (f.code().to_owned(), f.to_string())),
             stored,
             failed,
         }
+    }
+
+    /// Records the pedal's link state (from the pedal driver); a change is published as
+    /// [`ServiceEvent::DeviceUp`] / [`ServiceEvent::DeviceDown`] with device `pedal`.
+    pub fn set_pedal_up(&self, up: bool) {
+        let previous = lock(&self.shared.pedal_up).replace(up);
+        if previous != Some(up) {
+            let device = "pedal".to_owned();
+            let event = if up {
+                ServiceEvent::DeviceUp { device }
+            } else {
+                ServiceEvent::DeviceDown { device }
+            };
+            // No subscribers is fine.
+            let _ = self.shared.events.send(event);
+        }
+    }
+
+    /// Whether the capture loop is alive: its thread is running and it made progress (a loop
+    /// turn or a capture step) within `within`. What the systemd watchdog is fed from.
+    pub fn loop_alive(&self, within: Duration) -> bool {
+        if self.shared.worker_done.load(Ordering::SeqCst) {
+            return false;
+        }
+        let last = Duration::from_micros(self.shared.heartbeat_us.load(Ordering::SeqCst));
+        self.shared.clock.now().0.saturating_sub(last) <= within
     }
 
     /// Stops the service: the capture in flight is aborted at its next step, the projector
@@ -338,10 +385,17 @@ struct Worker {
 }
 
 impl Worker {
-    fn run(mut self, commands: mpsc::Receiver<Command>) {
+    fn run(self, commands: mpsc::Receiver<Command>) {
+        let shared = self.shared.clone();
+        self.run_loop(commands);
+        shared.worker_done.store(true, Ordering::SeqCst);
+    }
+
+    fn run_loop(mut self, commands: mpsc::Receiver<Command>) {
         let mut camera_was_up = true;
         let mut projector_was_up = true;
         loop {
+            self.shared.beat();
             if self.shared.stopping.load(Ordering::SeqCst) {
                 break;
             }
@@ -447,6 +501,7 @@ impl Worker {
 
     fn execute(&mut self, mut queue: VecDeque<Action>) {
         while let Some(action) = queue.pop_front() {
+            self.shared.beat();
             let input = if self.shared.stopping.load(Ordering::SeqCst)
                 && !matches!(
                     action,

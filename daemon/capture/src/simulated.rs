@@ -35,6 +35,10 @@ pub struct SimOptions {
     pub devices: SimDeviceConfig,
     /// Noise seed.
     pub seed: u64,
+    /// Camera binning: 1 = the booth's 1280×1024 camera; `k` divides its size and focal
+    /// lengths by `k` (e.g. 4: 320×256), same field of view — cheaper to trace and render,
+    /// for tests that need many fast captures rather than accuracy.
+    pub camera_binning: u32,
     /// The pattern projected (its projector size must be the booth's, 1280×1024); `None`:
     /// [`booth_pattern`], the codec that meets the accuracy targets on the simulated face.
     pub pattern: Option<PatternDescription>,
@@ -115,13 +119,31 @@ fn lowered(scene: Scene) -> Scene {
     }
 }
 
+/// Divides a camera's resolution by `k` keeping its field of view: size and focal lengths
+/// divided by `k`, the principal point moved with the pixel-centre convention (pixel `(0, 0)`'s
+/// centre at the origin, so `c' = (c + 0.5) / k − 0.5`). Distortion (normalised coordinates)
+/// is unchanged.
+fn bin_camera(camera: &mut rig_calibration::Intrinsics, k: u32) {
+    let f = f64::from(k);
+    camera.width /= k;
+    camera.height /= k;
+    camera.fx /= f;
+    camera.fy /= f;
+    camera.cx = (camera.cx + 0.5) / f - 0.5;
+    camera.cy = (camera.cy + 0.5) / f - 0.5;
+    camera.skew /= f;
+}
+
 /// Builds the booth: traces the object and the backdrop (a second or so), learns where the code
 /// band's cells land in the camera and configures the machine for the pattern.
 pub fn build_sim_booth(
     options: SimOptions,
     clock: Arc<dyn Clock>,
 ) -> Result<SimBooth, SimBoothError> {
-    let rig = SimRig::default_booth();
+    let mut rig = SimRig::default_booth();
+    if options.camera_binning > 1 {
+        bin_camera(&mut rig.calibration.camera, options.camera_binning);
+    }
     let object = match options.object {
         SimObject::Face => lowered(Scene::default_face()?),
         SimObject::Sphere => Scene::default_sphere(),
@@ -188,6 +210,7 @@ mod tests {
                 object: SimObject::Face,
                 devices: SimDeviceConfig::default(),
                 seed: 1,
+                camera_binning: 1,
                 pattern: None,
             },
             Arc::new(SystemClock::new()),
@@ -226,5 +249,32 @@ mod tests {
             );
         }
         eprintln!("face from camera row {top_face_row}; band rows {rows:?}");
+    }
+
+    #[test]
+    fn a_binned_camera_keeps_the_field_of_view_and_still_reads_the_code() {
+        let booth = build_sim_booth(
+            SimOptions {
+                object: SimObject::Face,
+                devices: SimDeviceConfig::default(),
+                seed: 1,
+                camera_binning: 4,
+                pattern: None,
+            },
+            Arc::new(SystemClock::new()),
+        )
+        .unwrap();
+        let camera = &booth.world.rig().calibration.camera;
+        assert_eq!((camera.width, camera.height), (320, 256));
+        // The image corners see the same directions as the full camera's (within 0.01 px of
+        // the full-resolution camera, i.e. 0.04 binned px).
+        let full = SimRig::default_booth().calibration.camera;
+        let corner = camera.ray(nalgebra::Point2::new(-0.5, -0.5)).unwrap();
+        let full_corner = full.ray(nalgebra::Point2::new(-0.5, -0.5)).unwrap();
+        assert!(
+            ((corner - full_corner).norm() * full.fx) < 0.01,
+            "{corner} vs {full_corner}"
+        );
+        assert!(booth.reader.sampled_pixels().count() >= 12 * 20);
     }
 }

@@ -39,6 +39,7 @@ fn start(object: SimObject, latency_frames: u32) -> Rig {
                 exposure: Duration::ZERO,
             },
             seed: 7,
+            camera_binning: 1,
             pattern: None,
         },
         clock.clone(),

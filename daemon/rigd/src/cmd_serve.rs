@@ -1,171 +1,195 @@
-//! `rigd serve`: the daemon. Opens the store, builds the devices (only the simulated booth for
-//! now: `--simulate`), starts the capture service and the HTTP API on loopback, and shuts down
-//! cleanly on SIGINT/SIGTERM (the capture in flight is aborted, the projector blanked).
+//! `rigd serve`: the daemon. Reads the configuration ([`crate::config`]), opens the store,
+//! builds the booth ([`crate::booth`]: simulated, or V4L2 camera + KMS projector), starts the
+//! capture service, the pedal driver and the HTTP API, and talks to systemd
+//! ([`crate::notify`]): `READY=1` once store, devices and socket are up, `STATUS=` on every
+//! state change, `WATCHDOG=1` only while the capture loop is alive, `STOPPING=1` on
+//! SIGTERM/SIGINT, after which the capture in flight is finished (if it is being stored) or
+//! aborted, and the projector blanked.
 
-use anyhow::{Context, Result, bail};
-use rig_capture::simulated::{SimObject, SimOptions, build_sim_booth};
-use rig_capture::{CaptureService, ServiceConfig};
-use rig_hal::sim::SimDeviceConfig;
-use rig_hal::{Clock, SystemClock};
+use crate::config::{ConfigFile, Overrides, Scene, Settings};
+use crate::notify::{Notifier, status_line};
+use anyhow::{Context, Result};
+use rig_capture::{CaptureService, ServiceConfig, ServiceEvent};
 use rig_store::{SessionId, Store, StoreConfig, SubjectId, Timestamp};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-/// The object of the simulated booth.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum SceneArg {
-    /// The ICT face.
-    Face,
-    /// A sphere.
-    Sphere,
-    /// A plane.
-    Plane,
-}
-
-/// `rigd serve` options.
+/// `rigd serve` options: each overrides the configuration file.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Run on the simulated booth (camera, projector on a simulated scene). Required until the
-    /// V4L2/KMS backends exist.
+    /// Configuration file (TOML, see `systemd/rigd.toml`); without it, defaults apply.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Run on the simulated booth (camera, projector on a simulated scene), whatever the
+    /// configuration names.
     #[arg(long)]
     pub simulate: bool,
-    /// Address of the HTTP API (loopback only: there is no authentication yet).
-    #[arg(long, default_value = "127.0.0.1:8750")]
-    pub listen: SocketAddr,
-    /// Data folder (the capture store).
-    #[arg(long, default_value = "rigd-data")]
-    pub data: PathBuf,
-    /// Simulated scene.
-    #[arg(long, value_enum, default_value = "face")]
-    pub scene: SceneArg,
-    /// Simulated projector latency: grabs that still show the previous slide.
-    #[arg(long, default_value_t = 1)]
-    pub latency_frames: u32,
+    /// Address of the HTTP API [default: 127.0.0.1:8750].
+    #[arg(long)]
+    pub listen: Option<SocketAddr>,
+    /// Data folder: captures, index, accounts and calibration state (`calibration/`)
+    /// [default: rigd-data].
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Simulated scene [default: face].
+    #[arg(long, value_enum)]
+    pub scene: Option<Scene>,
+    /// Projector latency in grabs (the simulated one's and the machine's) [default: 1].
+    #[arg(long)]
+    pub latency_frames: Option<u32>,
     /// Serial port of the pedal box (protocol mode), e.g. the pty printed by `rigd pedal-sim`
-    /// or a `/dev/serial/by-id/...` link. Without it, captures are triggered over HTTP only.
+    /// or `/dev/rig-pedal`. Without a pedal, captures are triggered over HTTP only.
     #[arg(long)]
     pub pedal: Option<PathBuf>,
     /// Pattern description to project (JSON, e.g. `examples/seed-1280x1024.pattern.json`);
     /// default: the booth's phase-shift pattern (`examples/phase-shift-1280x1024.pattern.json`).
     #[arg(long)]
     pub pattern: Option<PathBuf>,
-    /// Subject of captures whose trigger names none.
-    #[arg(long, default_value = "anonymous")]
-    pub subject: String,
+    /// Subject of captures whose trigger names none [default: anonymous].
+    #[arg(long)]
+    pub subject: Option<String>,
+    /// Preview mode: captures back to back.
+    #[arg(long)]
+    pub preview: bool,
+}
+
+impl Args {
+    fn overrides(&self) -> Overrides {
+        Overrides {
+            simulate: self.simulate,
+            listen: self.listen,
+            data_dir: self.data.clone(),
+            scene: self.scene,
+            latency_frames: self.latency_frames,
+            pattern: self.pattern.clone(),
+            pedal: self.pedal.clone(),
+            subject: self.subject.clone(),
+            preview: self.preview,
+        }
+    }
 }
 
 /// Runs the daemon until SIGINT/SIGTERM.
 pub fn run(args: &Args) -> Result<()> {
-    if !args.simulate {
-        bail!("only the simulated booth is available yet: run `rigd serve --simulate`");
-    }
-    rig_web::check_listen_address(args.listen)?;
+    let file = match &args.config {
+        Some(path) => ConfigFile::load(path)?,
+        None => ConfigFile::default(),
+    };
+    let settings = file
+        .settings(&args.overrides())
+        .with_context(|| match &args.config {
+            Some(path) => format!("config {}", path.display()),
+            None => "settings (no --config)".to_owned(),
+        })?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("rigd")
         .build()
         .context("cannot start the async runtime")?;
-    runtime.block_on(serve(args))
+    let notifier = Notifier::from_env();
+    let result = runtime.block_on(serve(settings, notifier.clone()));
+    if let Err(e) = &result {
+        notifier.status(&format!("failed: {e:#}"));
+    }
+    result
 }
 
-async fn serve(args: &Args) -> Result<()> {
-    let clock: Arc<dyn Clock> = Arc::new(SystemClock::new());
-    let data = args.data.clone();
-    let store = tokio::task::spawn_blocking(move || Store::open(StoreConfig::new(data)))
+/// The store's folder: the data folder itself (`captures/`, `quarantine/`, `index.sqlite`,
+/// `users.json`; the calibration state sits beside them in `calibration/`).
+pub fn store_dir(settings: &Settings) -> PathBuf {
+    settings.data_dir.clone()
+}
+
+async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
+    let settings = Arc::new(settings);
+    notifier.status("opening the store");
+    let store_config = StoreConfig {
+        min_free_bytes: settings.min_free_bytes,
+        ..StoreConfig::new(store_dir(&settings))
+    };
+    let store = tokio::task::spawn_blocking(move || Store::open(store_config))
         .await?
-        .with_context(|| format!("cannot open the capture store in {}", args.data.display()))?;
+        .with_context(|| {
+            format!(
+                "cannot open the capture store in {}",
+                store_dir(&settings).display()
+            )
+        })?;
     let report = store.startup_report();
     tracing::info!(
         captures = report.captures,
+        removed_temporary = report.removed_temporary.len(),
         quarantined = report.quarantined.len(),
         "store open at {}",
-        args.data.display()
+        store.root().display()
     );
 
-    let object = match args.scene {
-        SceneArg::Face => SimObject::Face,
-        SceneArg::Sphere => SimObject::Sphere,
-        SceneArg::Plane => SimObject::Plane,
-    };
-    let options = SimOptions {
-        object,
-        devices: SimDeviceConfig {
-            latency_frames: args.latency_frames,
-            exposure: Duration::ZERO,
-        },
-        seed: u64::try_from(clock.wall_unix_ms()).unwrap_or(0),
-        pattern: args
-            .pattern
-            .as_deref()
-            .map(crate::common::load_pattern)
-            .transpose()?,
-    };
-    let booth_clock = clock.clone();
-    let booth = tokio::task::spawn_blocking(move || build_sim_booth(options, booth_clock))
-        .await?
-        .context("cannot build the simulated booth")?;
-    let calibration = booth.world.rig().calibration.clone();
-    let reconstructor =
-        rig_recon::Reconstructor::new(&calibration, rig_recon::ReconOptions::default())
-            .context("calibration of the simulated booth")?;
-    let calibration_json = rig_calibration::CalibrationFile::from(calibration.clone())
-        .to_json()
-        .context("calibration of the simulated booth")?;
-    let now = Timestamp::from_unix_ms(clock.wall_unix_ms()).context("system clock")?;
+    notifier.status("opening devices");
+    let booth_settings = settings.clone();
+    let booth = tokio::task::spawn_blocking(move || crate::booth::build(&booth_settings)).await??;
+    let reconstructor = rig_recon::Reconstructor::new(
+        &booth.calibration.file.calibration,
+        rig_recon::ReconOptions::default(),
+    )
+    .context("the calibration cannot be used for reconstruction")?;
+    let now = Timestamp::from_unix_ms(booth.clock.wall_unix_ms()).context("system clock")?;
     let session = SessionId::generate(now).context("session id")?;
-    let default_subject = SubjectId::new(args.subject.clone()).context("--subject")?;
-    let mut metadata = serde_json::Map::new();
-    metadata.insert("simulated".into(), true.into());
-    metadata.insert(
-        "scene".into(),
-        format!("{:?}", args.scene).to_lowercase().into(),
-    );
+    let default_subject =
+        SubjectId::new(settings.capture.subject.clone()).context("capture.subject")?;
     let config = ServiceConfig {
         machine: booth.machine,
         pattern: booth.pattern,
         reader: booth.reader,
         reconstructor,
-        calibration_json,
+        calibration_json: booth.calibration.json.clone(),
         store: store.clone(),
         session,
         default_subject,
-        metadata,
-        grab_timeout: Duration::from_secs(1),
-        flip_timeout: Duration::from_millis(500),
+        metadata: booth.metadata,
+        grab_timeout: settings.capture.grab_timeout,
+        flip_timeout: settings.capture.flip_timeout,
         poll_interval: Duration::from_millis(500),
         event_capacity: 256,
     };
-    let devices = booth.devices;
-    let service = CaptureService::start(
-        config,
-        Box::new(devices.camera),
-        Box::new(devices.projector),
-        clock,
-    )?;
+    let service = CaptureService::start(config, booth.camera, booth.projector, booth.clock)?;
 
-    let _pedal = match &args.pedal {
+    let _pedal = match &settings.pedal {
         Some(path) => Some(start_pedal(path, service.clone())?),
         None => None,
     };
 
-    let state = rig_web::AppState::new(service.clone(), store);
-    let listener = tokio::net::TcpListener::bind(args.listen)
+    let state = rig_web::AppState::with_settings(service.clone(), store, &settings.http)
+        .context("cannot read the operator accounts")?;
+    // Non-loopback only with authentication configured (`rigd user add`).
+    state.check_listen(settings.http.listen)?;
+    let listener = tokio::net::TcpListener::bind(settings.http.listen)
         .await
-        .with_context(|| format!("cannot listen on {}", args.listen))?;
-    tracing::info!("rigd serving on http://{}", listener.local_addr()?);
+        .with_context(|| format!("cannot listen on {}", settings.http.listen))?;
+    tracing::info!(
+        authentication = state.auth_required(),
+        "rigd serving on http://{}",
+        listener.local_addr()?
+    );
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(rig_web::serve(
-        listener,
-        rig_web::router(state.clone()),
-        async move {
-            let _ = stop_rx.await;
-        },
-    ));
+    let server = tokio::spawn(rig_web::serve_api(listener, state.clone(), async move {
+        let _ = stop_rx.await;
+    }));
+
+    // Store, devices and socket are up.
+    notifier.ready(&status_line(&service.status()));
+    tokio::spawn(report_status(service.clone(), notifier.clone()));
+    if let Some(period) = notifier.watchdog_period() {
+        tokio::spawn(feed_watchdog(service.clone(), notifier.clone(), period));
+    }
+    if settings.capture.preview {
+        tokio::spawn(preview(service.clone()));
+    }
 
     let signal = shutdown_signal().await?;
     tracing::info!("{signal}: shutting down");
+    notifier.stopping();
     state.close_streams();
     service.shutdown().await;
     let _ = stop_tx.send(());
@@ -176,11 +200,67 @@ async fn serve(args: &Args) -> Result<()> {
     Ok(())
 }
 
-/// Starts the pedal driver; every press triggers a capture (refusals are logged). The returned
-/// handle keeps the driver running.
+/// `STATUS=` on every service event.
+async fn report_status(service: CaptureService, notifier: Notifier) {
+    let mut events = service.subscribe();
+    loop {
+        match events.recv().await {
+            Ok(_) | Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {
+                notifier.status(&status_line(&service.status()));
+            }
+            Err(tokio::sync::broadcast::error::RecvError::Closed) => return,
+        }
+    }
+}
+
+/// `WATCHDOG=1` every half period, but only while the capture loop made progress within the
+/// last half period: a stuck or dead capture thread lets systemd restart the daemon.
+async fn feed_watchdog(service: CaptureService, notifier: Notifier, period: Duration) {
+    let half = period / 2;
+    let mut ticks = tokio::time::interval(half);
+    loop {
+        ticks.tick().await;
+        if service.loop_alive(half) {
+            notifier.watchdog();
+        } else {
+            tracing::error!("capture loop made no progress for {half:?}: not feeding the watchdog");
+        }
+    }
+}
+
+/// Preview mode: a new capture as soon as the previous one ends.
+async fn preview(service: CaptureService) {
+    let mut events = service.subscribe();
+    loop {
+        match service.trigger(None).await {
+            Ok(_) => {}
+            Err(rig_capture::TriggerError::Stopped) => return,
+            Err(e) => {
+                tracing::debug!("preview trigger refused: {e}");
+                tokio::time::sleep(Duration::from_millis(200)).await;
+                continue;
+            }
+        }
+        loop {
+            match events.recv().await {
+                Ok(ServiceEvent::CaptureStored { .. } | ServiceEvent::CaptureFailed { .. }) => {
+                    break;
+                }
+                Ok(_) => {}
+                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => break,
+                Err(tokio::sync::broadcast::error::RecvError::Closed) => return,
+            }
+        }
+    }
+}
+
+/// Starts the pedal driver; every press triggers a capture (refusals are logged) and link
+/// changes are reported to the service (status and event stream). The returned handle keeps
+/// the driver running.
 fn start_pedal(path: &std::path::Path, service: CaptureService) -> Result<rig_pedal::PedalHandle> {
     let (handle, mut events) = rig_pedal::spawn(rig_pedal::PedalConfig::protocol(path))
         .with_context(|| format!("cannot start the pedal on {}", path.display()))?;
+    service.set_pedal_up(false);
     tokio::spawn(async move {
         while let Some(event) = events.recv().await {
             match event {
@@ -190,7 +270,10 @@ fn start_pedal(path: &std::path::Path, service: CaptureService) -> Result<rig_pe
                         Err(e) => tracing::warn!("pedal press ignored: {e}"),
                     }
                 }
-                rig_pedal::PedalEvent::Link(status) => tracing::info!("pedal link: {status:?}"),
+                rig_pedal::PedalEvent::Link(status) => {
+                    tracing::info!("pedal link: {status:?}");
+                    service.set_pedal_up(matches!(status, rig_pedal::LinkStatus::Up(_)));
+                }
                 _ => {}
             }
         }

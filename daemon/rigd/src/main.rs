@@ -4,7 +4,10 @@
 //! [`common`]. Exit codes: 0 success, 1 runtime error (printed with its context chain),
 //! 2 usage error (clap).
 
+mod booth;
+mod calibration_state;
 mod cmd_calibrate;
+mod cmd_check_config;
 mod cmd_patterns;
 mod cmd_pedal_sim;
 mod cmd_reconstruct;
@@ -12,6 +15,8 @@ mod cmd_serve;
 mod cmd_simulate;
 mod cmd_user;
 mod common;
+mod config;
+mod notify;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -36,6 +41,9 @@ enum Command {
     Reconstruct(cmd_reconstruct::Args),
     /// Run the daemon: capture service and HTTP API.
     Serve(cmd_serve::Args),
+    /// Check a configuration file: print the settings it gives, or the first error with its
+    /// key path (exit status 1).
+    CheckConfig(cmd_check_config::Args),
     /// Render a capture of a simulated scene (frames, calibration, pattern, ground truth).
     Simulate(cmd_simulate::Args),
     /// Calibrate camera and projector (or camera only, or the radiometric response).
@@ -53,6 +61,7 @@ fn main() -> ExitCode {
         Command::Patterns(args) => cmd_patterns::run(&args),
         Command::Reconstruct(args) => cmd_reconstruct::run(&args),
         Command::Serve(args) => cmd_serve::run(&args),
+        Command::CheckConfig(args) => cmd_check_config::run(&args),
         Command::Simulate(args) => cmd_simulate::run(&args),
         Command::Calibrate(args) => cmd_calibrate::run(&args),
         Command::PedalSim(args) => cmd_pedal_sim::run(&args),
