@@ -218,7 +218,7 @@ fn sysusers_and_tmpfiles_apply_to_a_scratch_root() {
         "systemd-tmpfiles failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(root.path().join("var/lib/rigd/store").is_dir());
+    assert!(root.path().join("var/lib/rigd/calibration").is_dir());
 }
 
 /// Splits a udev rule into `(key, operator, value)` triples, or says what is wrong.
