@@ -1,7 +1,9 @@
-//! Shared helpers for the end-to-end tests in `tests/tests/`: locating `../shared/data`.
+//! Shared helpers for the end-to-end tests in `tests/tests/`: locating `../shared/data`, PLY
+//! reading, ground-truth accuracy statistics.
 
 use std::path::PathBuf;
 
+pub mod accuracy;
 pub mod ply;
 
 /// The shared data folder (`../shared/data` from the repository root), if present.

@@ -21,12 +21,10 @@ use rig_fringe::{
     ProjectorSize, SlideQuantization, decode, phase_shift::unwrap_failure_count, slides,
 };
 use rig_sim::{CameraSettings, GeometryBuffer, Scene, SimRig};
+use rig_tests::accuracy::{Booth, DepthFigures, GROSS_MM, capture, decoded_outside, depth_figures};
 
 /// The booth's phase-shift pattern as shipped in `examples/`.
 const EXAMPLE_JSON: &str = include_str!("../../examples/phase-shift-1280x1024.pattern.json");
-
-/// Gross error threshold (mm).
-const GROSS_MM: f64 = 2.0;
 
 /// A columns-only phase-shift pattern for the 1280×1024 booth projector, slides rounded to
 /// 8 bits as the projector shows them.
@@ -52,34 +50,12 @@ fn example() -> PatternDescription {
     PatternDescription::from_json(EXAMPLE_JSON).expect("the example pattern parses and validates")
 }
 
-/// Accuracy figures of one decode over one mask.
-#[derive(Debug, Clone, Copy)]
-struct Figures {
-    /// Pixels in the mask.
-    pixels: usize,
-    median_mm: f64,
-    rms_mm: f64,
-    max_mm: f64,
-    /// Reconstructed fraction of the mask's pixels.
-    coverage: f64,
-    /// Reconstructed pixels off by more than [`GROSS_MM`].
-    gross: usize,
-    median_px: f64,
-    rms_px: f64,
-}
-
-impl Figures {
-    fn gross_fraction(&self) -> f64 {
-        self.gross as f64 / ((self.coverage * self.pixels as f64).max(1.0))
-    }
-}
-
 /// Figures of one decode over `both_see` and over `both_see_interior(2)`, plus pixels decoded
 /// outside `both_see` and unwrap failures (inside the image).
 #[derive(Debug, Clone, Copy)]
 struct Measured {
-    both: Figures,
-    interior: Figures,
+    both: DepthFigures,
+    interior: DepthFigures,
     decoded_outside: usize,
     unwrap_failures: usize,
 }
@@ -101,45 +77,6 @@ impl Default for Condition {
     }
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
-}
-
-fn figures(depth: &[f32], px: &[f32], gt: &rig_sim::GroundTruth, mask: &[bool]) -> Figures {
-    let (mut dz, mut dpx) = (Vec::new(), Vec::new());
-    let mut pixels = 0usize;
-    for i in 0..depth.len() {
-        if !mask[i] {
-            continue;
-        }
-        pixels += 1;
-        let z = depth[i];
-        if z.is_finite() {
-            dz.push((f64::from(z) - gt.depth_mm[i]).abs());
-            dpx.push((f64::from(px[i]) - gt.projector_x[i]).abs());
-        }
-    }
-    let n = dz.len().max(1) as f64;
-    let rms_mm = (dz.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
-    let rms_px = (dpx.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
-    let gross = dz.iter().filter(|&&e| e > GROSS_MM).count();
-    dz.sort_by(f64::total_cmp);
-    dpx.sort_by(f64::total_cmp);
-    Figures {
-        pixels,
-        median_mm: percentile(&dz, 0.5),
-        rms_mm,
-        max_mm: dz.last().copied().unwrap_or(f64::NAN),
-        coverage: dz.len() as f64 / pixels.max(1) as f64,
-        gross,
-        median_px: percentile(&dpx, 0.5),
-        rms_px,
-    }
-}
-
 /// Captures every slide of `pattern` on `geometry` under `c`, decodes, triangulates and
 /// measures; `Err` carries the error's text.
 fn measure(
@@ -154,16 +91,7 @@ fn measure(
         response_gamma: c.gamma,
         ..rig.camera
     };
-    let frames: Vec<_> = slides(pattern)
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            geometry
-                .capture_with(&s.image, 11 + i as u64, &camera, &rig.projector)
-                .map(|f| f.normalized)
-                .map_err(|e| e.to_string())
-        })
-        .collect::<Result<_, _>>()?;
+    let frames = capture(rig, geometry, pattern, &camera)?;
     let options = DecodeOptions::default();
     let decoded = decode(pattern, &frames, &options, &mut ()).map_err(|e| e.to_string())?;
     let px = decoded.projector_x.as_ref().ok_or("no projector_x")?;
@@ -172,13 +100,10 @@ fn measure(
         .map_err(|e| e.to_string())?;
     let gt = geometry.ground_truth();
     let interior = gt.both_see_interior(2);
-    let decoded_outside = (0..depth.len())
-        .filter(|&i| !gt.both_see[i] && depth[i].is_finite())
-        .count();
     Ok(Measured {
-        both: figures(&depth, px.as_raw(), gt, &gt.both_see),
-        interior: figures(&depth, px.as_raw(), gt, &interior),
-        decoded_outside,
+        both: depth_figures(&depth, px.as_raw(), gt, &gt.both_see, f64::INFINITY),
+        interior: depth_figures(&depth, px.as_raw(), gt, &interior, f64::INFINITY),
+        decoded_outside: decoded_outside(&depth, gt),
         unwrap_failures: unwrap_failure_count(&decoded, options.min_modulation),
     })
 }
@@ -209,21 +134,6 @@ fn rows(label: &str, m: &Result<Measured, String>) -> String {
             .join("\n"),
         Err(e) => format!("| {label:<39} | decode failed: {e} |"),
     }
-}
-
-struct Setup {
-    rig: SimRig,
-    tri: Triangulator,
-}
-
-fn setup() -> Setup {
-    let rig = SimRig::default_booth();
-    let tri = Triangulator::new(&rig.calibration).expect("the default booth triangulates");
-    Setup { rig, tri }
-}
-
-fn trace(s: &Setup, scene: &Scene) -> GeometryBuffer {
-    s.rig.trace(scene).expect("default scenes trace")
 }
 
 #[test]
@@ -271,8 +181,8 @@ fn chosen() -> PatternDescription {
 #[ignore = "target not met yet: face RMS over both_see 0.171 mm > 0.15 mm and 40 pixels > 2 mm \
             (occlusion-edge mixing, dim pixels); over interior(2) RMS 0.116 mm, 3 pixels > 2 mm"]
 fn face_meets_the_issue_targets() {
-    let s = setup();
-    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
     let m = measure(&s.rig, &face, &s.tri, &example(), Condition::default()).expect("decodes");
     println!("{HEADER}\n{}", rows("face, σ 2 DN", &Ok(m)));
     // All three targets over the issue's mask, `both_see`.
@@ -307,9 +217,9 @@ fn sphere_rms_within_0_05_mm_and_no_gross_limb_errors() {
 }
 
 fn plane_or_sphere_meets_the_targets(name: &str, scene: &Scene) {
-    let s = setup();
+    let s = Booth::default_booth();
     {
-        let g = trace(&s, scene);
+        let g = s.trace(scene);
         let m = measure(&s.rig, &g, &s.tri, &example(), Condition::default()).expect("decodes");
         println!("{HEADER}\n{}", rows(name, &Ok(m)));
         // RMS, coverage and gross errors over the issue's mask, `both_see` (the sphere's
@@ -335,10 +245,10 @@ fn plane_or_sphere_meets_the_targets(name: &str, scene: &Scene) {
 
 #[test]
 fn phase_shift_accuracy_table() {
-    let s = setup();
-    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
-    let plane = trace(&s, &Scene::default_plane());
-    let sphere = trace(&s, &Scene::default_sphere());
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
+    let plane = s.trace(&Scene::default_plane());
+    let sphere = s.trace(&Scene::default_sphere());
     let p = example();
     let mut lines = vec![HEADER.to_owned()];
     let conditions = [
@@ -383,10 +293,10 @@ fn phase_shift_accuracy_table() {
 #[test]
 #[ignore]
 fn pattern_candidates() {
-    let s = setup();
-    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
-    let plane = trace(&s, &Scene::default_plane());
-    let sphere = trace(&s, &Scene::default_sphere());
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
+    let plane = s.trace(&Scene::default_plane());
+    let sphere = s.trace(&Scene::default_sphere());
     let conditions = [
         ("σ 2 DN", Condition::default()),
         (
@@ -423,14 +333,10 @@ fn pattern_candidates() {
 #[test]
 #[ignore]
 fn diagnose_face_unwrap_errors() {
-    let s = setup();
-    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
     let p = example();
-    let frames: Vec<_> = slides(&p)
-        .iter()
-        .enumerate()
-        .map(|(i, sl)| face.capture(&sl.image, 11 + i as u64).normalized)
-        .collect();
+    let frames = capture(&s.rig, &face, &p, &s.rig.camera).expect("capture");
     let d = decode(&p, &frames, &DecodeOptions::default(), &mut ()).expect("decodes");
     let px = d.projector_x.as_ref().expect("columns");
     let depth = s.tri.depth_from_columns(px.as_raw()).expect("depth");

@@ -13,9 +13,9 @@ use rig_calibration::triangulate::Triangulator;
 use rig_fringe::seed::{SeedTuning, decode_tuned};
 use rig_fringe::{
     Codec, DecodeOptions, MarkerMode, PatternDescription, ProjectorSize, TextureSlide, UnwrapOrder,
-    slides,
 };
 use rig_sim::{CameraSettings, GeometryBuffer, Scene, SimRig};
+use rig_tests::accuracy::{Booth, capture, decoded_outside, depth_figures};
 
 /// Accuracy figures of one decode.
 #[derive(Debug, Clone, Copy)]
@@ -72,13 +72,6 @@ fn pattern(texture: TextureSlide, marker: MarkerMode) -> PatternDescription {
     p
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
-}
-
 /// Decodes one capture of `geometry` under `c` and measures it; `Err` carries the decode
 /// error's text.
 fn measure(
@@ -96,17 +89,7 @@ fn measure(
         response_gamma: c.gamma,
         ..rig.camera
     };
-    let slides = slides(&pattern);
-    let frames: Vec<_> = slides
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            geometry
-                .capture_with(&s.image, 11 + i as u64, &camera, &rig.projector)
-                .map(|f| f.normalized)
-                .map_err(|e| e.to_string())
-        })
-        .collect::<Result<_, _>>()?;
+    let frames = capture(rig, geometry, &pattern, &camera)?;
     let frames: Vec<rig_fringe::GrayF32> = if c.linearise {
         frames
             .into_iter()
@@ -131,40 +114,17 @@ fn measure(
         .depth_from_columns(px.as_raw())
         .map_err(|e| e.to_string())?;
     let gt = geometry.ground_truth();
-    let (mut dz, mut dpx, mut dpx_mod) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut seen, mut outside) = (0usize, 0usize);
-    for (i, &z) in depth.iter().enumerate() {
-        if !gt.both_see[i] {
-            if z.is_finite() {
-                outside += 1;
-            }
-            continue;
-        }
-        seen += 1;
-        if z.is_finite() {
-            dz.push((f64::from(z) - gt.depth_mm[i]).abs());
-            let e = f64::from(px.as_raw()[i]) - gt.projector_x[i];
-            dpx.push(e.abs());
-            dpx_mod.push((e - 20.0 * (e / 20.0).round()).abs());
-        }
-    }
-    let n = dz.len().max(1) as f64;
-    let rms_mm = (dz.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
-    let rms_px = (dpx.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
-    let gross = dz.iter().filter(|&&e| e > 2.0).count() as f64 / n;
-    dz.sort_by(f64::total_cmp);
-    dpx.sort_by(f64::total_cmp);
-    dpx_mod.sort_by(f64::total_cmp);
+    let d = depth_figures(&depth, px.as_raw(), gt, &gt.both_see, 20.0);
     Ok(Figures {
-        median_mm: percentile(&dz, 0.5),
-        rms_mm,
-        coverage: dz.len() as f64 / seen.max(1) as f64,
-        gross_fraction: gross,
-        median_px: percentile(&dpx, 0.5),
-        rms_px,
-        decoded_outside: outside,
+        median_mm: d.median_mm,
+        rms_mm: d.rms_mm,
+        coverage: d.coverage,
+        gross_fraction: d.gross_fraction(),
+        median_px: d.median_px,
+        rms_px: d.rms_px,
+        decoded_outside: decoded_outside(&depth, gt),
         marker_confidence: decoded.report.marker_confidence.unwrap_or(f64::NAN),
-        median_px_within_period: percentile(&dpx_mod, 0.5),
+        median_px_within_period: d.median_px_within_period,
     })
 }
 
@@ -188,26 +148,11 @@ fn row(label: &str, f: &Result<Figures, String>) -> String {
 
 const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf | med px mod λ |";
 
-struct Setup {
-    rig: SimRig,
-    tri: Triangulator,
-}
-
-fn setup() -> Setup {
-    let rig = SimRig::default_booth();
-    let tri = Triangulator::new(&rig.calibration).expect("the default booth triangulates");
-    Setup { rig, tri }
-}
-
-fn trace(s: &Setup, scene: &Scene) -> GeometryBuffer {
-    s.rig.trace(scene).expect("default scenes trace")
-}
-
 #[test]
 #[ignore = "target not met yet: face σ 2 DN median 0.074 mm (met), RMS 0.89 mm, coverage 77.9 %, gross 0.98 %"]
 fn face_meets_the_issue_targets() {
-    let s = setup();
-    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
     let f = measure(&s.rig, &face, &s.tri, &Condition::default()).expect("face decodes");
     println!("{HEADER}\n{}", row("face, σ 2 DN (default)", &Ok(f)));
     assert!(
@@ -231,8 +176,8 @@ fn face_meets_the_issue_targets() {
 /// Decodes `scene` under the default condition and checks the issue's plane/sphere targets:
 /// RMS ≤ 0.15 mm, no pixel off by > 2 mm (the sphere's limb included), ≥ 95 % coverage.
 fn check_rms_within_0_15_mm_and_no_gross_errors(name: &str, scene: Scene) {
-    let s = setup();
-    let g = trace(&s, &scene);
+    let s = Booth::default_booth();
+    let g = s.trace(&scene);
     let f = measure(&s.rig, &g, &s.tri, &Condition::default()).expect("scene decodes");
     println!("{HEADER}\n{}", row(name, &Ok(f)));
     assert!(
@@ -266,10 +211,10 @@ fn sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
 
 #[test]
 fn seed_accuracy_table() {
-    let s = setup();
-    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
-    let plane = trace(&s, &Scene::default_plane());
-    let sphere = trace(&s, &Scene::default_sphere());
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
+    let plane = s.trace(&Scene::default_plane());
+    let sphere = s.trace(&Scene::default_sphere());
     let d = Condition::default;
     let mut lines = vec![HEADER.to_owned()];
     for (name, g) in [("face", &face), ("plane", &plane), ("sphere", &sphere)] {
@@ -390,11 +335,7 @@ fn seed_accuracy_table() {
     let Codec::Seed(seed) = pattern.codec else {
         unreachable!("default_seed is a seed pattern")
     };
-    let frames: Vec<_> = slides(&pattern)
-        .iter()
-        .enumerate()
-        .map(|(i, sl)| face.capture(&sl.image, 11 + i as u64).normalized)
-        .collect();
+    let frames = capture(&s.rig, &face, &pattern, &s.rig.camera).expect("capture");
     let mut times = Vec::new();
     for _ in 0..7 {
         let t0 = std::time::Instant::now();
@@ -428,8 +369,8 @@ fn dump_face_intermediates() {
     let Some(dir) = std::env::var_os("SEED_DEBUG_DIR") else {
         return;
     };
-    let s = setup();
-    let face = trace(&s, &Scene::default_face().expect("embedded face mesh"));
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
     let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
     let Codec::Seed(seed) = pattern.codec else {
         unreachable!()
@@ -444,15 +385,7 @@ fn dump_face_intermediates() {
         response_gamma: env("SEED_GAMMA", 1.0),
         ..s.rig.camera
     };
-    let frames: Vec<_> = slides(&pattern)
-        .iter()
-        .enumerate()
-        .map(|(i, sl)| {
-            face.capture_with(&sl.image, 11 + i as u64, &camera, &s.rig.projector)
-                .expect("capture")
-                .normalized
-        })
-        .collect();
+    let frames = capture(&s.rig, &face, &pattern, &camera).expect("capture");
     let gt = face.ground_truth();
     let d = SeedTuning::default();
     let tuning = SeedTuning {
@@ -732,13 +665,13 @@ fn dump_face_intermediates() {
 #[test]
 #[ignore]
 fn print_projector_column_ranges() {
-    let s = setup();
+    let s = Booth::default_booth();
     for (name, scene) in [
         ("face", Scene::default_face().expect("face")),
         ("plane", Scene::default_plane()),
         ("sphere", Scene::default_sphere()),
     ] {
-        let g = trace(&s, &scene);
+        let g = s.trace(&scene);
         let gt = g.ground_truth();
         let cols: Vec<f64> = (0..gt.both_see.len())
             .filter(|&i| gt.both_see[i])
@@ -771,17 +704,13 @@ fn print_stage_times() {
             self.0 = now;
         }
     }
-    let s = setup();
-    let face = trace(&s, &Scene::default_face().expect("face"));
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("face"));
     let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
     let Codec::Seed(seed) = pattern.codec else {
         unreachable!()
     };
-    let frames: Vec<_> = slides(&pattern)
-        .iter()
-        .enumerate()
-        .map(|(i, sl)| face.capture(&sl.image, 11 + i as u64).normalized)
-        .collect();
+    let frames = capture(&s.rig, &face, &pattern, &s.rig.camera).expect("capture");
     for _ in 0..3 {
         let mut clock = Clock(std::time::Instant::now(), Vec::new());
         let _ = decode_tuned(

@@ -1,0 +1,161 @@
+//! Ground-truth accuracy statistics shared by the codec accuracy tests
+//! (`tests/tests/seed_accuracy.rs`, `tests/tests/phase_shift_accuracy.rs`): the simulated booth,
+//! capturing every slide of a pattern, and depth / projector-column errors against the
+//! simulator's exact answer over a pixel mask.
+
+use rig_calibration::triangulate::Triangulator;
+use rig_fringe::{GrayF32, PatternDescription, slides};
+use rig_sim::{CameraSettings, GeometryBuffer, GroundTruth, Scene, SimRig};
+
+/// A depth error above this (mm) is a gross error.
+pub const GROSS_MM: f64 = 2.0;
+
+/// The simulated booth and its triangulator.
+pub struct Booth {
+    /// The rig (camera, projector, calibration).
+    pub rig: SimRig,
+    /// Triangulation with the rig's exact calibration.
+    pub tri: Triangulator,
+}
+
+impl Booth {
+    /// `SimRig::default_booth` (face at ~600 mm, 1280×1024, baseline ~200 mm).
+    pub fn default_booth() -> Self {
+        let rig = SimRig::default_booth();
+        let tri = Triangulator::new(&rig.calibration).expect("the default booth triangulates");
+        Self { rig, tri }
+    }
+
+    /// Ray-casts `scene` from the booth's camera.
+    pub fn trace(&self, scene: &Scene) -> GeometryBuffer {
+        self.rig.trace(scene).expect("default scenes trace")
+    }
+}
+
+/// Every slide of `pattern` captured on `geometry` by `camera` (noise seeded per slide, so a
+/// capture is deterministic), as normalised frames; `Err` carries the error's text.
+pub fn capture(
+    rig: &SimRig,
+    geometry: &GeometryBuffer,
+    pattern: &PatternDescription,
+    camera: &CameraSettings,
+) -> Result<Vec<GrayF32>, String> {
+    slides(pattern)
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            geometry
+                .capture_with(&s.image, 11 + i as u64, camera, &rig.projector)
+                .map(|f| f.normalized)
+                .map_err(|e| e.to_string())
+        })
+        .collect()
+}
+
+/// The `q` quantile (0..=1, nearest rank) of ascending `sorted`; NaN when empty.
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Errors of one decode over one pixel mask.
+#[derive(Debug, Clone, Copy)]
+pub struct DepthFigures {
+    /// Pixels in the mask.
+    pub pixels: usize,
+    /// Median |Δz| (mm) over the reconstructed pixels of the mask.
+    pub median_mm: f64,
+    /// RMS |Δz| (mm).
+    pub rms_mm: f64,
+    /// Largest |Δz| (mm).
+    pub max_mm: f64,
+    /// Reconstructed fraction of the mask's pixels.
+    pub coverage: f64,
+    /// Reconstructed pixels off by more than [`GROSS_MM`].
+    pub gross: usize,
+    /// Median |Δx'| (projector px).
+    pub median_px: f64,
+    /// RMS |Δx'| (projector px).
+    pub rms_px: f64,
+    /// Median |Δx'| after removing whole fringe periods (projector px): the phase accuracy
+    /// without cycle errors.
+    pub median_px_within_period: f64,
+}
+
+impl DepthFigures {
+    /// Fraction of the reconstructed pixels off by more than [`GROSS_MM`].
+    pub fn gross_fraction(&self) -> f64 {
+        self.gross as f64 / ((self.coverage * self.pixels as f64).max(1.0))
+    }
+}
+
+/// Depth (`depth`, mm, NaN = none) and projector column (`px`) errors against `gt` over the
+/// pixels where `mask` is true; `period_px` is the finest fringe period (projector px) for
+/// [`DepthFigures::median_px_within_period`] (`f64::INFINITY`: whole periods are not removed).
+pub fn depth_figures(
+    depth: &[f32],
+    px: &[f32],
+    gt: &GroundTruth,
+    mask: &[bool],
+    period_px: f64,
+) -> DepthFigures {
+    let (mut dz, mut dpx, mut dpx_mod) = (Vec::new(), Vec::new(), Vec::new());
+    let mut pixels = 0usize;
+    for i in (0..depth.len()).filter(|&i| mask[i]) {
+        pixels += 1;
+        let z = depth[i];
+        if z.is_finite() {
+            dz.push((f64::from(z) - gt.depth_mm[i]).abs());
+            let e = f64::from(px[i]) - gt.projector_x[i];
+            dpx.push(e.abs());
+            let within = if period_px.is_finite() {
+                e - period_px * (e / period_px).round()
+            } else {
+                e
+            };
+            dpx_mod.push(within.abs());
+        }
+    }
+    let n = dz.len().max(1) as f64;
+    let rms_mm = (dz.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let rms_px = (dpx.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
+    let gross = dz.iter().filter(|&&e| e > GROSS_MM).count();
+    for v in [&mut dz, &mut dpx, &mut dpx_mod] {
+        v.sort_by(f64::total_cmp);
+    }
+    DepthFigures {
+        pixels,
+        median_mm: percentile(&dz, 0.5),
+        rms_mm,
+        max_mm: dz.last().copied().unwrap_or(f64::NAN),
+        coverage: dz.len() as f64 / pixels.max(1) as f64,
+        gross,
+        median_px: percentile(&dpx, 0.5),
+        rms_px,
+        median_px_within_period: percentile(&dpx_mod, 0.5),
+    }
+}
+
+/// Pixels given a depth although camera and projector do not both see them.
+pub fn decoded_outside(depth: &[f32], gt: &GroundTruth) -> usize {
+    depth
+        .iter()
+        .zip(&gt.both_see)
+        .filter(|&(z, &seen)| !seen && z.is_finite())
+        .count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentile_is_nearest_rank() {
+        assert!(percentile(&[], 0.5).is_nan());
+        assert_eq!(percentile(&[1.0, 2.0, 3.0, 4.0, 5.0], 0.5), 3.0);
+        assert_eq!(percentile(&[1.0, 2.0, 3.0, 4.0, 5.0], 1.0), 5.0);
+        assert_eq!(percentile(&[1.0, 2.0, 3.0, 4.0], 0.0), 1.0);
+    }
+}
