@@ -178,8 +178,9 @@ fn chosen() -> PatternDescription {
 }
 
 #[test]
-#[ignore = "target not met yet: face RMS over both_see 0.171 mm > 0.15 mm and 40 pixels > 2 mm \
-            (occlusion-edge mixing, dim pixels); over interior(2) RMS 0.116 mm, 3 pixels > 2 mm"]
+#[ignore = "target not met yet: face σ 2 DN over both_see RMS 0.348 mm > 0.15 mm, 97.67 %, \
+            44 pixels > 2 mm (up to 199 mm; occlusion edges, dim pixels); over interior(2) RMS \
+            0.330 mm, 7 pixels > 2 mm; median 0.048 mm"]
 fn face_meets_the_issue_targets() {
     let s = Booth::default_booth();
     let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
@@ -210,8 +211,8 @@ fn plane_rms_within_0_05_mm_and_no_gross_errors() {
 }
 
 #[test]
-#[ignore = "target not met yet: sphere RMS over both_see 0.37 mm (3 pixels > 2 mm, up to 183 mm, \
-            2 of them in interior(2)); median 0.029 mm"]
+#[ignore = "target not met yet: sphere σ 2 DN over both_see RMS 0.087 mm > 0.05 mm, 97.78 %, \
+            no pixel > 2 mm (max 1.74 mm); median 0.029 mm"]
 fn sphere_rms_within_0_05_mm_and_no_gross_limb_errors() {
     plane_or_sphere_meets_the_targets("sphere", &Scene::default_sphere());
 }

@@ -328,82 +328,63 @@ async fn capture_over_http_matches_ground_truth() {
 
     // Validation and errors: typed JSON bodies, no path escapes the store.
     let get = |path: &str| c.get(format!("{}{path}", s.base)).send();
-    assert_eq!(
-        error_code(get("/api/v1/captures/not-an-id").await.unwrap(), 400).await,
-        "invalid_id"
-    );
-    assert_eq!(
-        error_code(get("/api/v1/captures/..%2F..%2Fetc").await.unwrap(), 400).await,
-        "invalid_id"
-    );
-    assert_eq!(
-        error_code(
-            get(&format!("/api/v1/captures/{id}/files/..%2Fcapture.json"))
-                .await
-                .unwrap(),
-            400
-        )
-        .await,
-        "invalid_file_name"
-    );
-    assert_eq!(
-        error_code(
-            get(&format!("/api/v1/captures/{id}/files/nope.png"))
-                .await
-                .unwrap(),
-            404
-        )
-        .await,
-        "not_found"
-    );
-    assert_eq!(
-        error_code(
-            get("/api/v1/captures/20200101T000000Z-aaaaaa")
-                .await
-                .unwrap(),
-            404
-        )
-        .await,
-        "not_found"
-    );
-    assert_eq!(
-        error_code(get("/api/v1/captures?limit=0").await.unwrap(), 400).await,
-        "invalid_limit"
-    );
-    assert_eq!(
-        error_code(get("/api/v1/captures?limit=abc").await.unwrap(), 400).await,
-        "invalid_limit"
-    );
-    assert_eq!(
-        error_code(get("/api/v1/captures?after=garbage").await.unwrap(), 400).await,
-        "invalid_cursor"
-    );
-    assert_eq!(
-        error_code(get("/api/v1/captures?subject=..").await.unwrap(), 400).await,
-        "invalid_subject"
-    );
-    assert_eq!(
-        error_code(get("/api/v1/captures?bogus=1").await.unwrap(), 400).await,
-        "invalid_query"
-    );
-    assert_eq!(
-        error_code(get("/nope").await.unwrap(), 404).await,
-        "not_found"
-    );
-    let bad_body = c
-        .post(format!("{}/api/v1/captures", s.base))
-        .body("{not json")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(error_code(bad_body, 400).await, "invalid_body");
-    let bad_subject = c
-        .post(format!("{}/api/v1/captures", s.base))
-        .body(r#"{"subject": "../x"}"#)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(error_code(bad_subject, 400).await, "invalid_subject");
+    let bad_gets = [
+        ("/api/v1/captures/not-an-id".to_owned(), 400, "invalid_id"),
+        (
+            "/api/v1/captures/..%2F..%2Fetc".to_owned(),
+            400,
+            "invalid_id",
+        ),
+        (
+            format!("/api/v1/captures/{id}/files/..%2Fcapture.json"),
+            400,
+            "invalid_file_name",
+        ),
+        (
+            format!("/api/v1/captures/{id}/files/nope.png"),
+            404,
+            "not_found",
+        ),
+        (
+            "/api/v1/captures/20200101T000000Z-aaaaaa".to_owned(),
+            404,
+            "not_found",
+        ),
+        ("/api/v1/captures?limit=0".to_owned(), 400, "invalid_limit"),
+        (
+            "/api/v1/captures?limit=abc".to_owned(),
+            400,
+            "invalid_limit",
+        ),
+        (
+            "/api/v1/captures?after=garbage".to_owned(),
+            400,
+            "invalid_cursor",
+        ),
+        (
+            "/api/v1/captures?subject=..".to_owned(),
+            400,
+            "invalid_subject",
+        ),
+        ("/api/v1/captures?bogus=1".to_owned(), 400, "invalid_query"),
+        ("/nope".to_owned(), 404, "not_found"),
+    ];
+    for (path, status, code) in &bad_gets {
+        let resp = get(path).await.unwrap();
+        assert_eq!(error_code(resp, *status).await, *code, "GET {path}");
+    }
+    for (body, code) in [
+        ("{not json", "invalid_body"),
+        (r#"{"subject": "../x"}"#, "invalid_subject"),
+    ] {
+        let resp = c
+            .post(format!("{}/api/v1/captures", s.base))
+            .body(body)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(error_code(resp, 400).await, code, "POST {body}");
+    }
     let put = c
         .put(format!("{}/api/v1/status", s.base))
         .send()

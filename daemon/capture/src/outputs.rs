@@ -1,10 +1,11 @@
 //! The files of a stored capture, encoded in memory (the store checksums what it writes):
-//! raw frames (`frames/NNN.png`), `depth.tiff` (float32 mm, NaN = none), `mask.png`,
+//! raw frames (`frames/NNN.png`), `depth.tiff` (float32 mm, NaN = none), `depth.png` (colour
+//! preview), `mask.png`,
 //! `texture.png`, `mesh.ply`, `mesh.glb`, `pattern.json`, `calibration.json`, `report.json`.
 //! OBJ/VRML and the decoder intermediates are left to `rigd reconstruct`.
 
 use image::ImageEncoder;
-use rig_fringe::{PatternDescription, StageObserver};
+use rig_fringe::{IntermediateKind, PatternDescription, StageObserver};
 use rig_hal::{Clock, Frame, MonoTime, Pixels};
 use rig_recon::Reconstruction;
 use rig_recon::export::ply::PlyContent;
@@ -45,16 +46,27 @@ impl StageObserver for StageClock<'_> {
     }
 }
 
-fn png_gray8(width: u32, height: u32, data: &[u8]) -> Result<Vec<u8>, String> {
+/// A PNG of `data` (`width × height` pixels of `colour`), fast compression: captures are
+/// written on the trigger-to-stored path.
+fn png(
+    width: u32,
+    height: u32,
+    data: &[u8],
+    colour: image::ExtendedColorType,
+) -> Result<Vec<u8>, String> {
     let mut out = Vec::new();
     image::codecs::png::PngEncoder::new_with_quality(
         &mut out,
         image::codecs::png::CompressionType::Fast,
         image::codecs::png::FilterType::Sub,
     )
-    .write_image(data, width, height, image::ExtendedColorType::L8)
+    .write_image(data, width, height, colour)
     .map_err(|e| e.to_string())?;
     Ok(out)
+}
+
+fn png_gray8(width: u32, height: u32, data: &[u8]) -> Result<Vec<u8>, String> {
+    png(width, height, data, image::ExtendedColorType::L8)
 }
 
 fn png_frame(frame: &Frame) -> Result<Vec<u8>, String> {
@@ -62,20 +74,12 @@ fn png_frame(frame: &Frame) -> Result<Vec<u8>, String> {
         Pixels::Gray8(v) => png_gray8(frame.width, frame.height, v),
         Pixels::Gray16(v) => {
             let bytes: Vec<u8> = v.iter().flat_map(|p| p.to_ne_bytes()).collect();
-            let mut out = Vec::new();
-            image::codecs::png::PngEncoder::new_with_quality(
-                &mut out,
-                image::codecs::png::CompressionType::Fast,
-                image::codecs::png::FilterType::Sub,
-            )
-            .write_image(
-                &bytes,
+            png(
                 frame.width,
                 frame.height,
+                &bytes,
                 image::ExtendedColorType::L16,
             )
-            .map_err(|e| e.to_string())?;
-            Ok(out)
         }
     }
 }
@@ -104,6 +108,12 @@ pub fn encode_outputs(
     }
     let (w, h) = rec.depth_mm.dimensions();
     files.push(("depth.tiff".into(), tiff_f32(w, h, rec.depth_mm.as_raw())?));
+    // The depth as a colour-mapped preview (viridis over the robust depth range) for browsers.
+    let depth_preview = rig_recon::output::colour_map(&rec.depth_mm, IntermediateKind::Scalar);
+    files.push((
+        "depth.png".into(),
+        png(w, h, depth_preview.as_raw(), image::ExtendedColorType::Rgb8)?,
+    ));
     let mask: Vec<u8> = (0..(w as usize * h as usize))
         .map(|i| if rec.measured(i) { 255 } else { 0 })
         .collect();

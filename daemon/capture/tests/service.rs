@@ -136,6 +136,7 @@ async fn stale_frames_are_rejected_and_never_stored() {
     assert_eq!(record.metadata["sync"]["steps"][0]["rejected"], 2);
     for name in [
         "depth.tiff",
+        "depth.png",
         "mask.png",
         "mesh.ply",
         "mesh.glb",

@@ -129,11 +129,19 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
     notifier.status("opening devices");
     let booth_settings = settings.clone();
     let booth = tokio::task::spawn_blocking(move || crate::booth::build(&booth_settings)).await??;
-    let reconstructor = rig_recon::Reconstructor::new(
-        &booth.calibration.file.calibration,
-        rig_recon::ReconOptions::default(),
-    )
-    .context("the calibration cannot be used for reconstruction")?;
+    // The codecs decode linear intensities: undo the calibrated radiometric response on the
+    // camera frames when the calibration has one (`rigd calibrate response`). The column table
+    // stays off: it costs ~2.6 s CPU at every start for ~25 ms per capture.
+    let recon_options = rig_recon::ReconOptions {
+        linearise_with: booth.calibration.file.response.clone(),
+        ..rig_recon::ReconOptions::default()
+    };
+    if recon_options.linearise_with.is_some() {
+        tracing::info!("linearising camera frames with the calibration's response curve");
+    }
+    let reconstructor =
+        rig_recon::Reconstructor::new(&booth.calibration.file.calibration, recon_options)
+            .context("the calibration cannot be used for reconstruction")?;
     let now = Timestamp::from_unix_ms(booth.clock.wall_unix_ms()).context("system clock")?;
     let session = SessionId::generate(now).context("session id")?;
     let default_subject =
