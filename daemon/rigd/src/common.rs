@@ -8,16 +8,25 @@ use rig_recon::output::StageTiming;
 use std::path::Path;
 use std::time::Instant;
 
-/// Logs to stderr with the given filter (`RUST_LOG` wins when set).
+/// Logs to stderr with the given filter (`RUST_LOG` wins when set). Colours only on a
+/// terminal; under systemd (stderr is the journal, `JOURNAL_STREAM` set) without our own
+/// timestamps, since the journal stamps every line.
 pub fn init_logging(filter: &str) {
+    use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .or_else(|_| tracing_subscriber::EnvFilter::try_new(filter))
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
+    let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
-        .with_target(false)
-        .try_init();
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_target(false);
+    // A second initialisation (tests) keeps the first subscriber: nothing to report.
+    let _ = if std::env::var_os("JOURNAL_STREAM").is_some() {
+        builder.without_time().try_init()
+    } else {
+        builder.try_init()
+    };
 }
 
 /// Loads a calibration in any supported format, detected from the text: the rigd JSON file
