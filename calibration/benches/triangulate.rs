@@ -4,46 +4,13 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use nalgebra::{Point3, Rotation3, Vector3};
-use rig_calibration::{
-    Calibration, Distortion, Intrinsics, RigidTransform, Triangulator, normals_from_points,
-};
+use nalgebra::{Point3, Vector3};
+use rig_calibration::{Calibration, Distortion, Triangulator, normals_from_points};
 use std::hint::black_box;
 
-fn calibration(projector_distortion: Distortion) -> Calibration {
-    Calibration {
-        camera: Intrinsics {
-            width: 1280,
-            height: 1024,
-            fx: 1500.0,
-            fy: 1500.0,
-            cx: 639.5,
-            cy: 511.5,
-            skew: 0.0,
-            distortion: Distortion {
-                k1: -0.1,
-                k2: 0.05,
-                p1: 0.0005,
-                p2: -0.0003,
-                k3: 0.0,
-            },
-        },
-        projector: Intrinsics {
-            width: 1280,
-            height: 800,
-            fx: 1800.0,
-            fy: 1800.0,
-            cx: 640.0,
-            cy: 780.0,
-            skew: 0.0,
-            distortion: projector_distortion,
-        },
-        projector_from_camera: RigidTransform {
-            rotation: Rotation3::from_euler_angles(0.02, 0.25, 0.01),
-            translation_mm: Vector3::new(-180.0, 5.0, 30.0),
-        },
-    }
-}
+#[path = "../tests/support/bench_rig.rs"]
+mod bench_rig;
+use bench_rig::calibration;
 
 /// Projector columns of a plane 600 mm in front of the camera, tilted.
 fn columns_of_plane(calibration: &Calibration, triangulator: &Triangulator) -> Vec<f32> {

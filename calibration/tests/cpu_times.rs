@@ -4,11 +4,14 @@
 //! --nocapture`. Prints only; performance is never asserted.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use nalgebra::{Point3, Rotation3, Vector3};
-use rig_calibration::{
-    Calibration, Distortion, Intrinsics, RigidTransform, Triangulator, normals_from_points,
-};
+use nalgebra::{Point3, Vector3};
+use rig_calibration::{Distortion, Triangulator, normals_from_points};
 use std::hint::black_box;
+
+mod support {
+    pub mod bench_rig;
+}
+use support::bench_rig::calibration;
 
 /// Process CPU time so far (s): utime + stime of `/proc/self/stat`, in clock ticks of 10 ms.
 fn cpu_seconds() -> f64 {
@@ -27,42 +30,6 @@ fn cpu_ms_per_run(runs: u32, mut f: impl FnMut()) -> f64 {
         f();
     }
     (cpu_seconds() - start) * 1e3 / f64::from(runs)
-}
-
-/// The criterion bench's rig (`benches/triangulate.rs`).
-fn calibration(projector_distortion: Distortion) -> Calibration {
-    Calibration {
-        camera: Intrinsics {
-            width: 1280,
-            height: 1024,
-            fx: 1500.0,
-            fy: 1500.0,
-            cx: 639.5,
-            cy: 511.5,
-            skew: 0.0,
-            distortion: Distortion {
-                k1: -0.1,
-                k2: 0.05,
-                p1: 0.0005,
-                p2: -0.0003,
-                k3: 0.0,
-            },
-        },
-        projector: Intrinsics {
-            width: 1280,
-            height: 800,
-            fx: 1800.0,
-            fy: 1800.0,
-            cx: 640.0,
-            cy: 780.0,
-            skew: 0.0,
-            distortion: projector_distortion,
-        },
-        projector_from_camera: RigidTransform {
-            rotation: Rotation3::from_euler_angles(0.02, 0.25, 0.01),
-            translation_mm: Vector3::new(-180.0, 5.0, 30.0),
-        },
-    }
 }
 
 #[test]
