@@ -70,6 +70,20 @@ async fn start() -> Server {
     }
 }
 
+impl Server {
+    /// `GET path` (`/...` on this server), expecting a JSON body.
+    async fn get_json(&self, path: &str) -> serde_json::Value {
+        self.client
+            .get(format!("{}{path}", self.base))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap()
+    }
+}
+
 /// Reads server-sent events until one of type `kind`; returns its data.
 async fn wait_event(
     events: &mut reqwest::Response,
@@ -177,14 +191,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 async fn capture_over_http_matches_ground_truth() {
     let s = start().await;
     let c = &s.client;
-    let health: serde_json::Value = c
-        .get(format!("{}/healthz", s.base))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let health = s.get_json("/healthz").await;
     assert_eq!(health["status"], "ok");
 
     let mut events = c
@@ -211,14 +218,7 @@ async fn capture_over_http_matches_ground_truth() {
         .await
         .unwrap();
     assert_eq!(error_code(busy, 409).await, "busy");
-    let status: serde_json::Value = c
-        .get(format!("{}/api/v1/status", s.base))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let status = s.get_json("/api/v1/status").await;
     assert_ne!(status["state"], "idle");
     assert_eq!(status["devices"]["camera"]["up"], true);
 
@@ -228,27 +228,10 @@ async fn capture_over_http_matches_ground_truth() {
     assert_eq!(stored["id"], id.as_str());
 
     // Listed, with its files.
-    let list: serde_json::Value = c
-        .get(format!(
-            "{}/api/v1/captures?subject=S-0001&limit=10",
-            s.base
-        ))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let list = s.get_json("/api/v1/captures?subject=S-0001&limit=10").await;
     assert_eq!(list["items"].as_array().unwrap().len(), 1);
     assert_eq!(list["items"][0]["id"], id.as_str());
-    let record: serde_json::Value = c
-        .get(format!("{}/api/v1/captures/{id}", s.base))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let record = s.get_json(&format!("/api/v1/captures/{id}")).await;
     assert_eq!(record["subject"], "S-0001");
     assert!(
         record["files"]
@@ -284,14 +267,9 @@ async fn capture_over_http_matches_ground_truth() {
     std::fs::write(&path, &tiff).unwrap();
     let depth = rig_recon::output::read_f32_tiff(&path).unwrap();
 
-    let report: serde_json::Value = c
-        .get(format!("{}/api/v1/captures/{id}/files/report.json", s.base))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let report = s
+        .get_json(&format!("/api/v1/captures/{id}/files/report.json"))
+        .await;
     eprintln!("report: {report}");
     let mask_png = c
         .get(format!("{}/api/v1/captures/{id}/files/mask.png", s.base))
