@@ -3,8 +3,13 @@
 //! centre-seeded orders of stage 5 are kept for comparison). The frames are the seed slides
 //! seen through an analytic camera mapping (a perspective-like stretch plus a face-sized bump,
 //! albedo spots, 8-bit quantisation) so the bench needs no simulator.
+//!
+//! Before the criterion runs it prints a per-stage table of wall-clock and process CPU time
+//! (all threads, `CLOCK_PROCESS_CPUTIME_ID`), medians over [`CPU_REPORT_RUNS`] decodes, on the
+//! default rayon pool (both cores) and on a one-thread pool; the machine is shared, so read
+//! the wall times beside the load average it prints.
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group};
 use rig_fringe::seed::filter::{LowPass, Plane};
 use rig_fringe::seed::{
     SeedTuning, decode_tuned, difference, frequency, gabor, marker, residues, unwrap,
@@ -14,6 +19,7 @@ use rig_fringe::{
     Codec, DecodeOptions, GrayF32, PatternDescription, ProjectorSize, SeedPattern, UnwrapOrder,
 };
 use std::hint::black_box;
+use std::time::{Duration, Instant};
 
 const W: u32 = 1280;
 const H: u32 = 1024;
@@ -53,6 +59,81 @@ fn frames() -> (PatternDescription, SeedPattern, Vec<GrayF32>) {
         image::Luma([quantise(0.12 * a + 0.8 * a * seed_intensity(&seed, px, py))])
     });
     (pattern, seed, vec![texture, structure])
+}
+
+/// Decodes timed for the per-stage table.
+const CPU_REPORT_RUNS: usize = 15;
+
+/// CPU time of this process so far (user + system, all threads).
+fn process_cpu_time() -> Duration {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ProcessCPUTime);
+    Duration::new(t.tv_sec as u64, t.tv_nsec as u32)
+}
+
+/// Records wall and CPU time between consecutive stage ends.
+struct StageClock {
+    wall: Instant,
+    cpu: Duration,
+    stages: Vec<(&'static str, Duration, Duration)>,
+}
+
+impl StageClock {
+    fn start() -> Self {
+        Self {
+            wall: Instant::now(),
+            cpu: process_cpu_time(),
+            stages: Vec::new(),
+        }
+    }
+}
+
+impl rig_fringe::StageObserver for StageClock {
+    fn stage_done(&mut self, stage: &'static str) {
+        let (wall, cpu) = (Instant::now(), process_cpu_time());
+        self.stages
+            .push((stage, wall - self.wall, cpu.saturating_sub(self.cpu)));
+        (self.wall, self.cpu) = (wall, cpu);
+    }
+}
+
+fn median_ms(mut v: Vec<Duration>) -> f64 {
+    v.sort();
+    v.get(v.len() / 2)
+        .map_or(f64::NAN, |d| d.as_secs_f64() * 1e3)
+}
+
+/// Prints the per-stage wall / CPU table of the default decode.
+fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, frames: &[GrayF32]) {
+    let tuning = SeedTuning::default();
+    let options = DecodeOptions::default();
+    let mut runs: Vec<Vec<(&'static str, Duration, Duration)>> = Vec::new();
+    for _ in 0..CPU_REPORT_RUNS {
+        let mut clock = StageClock::start();
+        let _ = decode_tuned(pattern, seed, frames, &options, &tuning, &mut clock);
+        let total = clock
+            .stages
+            .iter()
+            .fold((Duration::ZERO, Duration::ZERO), |(w, c), s| {
+                (w + s.1, c + s.2)
+            });
+        clock.stages.push(("total", total.0, total.1));
+        runs.push(clock.stages);
+    }
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!(
+        "seed decode stages, {label}, median of {CPU_REPORT_RUNS} (load average {})",
+        load.split_whitespace()
+            .take(3)
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    println!("| stage | wall ms | CPU ms |");
+    let Some(first) = runs.first() else { return };
+    for (k, (name, _, _)) in first.iter().enumerate() {
+        let wall = median_ms(runs.iter().filter_map(|r| r.get(k).map(|s| s.1)).collect());
+        let cpu = median_ms(runs.iter().filter_map(|r| r.get(k).map(|s| s.2)).collect());
+        println!("| {name} | {wall:.1} | {cpu:.1} |");
+    }
 }
 
 fn bench(c: &mut Criterion) {
@@ -100,6 +181,7 @@ fn bench(c: &mut Criterion) {
     });
     let period = frequency::fringe_period_from_row_spectrum(&diff).unwrap_or(20.0);
     let envelope = LowPass::gaussian(tuning.sigma_x_periods * period, tuning.sigma_y_px);
+    let fit_window = LowPass::gaussian(tuning.fit_sigma_x_periods * period, tuning.sigma_y_px);
     g.bench_function("3a Gabor pass", |b| {
         b.iter(|| gabor::gabor_wrapped_phase(black_box(&diff), period, envelope))
     });
@@ -113,7 +195,7 @@ fn bench(c: &mut Criterion) {
                 black_box(&normalised),
                 &signal,
                 &gab.phase,
-                envelope,
+                fit_window,
                 1,
             )
         })
@@ -122,7 +204,7 @@ fn bench(c: &mut Criterion) {
         &normalised,
         &signal,
         &gab.phase,
-        envelope,
+        fit_window,
         tuning.fit_iterations,
     );
     let valid: Vec<bool> = fit.phase.data.iter().map(|p| p.is_finite()).collect();
@@ -190,4 +272,16 @@ fn bench(c: &mut Criterion) {
 }
 
 criterion_group!(benches, bench);
-criterion_main!(benches);
+
+fn main() {
+    let (pattern, seed, frames) = frames();
+    stage_report("default pool", &pattern, &seed, &frames);
+    match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+        Ok(pool) => pool.install(|| stage_report("one thread", &pattern, &seed, &frames)),
+        Err(e) => println!("no one-thread pool: {e}"),
+    }
+    if std::env::var_os("SEED_STAGES_ONLY").is_none() {
+        benches();
+        Criterion::default().configure_from_args().final_summary();
+    }
+}

@@ -160,6 +160,7 @@ pub fn decode_tuned(
         .iter()
         .map(|&m| m.is_finite() && m >= min_mod)
         .collect();
+    observer.stage_done("gabor");
     let signal_count = signal.iter().filter(|&&s| s).count();
     if signal_count < MIN_SIGNAL_PIXELS {
         return Err(DecodeError::NoFringeSignal(format!(
@@ -197,6 +198,7 @@ pub fn decode_tuned(
         };
         (gabor.phase.clone(), amplitude, Plane::filled(w, h, 0.0))
     };
+    observer.stage_done("local_fit");
     let omega = (TAU / period) as f32;
     let (flo, fhi) = tuning.local_frequency_range;
     let fmax = (fhi * omega).min(0.8 * std::f32::consts::PI);
@@ -240,7 +242,7 @@ pub fn decode_tuned(
             *v &= !s;
         }
     }
-    observer.stage_done("gabor");
+    observer.stage_done("masks");
 
     // 4. Residues and branch cuts.
     let residues = residues::find_residues(&phase, &valid);
@@ -442,6 +444,7 @@ pub fn decode_tuned(
     }
     intermediates.push(intermediate("mask", IntermediateKind::Labels, &mask_plane));
 
+    observer.stage_done("outputs");
     let report = DecodeReport {
         codec: "seed".into(),
         fringe_period_camera_px: Some(period),
