@@ -3,37 +3,19 @@
 //! `tests/common`.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
+mod common;
+
+use common::calibration_pattern;
 use nalgebra::Rotation3;
 use rig_calibrate::*;
-use rig_fringe::{
-    Axis, Codec, GrayF32, PatternDescription, PhaseShiftAxis, PhaseShiftPattern, ProjectorSize,
-};
+use rig_fringe::GrayF32;
 use rig_sim::{Scene, SimRig};
 
 #[test]
 fn rig_sim_booth_is_recovered() {
     let rig = SimRig::default_booth();
     let truth = rig.calibration.clone();
-    let mut ps = PhaseShiftPattern::new(vec![
-        PhaseShiftAxis {
-            axis: Axis::Columns,
-            steps: 4,
-            periods_across: vec![32.0, 1.0],
-        },
-        PhaseShiftAxis {
-            axis: Axis::Rows,
-            steps: 4,
-            periods_across: vec![32.0, 1.0],
-        },
-    ]);
-    ps.white_frame = true;
-    let pattern = PatternDescription::new(
-        ProjectorSize {
-            width: truth.projector.width,
-            height: truth.projector.height,
-        },
-        Codec::PhaseShift(ps),
-    );
+    let pattern = calibration_pattern(&truth.projector, 32.0, true);
     let slides = rig_fringe::slides(&pattern);
     // 10 poses: tilts of up to ±30° about x and y at 520–680 mm.
     let tilts: [(f64, f64, f64, f64); 10] = [

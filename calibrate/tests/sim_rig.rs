@@ -6,32 +6,10 @@ mod common;
 use common::*;
 use rig_calibrate::*;
 use rig_calibration::RigidTransform;
-use rig_fringe::{
-    Axis, Codec, GrayF32, PatternDescription, PhaseShiftAxis, PhaseShiftPattern, ProjectorSize,
-};
+use rig_fringe::{Codec, GrayF32, PatternDescription};
 
 fn pattern(white_frame: bool) -> PatternDescription {
-    let proj = projector_1280();
-    let mut ps = PhaseShiftPattern::new(vec![
-        PhaseShiftAxis {
-            axis: Axis::Columns,
-            steps: 4,
-            periods_across: vec![32.0, 1.0],
-        },
-        PhaseShiftAxis {
-            axis: Axis::Rows,
-            steps: 4,
-            periods_across: vec![20.0, 1.0],
-        },
-    ]);
-    ps.white_frame = white_frame;
-    PatternDescription::new(
-        ProjectorSize {
-            width: proj.width,
-            height: proj.height,
-        },
-        Codec::PhaseShift(ps),
-    )
+    calibration_pattern(&projector_1280(), 20.0, white_frame)
 }
 
 fn render_views(

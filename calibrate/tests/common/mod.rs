@@ -12,7 +12,38 @@
 use nalgebra::{Point2, Point3, Rotation3, Vector2, Vector3};
 use rig_calibrate::BoardSpec;
 use rig_calibration::{Distortion, Intrinsics, RigidTransform};
-use rig_fringe::GrayF32;
+use rig_fringe::{
+    Axis, Codec, GrayF32, PatternDescription, PhaseShiftAxis, PhaseShiftPattern, ProjectorSize,
+};
+
+/// A calibration sequence for `projector`: 4-step phase shift along columns (32 periods + a
+/// one-period cue), then rows (`row_periods` + a cue), with a white frame first if asked.
+pub fn calibration_pattern(
+    projector: &Intrinsics,
+    row_periods: f64,
+    white_frame: bool,
+) -> PatternDescription {
+    let mut ps = PhaseShiftPattern::new(vec![
+        PhaseShiftAxis {
+            axis: Axis::Columns,
+            steps: 4,
+            periods_across: vec![32.0, 1.0],
+        },
+        PhaseShiftAxis {
+            axis: Axis::Rows,
+            steps: 4,
+            periods_across: vec![row_periods, 1.0],
+        },
+    ]);
+    ps.white_frame = white_frame;
+    PatternDescription::new(
+        ProjectorSize {
+            width: projector.width,
+            height: projector.height,
+        },
+        Codec::PhaseShift(ps),
+    )
+}
 
 /// SplitMix64 + Box–Muller: deterministic test randomness.
 pub struct Rng(u64);

@@ -4,22 +4,13 @@
 // Test helpers outside #[test] functions: a failed setup step should abort the test loudly.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
+mod support;
+
+use support::{rigd, stderr};
+
 use rig_fringe::{DecodeOptions, GrayF32, PatternDescription};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn rigd(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_rigd"));
-    for a in args {
-        cmd.arg(a);
-    }
-    cmd.env_remove("RUST_LOG");
-    cmd.output().expect("rigd runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use std::process::Output;
 
 /// Asserts exit code 1, a message containing every `needle`, and no output folder (nor any
 /// leftover partial folder next to it).

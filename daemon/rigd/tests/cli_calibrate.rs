@@ -4,27 +4,18 @@
 // Test helpers outside #[test] functions: a failed setup step should abort the test loudly.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
+mod support;
+
+use support::{rigd, text};
+
 use rig_calibration::CalibrationFile;
 use rig_fringe::PatternDescription;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn rigd(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_rigd"));
-    for a in args {
-        cmd.arg(a);
-    }
-    cmd.env_remove("RUST_LOG");
-    cmd.output().expect("rigd runs")
-}
-
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
 }
 
 fn within(value: f64, expected: f64, percent: f64) -> bool {

@@ -1,17 +1,11 @@
 //! `rigd patterns --calib`: slides pre-distorted for the calibration's radiometric response.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod support;
 
-fn rigd(args: &[&dyn AsRef<std::ffi::OsStr>]) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_rigd"));
-    for a in args {
-        cmd.arg(a);
-    }
-    cmd.env_remove("RUST_LOG");
-    cmd.output().expect("rigd runs")
-}
+use support::rigd;
+
+use std::path::{Path, PathBuf};
 
 /// A 4-step, 8-period + 1-period phase-shift pattern for a 256×128 projector.
 fn pattern(dir: &Path) -> PathBuf {

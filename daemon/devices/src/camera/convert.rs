@@ -77,6 +77,18 @@ fn check(
     Ok(row)
 }
 
+/// The pixel bytes of each row (stride padding removed), after checking the geometry.
+fn rows(
+    data: &[u8],
+    width: u32,
+    height: u32,
+    stride: usize,
+    bytes_per_pixel: usize,
+) -> Result<impl Iterator<Item = &[u8]>, ConvertError> {
+    let row = check(data, width, height, stride, bytes_per_pixel)?;
+    Ok((0..height as usize).map(move |y| &data[y * stride..y * stride + row]))
+}
+
 /// 8-bit grey (`GREY`) rows, stride removed.
 pub fn grey8_from_grey(
     data: &[u8],
@@ -84,10 +96,9 @@ pub fn grey8_from_grey(
     height: u32,
     stride: usize,
 ) -> Result<Vec<u8>, ConvertError> {
-    let row = check(data, width, height, stride, 1)?;
-    let mut out = Vec::with_capacity(row * height as usize);
-    for y in 0..height as usize {
-        out.extend_from_slice(&data[y * stride..y * stride + row]);
+    let mut out = Vec::with_capacity(width as usize * height as usize);
+    for line in rows(data, width, height, stride, 1)? {
+        out.extend_from_slice(line);
     }
     Ok(out)
 }
@@ -99,10 +110,8 @@ pub fn grey16_from_y16(
     height: u32,
     stride: usize,
 ) -> Result<Vec<u16>, ConvertError> {
-    let row = check(data, width, height, stride, 2)?;
     let mut out = Vec::with_capacity(width as usize * height as usize);
-    for y in 0..height as usize {
-        let line = &data[y * stride..y * stride + row];
+    for line in rows(data, width, height, stride, 2)? {
         out.extend(
             line.chunks_exact(2)
                 .map(|p| u16::from_le_bytes([p[0], p[1]])),
@@ -118,10 +127,8 @@ pub fn grey8_from_yuyv(
     height: u32,
     stride: usize,
 ) -> Result<Vec<u8>, ConvertError> {
-    let row = check(data, width, height, stride, 2)?;
     let mut out = Vec::with_capacity(width as usize * height as usize);
-    for y in 0..height as usize {
-        let line = &data[y * stride..y * stride + row];
+    for line in rows(data, width, height, stride, 2)? {
         out.extend(line.iter().step_by(2));
     }
     Ok(out)
