@@ -15,9 +15,10 @@ use crate::machine::{
     State, SyncReport,
 };
 use crate::outputs::{StageClock, encode_outputs};
-use rig_fringe::{GrayF32, PatternDescription};
+use rig_fringe::{GrayF32, PatternDescription, StageObserver};
 use rig_hal::{Camera, Clock, DeviceError, DeviceKind, Frame, MonoTime, Projector};
 use rig_recon::Reconstructor;
+use rig_recon::output::StageTiming;
 use rig_store::{CaptureId, SessionId, StagedCapture, Store, SubjectId, Timestamp};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -257,6 +258,7 @@ impl CaptureService {
             last_frame: None,
             reconstruction: None,
             capture: None,
+            device_times: DeviceTimes::default(),
         };
         let handle = std::thread::Builder::new()
             .name("rigd-capture".into())
@@ -382,6 +384,44 @@ struct Worker {
         Vec<rig_recon::output::StageTiming>,
     )>,
     capture: Option<(CaptureNumber, CaptureId, MonoTime)>,
+    /// Device time of the capture in flight (see [`DeviceTimes`]).
+    device_times: DeviceTimes,
+}
+
+/// Where a capture's time goes before the reconstruction: summed over its slides (and
+/// re-grabs). With the simulated camera `grab` is the simulated exposure (rendering).
+#[derive(Debug, Clone, Copy, Default)]
+struct DeviceTimes {
+    /// Projector flips (`show`).
+    show: Duration,
+    /// Camera grabs (exposure and transfer; rendering on the simulator).
+    grab: Duration,
+    /// Reading and checking the frame code of every grab.
+    frame_code: Duration,
+    /// Settle waits.
+    wait: Duration,
+}
+
+impl DeviceTimes {
+    /// As `timings_ms` entries (stages `show`, `grab`, `frame_code`, `wait`).
+    fn timings(&self) -> Vec<StageTiming> {
+        [
+            ("show", self.show),
+            ("grab", self.grab),
+            ("frame_code", self.frame_code),
+            ("wait", self.wait),
+        ]
+        .into_iter()
+        .map(|(stage, d)| stage_timing(stage, d))
+        .collect()
+    }
+}
+
+fn stage_timing(stage: &str, d: Duration) -> StageTiming {
+    StageTiming {
+        stage: stage.to_owned(),
+        ms: d.as_secs_f64() * 1e3,
+    }
 }
 
 impl Worker {
@@ -471,6 +511,7 @@ impl Worker {
         self.staged = Some(staged);
         self.frames = vec![None; self.config.machine.slide_count];
         self.capture = Some((capture, id.clone(), started));
+        self.device_times = DeviceTimes::default();
         let _ = reply.send(Ok(id));
         self.execute(actions.into());
         let state = lock(&self.shared.machine).state().clone();
@@ -524,24 +565,28 @@ impl Worker {
                 let Some(slide) = self.slides.get(step) else {
                     return Some(Input::Abort(format!("the pattern has no slide {step}")));
                 };
+                let started = self.shared.clock.now();
                 let stamped = Arc::new(self.config.machine.band.stamp(slide, code));
-                Some(
-                    match self.projector.show(stamped, self.config.flip_timeout) {
-                        Ok(shown) => Input::Shown {
-                            flipped_at: shown.flipped_at,
-                        },
-                        Err(e) => device_failed(&e),
+                let shown = self.projector.show(stamped, self.config.flip_timeout);
+                self.device_times.show += self.shared.clock.now().since(started);
+                Some(match shown {
+                    Ok(shown) => Input::Shown {
+                        flipped_at: shown.flipped_at,
                     },
-                )
+                    Err(e) => device_failed(&e),
+                })
             }
             Action::WaitUntil(at) => {
                 let wait = at.since(self.shared.clock.now());
                 std::thread::sleep(wait);
+                self.device_times.wait += wait;
                 Some(Input::Timer)
             }
-            Action::Grab => Some(match self.camera.grab(self.config.grab_timeout) {
+            Action::Grab => Some(match self.timed_grab() {
                 Ok(frame) => {
+                    let started = self.shared.clock.now();
                     let code = self.config.reader.read(&frame).ok();
+                    self.device_times.frame_code += self.shared.clock.now().since(started);
                     let frame_time = frame.timestamp;
                     self.last_frame = Some(frame);
                     Input::Grabbed { frame_time, code }
@@ -579,7 +624,15 @@ impl Worker {
         }
     }
 
+    fn timed_grab(&mut self) -> Result<Frame, DeviceError> {
+        let started = self.shared.clock.now();
+        let grabbed = self.camera.grab(self.config.grab_timeout);
+        self.device_times.grab += self.shared.clock.now().since(started);
+        grabbed
+    }
+
     fn reconstruct(&mut self) -> Input {
+        let mut clock = StageClock::new(self.shared.clock.as_ref());
         let mut images = Vec::with_capacity(self.frames.len());
         for (i, frame) in self.frames.iter().enumerate() {
             match frame.as_ref().and_then(Frame::to_gray_f32) {
@@ -590,7 +643,7 @@ impl Worker {
                 None => return Input::ReconstructFailed(format!("frame {i} missing or malformed")),
             }
         }
-        let mut clock = StageClock::new(self.shared.clock.as_ref());
+        clock.stage_done("frames_to_float");
         match self
             .config
             .reconstructor
@@ -610,6 +663,7 @@ impl Worker {
         else {
             return Input::StoreFailed("nothing staged".into());
         };
+        let encoding = self.shared.clock.now();
         let frames: Vec<&Frame> = self.frames.iter().flatten().collect();
         let files = match encode_outputs(
             &rec,
@@ -624,12 +678,21 @@ impl Worker {
                 return Input::StoreFailed(e);
             }
         };
+        let writing = self.shared.clock.now();
         for (name, bytes) in &files {
             if let Err(e) = staged.write_file(name, bytes) {
                 let _ = staged.abort();
                 return Input::StoreFailed(error_chain(&e));
             }
         }
+        let written = self.shared.clock.now();
+        // Device steps, then the reconstruction's stages, then encoding and writing (the
+        // commit's fsyncs and rename come after `capture.json` is written: the stored event's
+        // `elapsed_ms` includes them).
+        let mut all_timings = self.device_times.timings();
+        all_timings.extend(timings.iter().cloned());
+        all_timings.push(stage_timing("encode", writing.since(encoding)));
+        all_timings.push(stage_timing("write", written.since(writing)));
         let machine = lock(&self.shared.machine);
         let sync = serde_json::to_value(machine.sync_report()).unwrap_or_default();
         drop(machine);
@@ -646,7 +709,7 @@ impl Worker {
         );
         metadata.insert(
             "timings_ms".into(),
-            serde_json::to_value(&timings).unwrap_or_default(),
+            serde_json::to_value(&all_timings).unwrap_or_default(),
         );
         match staged.commit(serde_json::Value::Object(metadata)) {
             Ok(_) => Input::Stored,
