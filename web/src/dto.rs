@@ -24,6 +24,29 @@ pub struct Health {
 pub struct DeviceState {
     /// Whether it works.
     pub up: bool,
+    /// Why it is down (the failure that took it down); absent while up.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fault: Option<String>,
+}
+
+impl DeviceState {
+    fn new(up: bool, fault: Option<&String>) -> Self {
+        Self {
+            up,
+            fault: fault.cloned(),
+        }
+    }
+}
+
+/// Free space of the data filesystem against the store's floor.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct StoreState {
+    /// Bytes free (absent: could not be read).
+    pub free_bytes: Option<u64>,
+    /// The floor below which captures are refused (507 `store_full`).
+    pub floor_bytes: u64,
+    /// Whether free space is below the floor now.
+    pub full: bool,
 }
 
 /// The booth's devices.
@@ -60,6 +83,8 @@ pub struct Status {
     pub slide_count: usize,
     /// Device states.
     pub devices: Devices,
+    /// Free space against the floor.
+    pub store: StoreState,
     /// The last capture failure.
     pub last_error: Option<Failure>,
     /// Captures stored since start.
@@ -76,9 +101,14 @@ impl From<&ServiceStatus> for Status {
             step: s.step,
             slide_count: s.slide_count,
             devices: Devices {
-                camera: DeviceState { up: s.camera_up },
-                projector: DeviceState { up: s.projector_up },
-                pedal: s.pedal_up.map(|up| DeviceState { up }),
+                camera: DeviceState::new(s.camera_up, s.camera_fault.as_ref()),
+                projector: DeviceState::new(s.projector_up, s.projector_fault.as_ref()),
+                pedal: s.pedal_up.map(|up| DeviceState::new(up, None)),
+            },
+            store: StoreState {
+                free_bytes: s.store.available_bytes,
+                floor_bytes: s.store.floor_bytes,
+                full: s.store.below_floor,
             },
             last_error: s.last_error.as_ref().map(|(code, message)| Failure {
                 code: code.clone(),
@@ -313,4 +343,58 @@ pub struct Me {
     pub name: Option<String>,
     /// Its role, `operator` or `admin` (`null` when the API is open).
     pub role: Option<String>,
+}
+
+/// `POST /api/v1/sim/faults` body.
+#[derive(Debug, serde::Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct InjectFault {
+    /// `camera_gone`, `camera_back`, `projector_gone`, `projector_back`, `flip_stall`,
+    /// `flip_ok`, `wrong_slide`, `right_slide` or `clear`.
+    pub fault: String,
+    /// Apply it after this many more camera grabs (absent or 0: now).
+    pub after_grabs: Option<u32>,
+}
+
+/// A fault armed to apply later.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ArmedFault {
+    /// The fault.
+    pub fault: String,
+    /// Camera grabs left before it applies.
+    pub after_grabs: u32,
+}
+
+/// The simulated booth's fault switches.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SimFaultState {
+    /// The camera is unplugged.
+    pub camera_gone: bool,
+    /// The projector is unplugged.
+    pub projector_gone: bool,
+    /// Slide changes never complete.
+    pub flip_stalls: bool,
+    /// Every grab shows the previous slide.
+    pub wrong_slide: bool,
+    /// Faults waiting for their grab count, soonest first.
+    pub armed: Vec<ArmedFault>,
+}
+
+impl From<&rig_hal::sim::SimFaultState> for SimFaultState {
+    fn from(s: &rig_hal::sim::SimFaultState) -> Self {
+        Self {
+            camera_gone: s.camera_gone,
+            projector_gone: s.projector_gone,
+            flip_stalls: s.flip_stalls,
+            wrong_slide: s.wrong_slide,
+            armed: s
+                .armed
+                .iter()
+                .map(|(fault, after_grabs)| ArmedFault {
+                    fault: fault.to_string(),
+                    after_grabs: *after_grabs,
+                })
+                .collect(),
+        }
+    }
 }

@@ -101,6 +101,7 @@ impl From<TriggerError> for ApiError {
             TriggerError::Busy => (StatusCode::CONFLICT, "busy"),
             TriggerError::DeviceDown(_) => (StatusCode::SERVICE_UNAVAILABLE, "device_down"),
             TriggerError::Stopped => (StatusCode::SERVICE_UNAVAILABLE, "stopped"),
+            TriggerError::StoreFull { .. } => (StatusCode::INSUFFICIENT_STORAGE, "store_full"),
             TriggerError::Store(_) => (StatusCode::INSUFFICIENT_STORAGE, "store"),
         };
         Self {

@@ -22,6 +22,8 @@ pub(crate) fn event_name(event: &ServiceEvent) -> &'static str {
         ServiceEvent::CaptureFailed { .. } => "capture_failed",
         ServiceEvent::DeviceDown { .. } => "device_down",
         ServiceEvent::DeviceUp { .. } => "device_up",
+        ServiceEvent::StoreFull { .. } => "store_full",
+        ServiceEvent::StoreOk { .. } => "store_ok",
     }
 }
 

@@ -22,6 +22,8 @@
 //! | GET | `/api/v1/subjects` | subjects with counts |
 //! | GET | `/api/v1/subjects/{subject}/sessions` | sessions of a subject |
 //! | GET | `/api/v1/events` | server-sent events; slow clients get a `lagged` event and lose events |
+//! | GET | `/api/v1/sim/faults` | the simulated booth's fault switches (404 `not_simulated` on a real booth) |
+//! | POST | `/api/v1/sim/faults` | `{"fault": "camera_gone", "after_grabs": 3}`: inject a fault (role `admin`) |
 //!
 //! Ids, file names, subjects, sessions, dates and cursors are parsed into `rig-store`'s validated
 //! types before anything touches the disk; files are looked up in the capture's manifest, so a

@@ -17,6 +17,8 @@
 //! | `rigd_device_down_events_total` | counter | `device` |
 //! | `rigd_capture_state` | gauge | `state` (1 for the current one) |
 //! | `rigd_store_captures` | gauge | |
+//! | `rigd_store_free_bytes`, `rigd_store_floor_bytes` | gauge | free space and the floor |
+//! | `rigd_store_below_floor` | gauge | 1 while captures are refused for space |
 //! | `rigd_event_stream_lagged_total` | counter | events the metrics task missed |
 //! | `rigd_http_requests_total` | counter | `method`, `route` (the route template), `status` |
 //! | `rigd_http_request_seconds` | histogram | `route` |
@@ -143,7 +145,9 @@ impl Metrics {
             ServiceEvent::DeviceDown { device } => {
                 *d.device_down.entry(device.clone()).or_default() += 1;
             }
-            ServiceEvent::DeviceUp { .. } => {}
+            ServiceEvent::DeviceUp { .. }
+            | ServiceEvent::StoreFull { .. }
+            | ServiceEvent::StoreOk { .. } => {}
         }
     }
 
@@ -292,6 +296,33 @@ impl Metrics {
             );
             let _ = writeln!(out, "rigd_store_captures {n}");
         }
+        if let Some(free) = status.store.available_bytes {
+            header(
+                &mut out,
+                "rigd_store_free_bytes",
+                "gauge",
+                "Bytes free on the data filesystem.",
+            );
+            let _ = writeln!(out, "rigd_store_free_bytes {free}");
+        }
+        header(
+            &mut out,
+            "rigd_store_floor_bytes",
+            "gauge",
+            "Free-space floor below which captures are refused.",
+        );
+        let _ = writeln!(out, "rigd_store_floor_bytes {}", status.store.floor_bytes);
+        header(
+            &mut out,
+            "rigd_store_below_floor",
+            "gauge",
+            "1 while free space is below the floor (captures refused).",
+        );
+        let _ = writeln!(
+            out,
+            "rigd_store_below_floor {}",
+            u8::from(status.store.below_floor)
+        );
         header(
             &mut out,
             "rigd_event_stream_lagged_total",
@@ -427,7 +458,10 @@ mod tests {
             step: Some(2),
             slide_count: 12,
             camera_up: false,
+            camera_fault: None,
             projector_up: true,
+            projector_fault: None,
+            store: Default::default(),
             pedal_up: None,
             last_error: None,
             stored: 1,

@@ -13,6 +13,7 @@ use axum::response::sse::{KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::{Extension, Json, Router};
 use rig_capture::CaptureService;
+use rig_hal::sim::{SimFault, SimFaults};
 use rig_store::{
     CaptureFilter, CaptureId, MAX_PAGE_LIMIT, PageCursor, PageRequest, SessionId, Store, SubjectId,
     Timestamp, UserRole, UsersError,
@@ -41,6 +42,8 @@ pub struct AppState {
     /// Password checks allowed at once: a flood of logins queues instead of taking every core
     /// from capture (each argon2 check is tens of milliseconds of CPU).
     login_slots: Arc<tokio::sync::Semaphore>,
+    /// The simulated booth's fault switches (`/api/v1/sim/faults`); `None` on a real booth.
+    sim_faults: Option<SimFaults>,
 }
 
 impl std::fmt::Debug for AppState {
@@ -109,7 +112,15 @@ impl AppState {
             metrics,
             openapi: Arc::new(OnceLock::new()),
             login_slots: Arc::new(tokio::sync::Semaphore::new(LOGIN_CONCURRENCY)),
+            sim_faults: None,
         }
+    }
+
+    /// Serves the simulated booth's fault switches on `/api/v1/sim/faults` (without this, the
+    /// route answers 404 `not_simulated`).
+    pub fn with_sim_faults(mut self, faults: SimFaults) -> Self {
+        self.sim_faults = Some(faults);
+        self
     }
 
     /// Ends every open event stream (call before a graceful shutdown, which waits for open
@@ -166,6 +177,7 @@ const DEFAULT_LIMIT: u32 = 50;
         (name = "browse", description = "Subjects and sessions"),
         (name = "live", description = "Status and the live event stream"),
         (name = "auth", description = "Login sessions"),
+        (name = "sim", description = "Fault rehearsal on the simulated booth (`rigd serve --simulate` only)"),
         (name = "ops", description = "Health, metrics, this document")
     )
 )]
@@ -189,6 +201,7 @@ fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(list_subjects))
         .routes(routes!(list_sessions))
         .routes(routes!(events))
+        .routes(routes!(sim_faults, inject_sim_fault))
 }
 
 /// The OpenAPI document of the API (what `GET /api/v1/openapi.json` serves).
@@ -586,4 +599,55 @@ async fn events(State(state): State<AppState>) -> Response {
     Sse::new(stream)
         .keep_alive(KeepAlive::default())
         .into_response()
+}
+
+fn simulated(state: &AppState) -> Result<&SimFaults, ApiError> {
+    state.sim_faults.as_ref().ok_or_else(|| ApiError {
+        status: StatusCode::NOT_FOUND,
+        code: "not_simulated",
+        message: "fault injection exists on the simulated booth only (rigd serve --simulate)"
+            .into(),
+    })
+}
+
+/// The simulated booth's fault switches.
+#[utoipa::path(get, path = "/api/v1/sim/faults", tag = "sim",
+    responses((status = 200, description = "The switches now", body = dto::SimFaultState),
+              (status = 401, description = "Not logged in", body = ErrorBody),
+              (status = 404, description = "Not the simulated booth (`not_simulated`)", body = ErrorBody)))]
+async fn sim_faults(State(state): State<AppState>) -> Result<Json<dto::SimFaultState>, ApiError> {
+    Ok(Json(dto::SimFaultState::from(&simulated(&state)?.state())))
+}
+
+/// Injects a fault into the simulated booth (role `admin`), now or after a number of camera
+/// grabs (to land mid-capture). Faults: `camera_gone`, `camera_back`, `projector_gone`,
+/// `projector_back`, `flip_stall`, `flip_ok`, `wrong_slide`, `right_slide`, `clear`. The daemon
+/// reacts as to the real thing: the capture in flight fails, `/api/v1/status` and the event
+/// stream report the device, triggers are refused until it is back. The pedal's faults are
+/// rehearsed with `rigd pedal-sim` (`unplug`, `replug`, `stall`, `fault`).
+#[utoipa::path(post, path = "/api/v1/sim/faults", tag = "sim", request_body = dto::InjectFault,
+    responses((status = 200, description = "Injected (or armed); the switches now", body = dto::SimFaultState),
+              (status = 400, description = "Unknown fault or malformed body", body = ErrorBody),
+              (status = 401, description = "Not logged in", body = ErrorBody),
+              (status = 403, description = "Needs the admin role", body = ErrorBody),
+              (status = 404, description = "Not the simulated booth (`not_simulated`)", body = ErrorBody)))]
+async fn inject_sim_fault(
+    State(state): State<AppState>,
+    Extension(caller): Extension<Caller>,
+    body: Bytes,
+) -> Result<Json<dto::SimFaultState>, ApiError> {
+    caller.require(UserRole::Admin)?;
+    let faults = simulated(&state)?;
+    let request: dto::InjectFault = serde_json::from_slice(&body)
+        .map_err(|e| ApiError::bad_request("invalid_body", e.to_string()))?;
+    let fault: SimFault = request
+        .fault
+        .parse()
+        .map_err(|e: rig_hal::sim::UnknownSimFault| {
+            ApiError::bad_request("invalid_fault", e.to_string())
+        })?;
+    let after = request.after_grabs.unwrap_or(0);
+    tracing::warn!(%fault, after_grabs = after, "simulated fault injected");
+    faults.arm(fault, after);
+    Ok(Json(dto::SimFaultState::from(&faults.state())))
 }

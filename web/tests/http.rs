@@ -520,6 +520,8 @@ const ROUTES: &[(&str, &str, &str)] = &[
         "/api/v1/subjects/{subject}/sessions",
     ),
     ("get", "/api/v1/events", "/api/v1/events"),
+    ("get", "/api/v1/sim/faults", "/api/v1/sim/faults"),
+    ("post", "/api/v1/sim/faults", "/api/v1/sim/faults"),
 ];
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -97,7 +97,8 @@ pub enum Input {
     DeviceFailed {
         /// Which device.
         device: DeviceKind,
-        /// Whether the device is gone (refuse triggers until [`Input::DeviceUp`]).
+        /// Whether the device is out of order (unplugged, or not answering within its
+        /// timeout): triggers are refused until [`Input::DeviceUp`].
         gone: bool,
         /// What happened.
         reason: String,
@@ -276,8 +277,10 @@ pub struct CaptureMachine {
     flipped_at: MonoTime,
     step_stats: StepStats,
     sync: SyncReport,
-    camera_up: bool,
-    projector_up: bool,
+    /// Why the camera is down (`None`: up).
+    camera_fault: Option<String>,
+    /// Why the projector is down (`None`: up).
+    projector_fault: Option<String>,
     last_failure: Option<FailReason>,
 }
 
@@ -292,8 +295,8 @@ impl CaptureMachine {
             flipped_at: MonoTime::default(),
             step_stats: StepStats::default(),
             sync: SyncReport::default(),
-            camera_up: true,
-            projector_up: true,
+            camera_fault: None,
+            projector_fault: None,
             last_failure: None,
         }
     }
@@ -310,9 +313,14 @@ impl CaptureMachine {
 
     /// Whether a device is up (as far as the machine was told).
     pub fn device_up(&self, device: DeviceKind) -> bool {
+        self.device_fault(device).is_none()
+    }
+
+    /// Why a device is down (the failure that took it down), `None` while it is up.
+    pub fn device_fault(&self, device: DeviceKind) -> Option<&str> {
         match device {
-            DeviceKind::Camera => self.camera_up,
-            DeviceKind::Projector => self.projector_up,
+            DeviceKind::Camera => self.camera_fault.as_deref(),
+            DeviceKind::Projector => self.projector_fault.as_deref(),
         }
     }
 
@@ -331,10 +339,10 @@ impl CaptureMachine {
         if self.state != State::Idle {
             return Err(Refusal::Busy);
         }
-        if !self.camera_up {
+        if !self.device_up(DeviceKind::Camera) {
             return Err(Refusal::DeviceDown(DeviceKind::Camera));
         }
-        if !self.projector_up {
+        if !self.device_up(DeviceKind::Projector) {
             return Err(Refusal::DeviceDown(DeviceKind::Projector));
         }
         let capture = self.next_capture;
@@ -364,7 +372,7 @@ impl CaptureMachine {
         match input {
             Input::DeviceUp(device) => {
                 let was_up = self.device_up(device);
-                self.set_device(device, true);
+                self.set_device(device, None);
                 return if was_up {
                     Vec::new()
                 } else {
@@ -378,7 +386,7 @@ impl CaptureMachine {
             } => {
                 let mut actions = Vec::new();
                 if gone && self.device_up(device) {
-                    self.set_device(device, false);
+                    self.set_device(device, Some(reason.clone()));
                     actions.push(Action::Notify(Notice::DeviceDown(device)));
                 }
                 if let Some(capture) = self.capture_in_flight() {
@@ -517,10 +525,10 @@ impl CaptureMachine {
         };
     }
 
-    fn set_device(&mut self, device: DeviceKind, up: bool) {
+    fn set_device(&mut self, device: DeviceKind, fault: Option<String>) {
         match device {
-            DeviceKind::Camera => self.camera_up = up,
-            DeviceKind::Projector => self.projector_up = up,
+            DeviceKind::Camera => self.camera_fault = fault,
+            DeviceKind::Projector => self.projector_fault = fault,
         }
     }
 

@@ -101,6 +101,21 @@ pub enum ServiceEvent {
         /// Which.
         device: String,
     },
+    /// Free space on the data filesystem fell below the store's floor: triggers are refused
+    /// (507) until it returns.
+    StoreFull {
+        /// Bytes available.
+        available_bytes: u64,
+        /// The floor.
+        floor_bytes: u64,
+    },
+    /// Free space is back above the floor: captures are accepted again.
+    StoreOk {
+        /// Bytes available.
+        available_bytes: u64,
+        /// The floor.
+        floor_bytes: u64,
+    },
 }
 
 /// Why a trigger did not start a capture.
@@ -112,7 +127,18 @@ pub enum TriggerError {
     /// A device is down.
     #[error("{0} is down")]
     DeviceDown(DeviceKind),
-    /// The capture could not be staged (disk full, store error).
+    /// Free space on the data filesystem is below the store's floor.
+    #[error(
+        "the store is full: {available_bytes} bytes free on the data filesystem, below the \
+         floor of {floor_bytes} bytes; free some space (delete or export captures)"
+    )]
+    StoreFull {
+        /// Bytes available.
+        available_bytes: u64,
+        /// The floor.
+        floor_bytes: u64,
+    },
+    /// The capture could not be staged (store error).
     #[error("cannot stage the capture: {0}")]
     Store(String),
     /// The service has stopped.
@@ -133,8 +159,14 @@ pub struct ServiceStatus {
     pub slide_count: usize,
     /// Camera up.
     pub camera_up: bool,
+    /// Why the camera is down (the failure that took it down).
+    pub camera_fault: Option<String>,
     /// Projector up.
     pub projector_up: bool,
+    /// Why the projector is down.
+    pub projector_fault: Option<String>,
+    /// Free space against the store's floor, as last checked.
+    pub store: StoreSpace,
     /// Pedal link up (`None`: no pedal configured). Captures do not need it (the API can
     /// trigger), so a pedal down refuses nothing.
     pub pedal_up: Option<bool>,
@@ -146,8 +178,23 @@ pub struct ServiceStatus {
     pub failed: u64,
 }
 
+/// Free space on the data filesystem against the store's floor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StoreSpace {
+    /// Bytes available (`None`: could not be read).
+    pub available_bytes: Option<u64>,
+    /// The floor below which captures are refused.
+    pub floor_bytes: u64,
+    /// Whether free space is below the floor (captures refused).
+    pub below_floor: bool,
+}
+
 struct Shared {
     machine: Mutex<CaptureMachine>,
+    /// The store (for its free-space floor).
+    store: Store,
+    /// Free space as last checked; a change of `below_floor` is published.
+    space: Mutex<StoreSpace>,
     current: Mutex<Option<CaptureId>>,
     counters: Mutex<(u64, u64)>,
     events: broadcast::Sender<ServiceEvent>,
@@ -162,6 +209,64 @@ struct Shared {
 }
 
 impl Shared {
+    /// Reads free space against the floor; publishes [`ServiceEvent::StoreFull`] /
+    /// [`ServiceEvent::StoreOk`] when that changes.
+    fn check_space(&self) -> StoreSpace {
+        let floor_bytes = self.store.min_free_bytes();
+        let available_bytes = match self.store.available_bytes() {
+            Ok(bytes) => Some(bytes),
+            Err(e) => {
+                tracing::warn!("cannot read free space: {e}");
+                None
+            }
+        };
+        let space = StoreSpace {
+            available_bytes,
+            floor_bytes,
+            below_floor: available_bytes.is_some_and(|a| a < floor_bytes),
+        };
+        let was_below = std::mem::replace(&mut *lock(&self.space), space).below_floor;
+        if was_below != space.below_floor {
+            let available_bytes = available_bytes.unwrap_or(0);
+            let event = if space.below_floor {
+                tracing::warn!(
+                    available_bytes,
+                    floor_bytes,
+                    "store below its free-space floor"
+                );
+                ServiceEvent::StoreFull {
+                    available_bytes,
+                    floor_bytes,
+                }
+            } else {
+                tracing::info!(
+                    available_bytes,
+                    floor_bytes,
+                    "store above its free-space floor again"
+                );
+                ServiceEvent::StoreOk {
+                    available_bytes,
+                    floor_bytes,
+                }
+            };
+            // No subscribers is fine.
+            let _ = self.events.send(event);
+        }
+        space
+    }
+
+    /// [`TriggerError::StoreFull`] when free space is below the floor now.
+    fn refuse_if_full(&self) -> Result<(), TriggerError> {
+        let space = self.check_space();
+        match space.available_bytes {
+            Some(available_bytes) if space.below_floor => Err(TriggerError::StoreFull {
+                available_bytes,
+                floor_bytes: space.floor_bytes,
+            }),
+            _ => Ok(()),
+        }
+    }
+
     fn beat(&self) {
         let now = u64::try_from(self.clock.now().0.as_micros()).unwrap_or(u64::MAX);
         self.heartbeat_us.store(now, Ordering::SeqCst);
@@ -231,6 +336,8 @@ impl CaptureService {
         let (events, _) = broadcast::channel(config.event_capacity.max(1));
         let shared = Arc::new(Shared {
             machine: Mutex::new(CaptureMachine::new(config.machine)),
+            store: config.store.clone(),
+            space: Mutex::new(StoreSpace::default()),
             current: Mutex::new(None),
             counters: Mutex::new((0, 0)),
             events,
@@ -241,6 +348,7 @@ impl CaptureService {
             worker_done: AtomicBool::new(false),
         });
         shared.beat();
+        shared.check_space();
         let (commands, receiver) = mpsc::channel();
         let default_subject = config.default_subject.clone();
         let slides: Vec<GrayF32> = rig_fringe::slides(&config.pattern)
@@ -277,6 +385,8 @@ impl CaptureService {
         if self.shared.stopping.load(Ordering::SeqCst) {
             return Err(TriggerError::Stopped);
         }
+        // One statvfs: the refusal is immediate and the event stream hears of the floor.
+        self.shared.refuse_if_full()?;
         let now = self.shared.clock.now();
         let (capture, actions) = lock(&self.shared.machine)
             .trigger(now)
@@ -323,7 +433,12 @@ impl CaptureService {
             step,
             slide_count: machine.config().slide_count,
             camera_up: machine.device_up(DeviceKind::Camera),
+            camera_fault: machine.device_fault(DeviceKind::Camera).map(str::to_owned),
             projector_up: machine.device_up(DeviceKind::Projector),
+            projector_fault: machine
+                .device_fault(DeviceKind::Projector)
+                .map(str::to_owned),
+            store: *lock(&self.shared.space),
             pedal_up: *lock(&self.shared.pedal_up),
             last_error: machine
                 .last_failure()
@@ -432,8 +547,6 @@ impl Worker {
     }
 
     fn run_loop(mut self, commands: mpsc::Receiver<Command>) {
-        let mut camera_was_up = true;
-        let mut projector_was_up = true;
         loop {
             self.shared.beat();
             if self.shared.stopping.load(Ordering::SeqCst) {
@@ -449,33 +562,10 @@ impl Worker {
                 Err(mpsc::RecvTimeoutError::Timeout) => {}
                 Err(mpsc::RecvTimeoutError::Disconnected) => break,
             }
-            // Device presence while idle.
-            for (device, now_up, was_up) in [
-                (
-                    DeviceKind::Camera,
-                    self.camera.is_connected(),
-                    &mut camera_was_up,
-                ),
-                (
-                    DeviceKind::Projector,
-                    self.projector.is_connected(),
-                    &mut projector_was_up,
-                ),
-            ] {
-                if now_up != *was_up {
-                    *was_up = now_up;
-                    let input = if now_up {
-                        Input::DeviceUp(device)
-                    } else {
-                        Input::DeviceFailed {
-                            device,
-                            gone: true,
-                            reason: "disconnected".into(),
-                        }
-                    };
-                    self.feed(VecDeque::new(), input);
-                }
-            }
+            // While idle: device presence, recovery of devices that are down, free space.
+            self.watch_device(DeviceKind::Camera);
+            self.watch_device(DeviceKind::Projector);
+            self.shared.check_space();
         }
         if let Err(e) = self.projector.blank() {
             tracing::warn!("cannot blank the projector at shutdown: {e}");
@@ -500,9 +590,14 @@ impl Worker {
             Ok(s) => s,
             Err(e) => {
                 let now = self.shared.clock.now();
-                // Not announced: the trigger's caller gets the error instead.
+                // Not announced as a failed capture: the trigger's caller gets the error
+                // instead (and the event stream `store_full` if that is why).
                 let _ = lock(&self.shared.machine).handle(now, Input::Abort(error_chain(&e)));
-                let _ = reply.send(Err(TriggerError::Store(error_chain(&e))));
+                let refusal = match (e.is_out_of_space(), self.shared.refuse_if_full()) {
+                    (true, Err(full)) => full,
+                    _ => TriggerError::Store(error_chain(&e)),
+                };
+                let _ = reply.send(Err(refusal));
                 return;
             }
         };
@@ -524,12 +619,44 @@ impl Worker {
             );
         }
         self.capture = None;
+        // A capture that failed on the floor has it published at once.
+        self.shared.check_space();
         self.frames.clear();
         self.last_frame = None;
         self.reconstruction = None;
         if let Some(staged) = self.staged.take() {
             // Left over only if the machine never reached Stored or Discard.
             let _ = staged.abort();
+        }
+    }
+
+    /// An up device that disappeared is reported down; a down device that is present is
+    /// probed ([`Camera::probe`], [`Projector::probe`]) and reported up once the probe works.
+    fn watch_device(&mut self, device: DeviceKind) {
+        let up = lock(&self.shared.machine).device_up(device);
+        let connected = match device {
+            DeviceKind::Camera => self.camera.is_connected(),
+            DeviceKind::Projector => self.projector.is_connected(),
+        };
+        if up && !connected {
+            let reason = DeviceError::Disconnected(device).to_string();
+            self.feed(
+                VecDeque::new(),
+                Input::DeviceFailed {
+                    device,
+                    gone: true,
+                    reason,
+                },
+            );
+        } else if !up && connected {
+            let probed = match device {
+                DeviceKind::Camera => self.camera.probe(self.config.grab_timeout),
+                DeviceKind::Projector => self.projector.probe(self.config.flip_timeout),
+            };
+            match probed {
+                Ok(()) => self.feed(VecDeque::new(), Input::DeviceUp(device)),
+                Err(e) => tracing::debug!("{device} still down: {e}"),
+            }
         }
     }
 
@@ -775,10 +902,16 @@ fn error_chain(error: &dyn std::error::Error) -> String {
     text
 }
 
+/// A device call's failure as the machine's input: a device that is gone or does not answer
+/// within its timeout (a flip that never completes, no frame) is down until it is back
+/// ([`Worker::watch_device`] probes it while idle).
 fn device_failed(e: &DeviceError) -> Input {
     Input::DeviceFailed {
         device: e.device(),
-        gone: matches!(e, DeviceError::Disconnected(_)),
+        gone: matches!(
+            e,
+            DeviceError::Disconnected(_) | DeviceError::Timeout { .. }
+        ),
         reason: e.to_string(),
     }
 }

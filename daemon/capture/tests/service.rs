@@ -199,7 +199,35 @@ async fn busy_trigger_wrong_slide_forever_and_device_faults() {
     };
     assert_eq!(code, "device");
     assert!(message.contains("timed out"), "{message}");
+    // A projector that does not flip is down until a probe flip works again.
+    assert!(
+        seen.contains(&ServiceEvent::DeviceDown {
+            device: "projector".into()
+        }),
+        "{seen:?}"
+    );
+    let status = rig.service.status();
+    assert!(!status.projector_up);
+    assert!(
+        status.projector_fault.unwrap().contains("timed out"),
+        "the status says why"
+    );
+    assert_eq!(
+        rig.service.trigger(None).await,
+        Err(TriggerError::DeviceDown(rig_hal::DeviceKind::Projector))
+    );
     rig.faults.set_flip_stalls(false);
+    let ev = tokio::time::timeout(Duration::from_secs(5), events.recv())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        ev,
+        ServiceEvent::DeviceUp {
+            device: "projector".into()
+        }
+    );
+    assert!(rig.service.status().projector_fault.is_none());
 
     // Camera unplugged: reported down, triggers refused; back up: captures work again.
     rig.faults.set_camera_gone(true);
@@ -237,4 +265,48 @@ async fn busy_trigger_wrong_slide_forever_and_device_faults() {
     );
     rig.service.shutdown().await;
     assert_eq!(rig.service.trigger(None).await, Err(TriggerError::Stopped));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_disk_floor_refuses_triggers_is_published_and_recovers() {
+    let rig = start(SimObject::Sphere, 1);
+    let mut events = rig.service.subscribe();
+    assert!(!rig.service.status().store.below_floor);
+    let floor = rig.store.min_free_bytes();
+    // A floor above any disk's free space: the next trigger is refused and the stream told.
+    rig.store.set_min_free_bytes(u64::MAX);
+    let refused = rig.service.trigger(None).await.unwrap_err();
+    let TriggerError::StoreFull {
+        available_bytes,
+        floor_bytes,
+    } = refused
+    else {
+        panic!("{refused:?}")
+    };
+    assert_eq!(floor_bytes, u64::MAX);
+    assert!(available_bytes > 0);
+    let ev = tokio::time::timeout(Duration::from_secs(5), events.recv())
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(matches!(ev, ServiceEvent::StoreFull { .. }), "{ev:?}");
+    let status = rig.service.status();
+    assert!(status.store.below_floor);
+    assert_eq!(status.store.floor_bytes, u64::MAX);
+    // Space "returns" (the floor drops back): the idle loop publishes it within a poll.
+    rig.store.set_min_free_bytes(floor);
+    let ev = tokio::time::timeout(Duration::from_secs(5), events.recv())
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(matches!(ev, ServiceEvent::StoreOk { .. }), "{ev:?}");
+    assert!(!rig.service.status().store.below_floor);
+    let id = rig.service.trigger(None).await.unwrap();
+    let seen = next_terminal(&mut events).await;
+    assert!(
+        matches!(seen.last(), Some(ServiceEvent::CaptureStored { .. })),
+        "{seen:?}"
+    );
+    assert!(rig.store.get(&id).is_ok());
+    rig.service.shutdown().await;
 }

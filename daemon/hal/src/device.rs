@@ -79,6 +79,11 @@ pub trait Camera: Send {
     fn drain(&mut self) -> Result<usize, DeviceError>;
     /// Whether the device is present now.
     fn is_connected(&self) -> bool;
+    /// Checks that the device works again after a failure: by default, grabs one frame within
+    /// `timeout` and drops it. Only called while the device is considered down.
+    fn probe(&mut self, timeout: Duration) -> Result<(), DeviceError> {
+        self.grab(timeout).map(|_| ())
+    }
 }
 
 /// What the projector reports after a slide change.
@@ -98,4 +103,11 @@ pub trait Projector: Send {
     fn blank(&mut self) -> Result<(), DeviceError>;
     /// Whether the device is present now.
     fn is_connected(&self) -> bool;
+    /// Checks that the device works again after a failure: by default, shows black and waits
+    /// for that flip, at most `timeout`. Only called while the device is considered down.
+    fn probe(&mut self, timeout: Duration) -> Result<(), DeviceError> {
+        let (width, height) = self.size();
+        self.show(Arc::new(GrayF32::new(width, height)), timeout)
+            .map(|_| ())
+    }
 }

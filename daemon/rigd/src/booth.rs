@@ -16,7 +16,7 @@ use rig_devices::camera::{FrameInterval, V4l2Camera};
 use rig_devices::hal::{HalCamera, HalProjector, KernelClock};
 use rig_devices::projector::{KmsProjector, ModeRequest};
 use rig_fringe::{PatternDescription, ProjectorSize};
-use rig_hal::sim::SimDeviceConfig;
+use rig_hal::sim::{SimDeviceConfig, SimFaults};
 use rig_hal::{Camera, Clock, FrameFormat, PixelFormat, Projector, SystemClock};
 use std::path::Path;
 use std::sync::Arc;
@@ -39,6 +39,9 @@ pub struct Booth {
     pub calibration: InstalledCalibration,
     /// Metadata merged into every capture (`simulated`, `scene`, `calibration_id`).
     pub metadata: serde_json::Map<String, serde_json::Value>,
+    /// The simulated devices' fault switches (served on `/api/v1/sim/faults`); `None` on a
+    /// real booth.
+    pub sim_faults: Option<SimFaults>,
 }
 
 /// Builds the booth of `settings` (blocking: traces the simulated scene, opens devices).
@@ -95,6 +98,7 @@ pub fn build(settings: &Settings) -> Result<Booth> {
                 machine,
                 calibration,
                 metadata,
+                sim_faults: Some(booth.devices.faults),
             })
         }
         DeviceSettings::Real { camera, projector } => {
@@ -222,6 +226,7 @@ fn build_real(
         reader,
         calibration,
         metadata,
+        sim_faults: None,
     })
 }
 

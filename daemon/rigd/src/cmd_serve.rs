@@ -161,6 +161,7 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
         poll_interval: Duration::from_millis(500),
         event_capacity: 256,
     };
+    let sim_faults = booth.sim_faults;
     let service = CaptureService::start(config, booth.camera, booth.projector, booth.clock)?;
 
     let _pedal = match &settings.pedal {
@@ -170,6 +171,11 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
 
     let state = rig_web::AppState::with_settings(service.clone(), store, &settings.http)
         .context("cannot read the operator accounts")?;
+    // Operators rehearse faults on the simulated booth through `/api/v1/sim/faults`.
+    let state = match sim_faults {
+        Some(faults) => state.with_sim_faults(faults),
+        None => state,
+    };
     // Non-loopback only with authentication configured (`rigd user add`).
     state.check_listen(settings.http.listen)?;
     let listener = tokio::net::TcpListener::bind(settings.http.listen)

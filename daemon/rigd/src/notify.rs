@@ -74,6 +74,9 @@ pub fn status_line(s: &ServiceStatus) -> String {
     if !down.is_empty() {
         line.push_str(&format!("; down: {}", down.join(", ")));
     }
+    if s.store.below_floor {
+        line.push_str("; store full");
+    }
     line.push_str(&format!("; {} stored, {} failed", s.stored, s.failed));
     if let Some((code, message)) = &s.last_error {
         line.push_str(&format!("; last error {code}: {message}"));
@@ -93,7 +96,10 @@ mod tests {
             step: None,
             slide_count: 12,
             camera_up: true,
+            camera_fault: None,
             projector_up: true,
+            projector_fault: None,
+            store: Default::default(),
             pedal_up: None,
             last_error: None,
             stored: 3,
@@ -102,10 +108,11 @@ mod tests {
         assert_eq!(status_line(&s), "idle; 3 stored, 1 failed");
         s.camera_up = false;
         s.pedal_up = Some(false);
+        s.store.below_floor = true;
         s.last_error = Some(("device".into(), "camera: camera disconnected".into()));
         assert_eq!(
             status_line(&s),
-            "idle; down: camera, pedal; 3 stored, 1 failed; last error device: camera: camera disconnected"
+            "idle; down: camera, pedal; store full; 3 stored, 1 failed; last error device: camera: camera disconnected"
         );
     }
 }

@@ -28,7 +28,107 @@ impl Default for SimDeviceConfig {
     }
 }
 
-/// Fault switches shared by the simulated devices; flip them from a test or a debug route.
+/// A fault to inject into the simulated booth (what an operator rehearses).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SimFault {
+    /// The camera is unplugged: every camera call fails with [`DeviceError::Disconnected`].
+    CameraGone,
+    /// The camera is plugged back in.
+    CameraBack,
+    /// The projector is unplugged.
+    ProjectorGone,
+    /// The projector is plugged back in.
+    ProjectorBack,
+    /// Slide changes never complete: `show` waits its whole timeout and fails with
+    /// [`DeviceError::Timeout`] (the screen keeps its image).
+    FlipStall,
+    /// Slide changes complete again.
+    FlipOk,
+    /// Every grab shows the previous slide (a projector that lags without end): the frame code
+    /// never matches.
+    WrongSlide,
+    /// Grabs show the current slide again (after the configured latency).
+    RightSlide,
+    /// Every fault off, nothing armed.
+    Clear,
+}
+
+impl SimFault {
+    /// Every fault, in documentation order.
+    pub const ALL: [SimFault; 9] = [
+        SimFault::CameraGone,
+        SimFault::CameraBack,
+        SimFault::ProjectorGone,
+        SimFault::ProjectorBack,
+        SimFault::FlipStall,
+        SimFault::FlipOk,
+        SimFault::WrongSlide,
+        SimFault::RightSlide,
+        SimFault::Clear,
+    ];
+
+    /// Its stable name (`camera_gone`, `flip_stall`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            SimFault::CameraGone => "camera_gone",
+            SimFault::CameraBack => "camera_back",
+            SimFault::ProjectorGone => "projector_gone",
+            SimFault::ProjectorBack => "projector_back",
+            SimFault::FlipStall => "flip_stall",
+            SimFault::FlipOk => "flip_ok",
+            SimFault::WrongSlide => "wrong_slide",
+            SimFault::RightSlide => "right_slide",
+            SimFault::Clear => "clear",
+        }
+    }
+}
+
+impl std::fmt::Display for SimFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A name that is not a [`SimFault`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "unknown simulated fault {0:?} (known: camera_gone, camera_back, projector_gone, projector_back, flip_stall, flip_ok, wrong_slide, right_slide, clear)"
+)]
+pub struct UnknownSimFault(pub String);
+
+impl std::str::FromStr for SimFault {
+    type Err = UnknownSimFault;
+    /// Accepts the [`SimFault::name`]s, with `-` for `_` too (`camera-gone`).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let wanted = s.replace('-', "_");
+        SimFault::ALL
+            .into_iter()
+            .find(|f| f.name() == wanted)
+            .ok_or_else(|| UnknownSimFault(s.to_owned()))
+    }
+}
+
+/// The fault switches as they are now.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct SimFaultState {
+    /// The camera is unplugged.
+    pub camera_gone: bool,
+    /// The projector is unplugged.
+    pub projector_gone: bool,
+    /// Slide changes never complete.
+    pub flip_stalls: bool,
+    /// Every grab shows the previous slide.
+    pub wrong_slide: bool,
+    /// One-off stale grabs still pending ([`SimFaults::add_stale_grabs`]).
+    pub stale_grabs: u32,
+    /// Faults armed to apply after that many more camera grabs, soonest first.
+    pub armed: Vec<(SimFault, u32)>,
+}
+
+/// Fault switches shared by the simulated devices; flip them from a test, or from outside the
+/// process through the daemon's `/api/v1/sim/faults` route. Faults can also be *armed* to
+/// apply after a number of camera grabs ([`SimFaults::arm`]), which is how a fault lands in
+/// the middle of a capture deterministically.
 #[derive(Debug, Clone, Default)]
 pub struct SimFaults {
     inner: Arc<FaultState>,
@@ -39,7 +139,15 @@ struct FaultState {
     camera_gone: AtomicBool,
     projector_gone: AtomicBool,
     flip_stalls: AtomicBool,
+    wrong_slide: AtomicBool,
     stale_grabs: AtomicU32,
+    /// `(fault, grabs left before it applies)`.
+    armed: Mutex<Vec<(SimFault, u32)>>,
+}
+
+fn lock_armed(m: &Mutex<Vec<(SimFault, u32)>>) -> MutexGuard<'_, Vec<(SimFault, u32)>> {
+    // Every critical section is a single push, retain or clear: consistent after a panic.
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 impl SimFaults {
@@ -55,6 +163,10 @@ impl SimFaults {
     pub fn set_flip_stalls(&self, stalls: bool) {
         self.inner.flip_stalls.store(stalls, Ordering::SeqCst);
     }
+    /// While set, every grab shows the previous slide.
+    pub fn set_wrong_slide(&self, wrong: bool) {
+        self.inner.wrong_slide.store(wrong, Ordering::SeqCst);
+    }
     /// The next `count` grabs show the previous slide (on top of the configured latency).
     pub fn add_stale_grabs(&self, count: u32) {
         self.inner.stale_grabs.fetch_add(count, Ordering::SeqCst);
@@ -63,6 +175,73 @@ impl SimFaults {
     pub fn clear_stale_grabs(&self) {
         self.inner.stale_grabs.store(0, Ordering::SeqCst);
     }
+
+    /// Applies `fault` now.
+    pub fn apply(&self, fault: SimFault) {
+        match fault {
+            SimFault::CameraGone => self.set_camera_gone(true),
+            SimFault::CameraBack => self.set_camera_gone(false),
+            SimFault::ProjectorGone => self.set_projector_gone(true),
+            SimFault::ProjectorBack => self.set_projector_gone(false),
+            SimFault::FlipStall => self.set_flip_stalls(true),
+            SimFault::FlipOk => self.set_flip_stalls(false),
+            SimFault::WrongSlide => self.set_wrong_slide(true),
+            SimFault::RightSlide => self.set_wrong_slide(false),
+            SimFault::Clear => {
+                lock_armed(&self.inner.armed).clear();
+                self.set_camera_gone(false);
+                self.set_projector_gone(false);
+                self.set_flip_stalls(false);
+                self.set_wrong_slide(false);
+                self.clear_stale_grabs();
+            }
+        }
+    }
+
+    /// Applies `fault` once `grabs` more camera grabs have been made (`0`: now). A capture
+    /// grabs at least one frame per slide, so e.g. `CameraGone` after 3 grabs unplugs the
+    /// camera in the middle of a capture's first slides.
+    pub fn arm(&self, fault: SimFault, grabs: u32) {
+        if grabs == 0 {
+            self.apply(fault);
+        } else {
+            lock_armed(&self.inner.armed).push((fault, grabs));
+        }
+    }
+
+    /// The switches now.
+    pub fn state(&self) -> SimFaultState {
+        let mut armed = lock_armed(&self.inner.armed).clone();
+        armed.sort_by_key(|&(_, grabs)| grabs);
+        SimFaultState {
+            camera_gone: self.camera_gone(),
+            projector_gone: self.projector_gone(),
+            flip_stalls: self.flip_stalls(),
+            wrong_slide: self.inner.wrong_slide.load(Ordering::SeqCst),
+            stale_grabs: self.inner.stale_grabs.load(Ordering::SeqCst),
+            armed,
+        }
+    }
+
+    /// Counts one camera grab against the armed faults, applying those that are due.
+    fn count_grab(&self) {
+        let due: Vec<SimFault> = {
+            let mut armed = lock_armed(&self.inner.armed);
+            if armed.is_empty() {
+                return;
+            }
+            armed.iter_mut().for_each(|(_, left)| *left -= 1);
+            let due = armed
+                .iter()
+                .filter(|(_, left)| *left == 0)
+                .map(|(f, _)| *f)
+                .collect();
+            armed.retain(|(_, left)| *left > 0);
+            due
+        };
+        due.into_iter().for_each(|f| self.apply(f));
+    }
+
     fn camera_gone(&self) -> bool {
         self.inner.camera_gone.load(Ordering::SeqCst)
     }
@@ -73,10 +252,21 @@ impl SimFaults {
         self.inner.flip_stalls.load(Ordering::SeqCst)
     }
     fn take_stale_grab(&self) -> bool {
-        self.inner
-            .stale_grabs
-            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1))
-            .is_ok()
+        self.inner.wrong_slide.load(Ordering::SeqCst)
+            || self
+                .inner
+                .stale_grabs
+                .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1))
+                .is_ok()
+    }
+}
+
+/// Counts a grab against the armed faults when dropped (after the frame is rendered).
+struct CountOnDrop<'a>(&'a SimFaults);
+
+impl Drop for CountOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.count_grab();
     }
 }
 
@@ -185,6 +375,8 @@ impl Camera for SimCamera {
         if self.faults.camera_gone() {
             return Err(DeviceError::Disconnected(DeviceKind::Camera));
         }
+        // A fault armed for "after n grabs" applies once this grab is delivered.
+        let _count = CountOnDrop(&self.faults);
         let slide = {
             let mut screen = lock(&self.screen);
             let lagging = screen.grabs_since_change < self.config.latency_frames;
@@ -274,5 +466,52 @@ impl Projector for SimProjector {
 
     fn is_connected(&self) -> bool {
         !self.faults.projector_gone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fault_names_round_trip_and_unknown_names_are_refused() {
+        for fault in SimFault::ALL {
+            assert_eq!(fault.name().parse::<SimFault>(), Ok(fault));
+        }
+        assert_eq!("flip-stall".parse::<SimFault>(), Ok(SimFault::FlipStall));
+        let err = "camera_on_fire".parse::<SimFault>().unwrap_err();
+        assert!(err.to_string().contains("camera_gone"), "{err}");
+    }
+
+    #[test]
+    fn armed_faults_apply_after_their_grab_count_and_clear_cancels_them() {
+        let faults = SimFaults::default();
+        faults.arm(SimFault::CameraGone, 2);
+        faults.arm(SimFault::WrongSlide, 1);
+        assert_eq!(
+            faults.state().armed,
+            vec![(SimFault::WrongSlide, 1), (SimFault::CameraGone, 2)]
+        );
+        faults.count_grab();
+        let state = faults.state();
+        assert!(state.wrong_slide && !state.camera_gone, "{state:?}");
+        faults.count_grab();
+        let state = faults.state();
+        assert!(state.camera_gone && state.armed.is_empty(), "{state:?}");
+        faults.arm(SimFault::FlipStall, 0);
+        assert!(faults.state().flip_stalls, "0 grabs: now");
+        faults.arm(SimFault::ProjectorGone, 5);
+        faults.apply(SimFault::Clear);
+        assert_eq!(faults.state(), SimFaultState::default());
+    }
+
+    #[test]
+    fn wrong_slide_shows_the_previous_slide_until_right_slide() {
+        let faults = SimFaults::default();
+        assert!(!faults.take_stale_grab());
+        faults.apply(SimFault::WrongSlide);
+        assert!(faults.take_stale_grab() && faults.take_stale_grab());
+        faults.apply(SimFault::RightSlide);
+        assert!(!faults.take_stale_grab());
     }
 }
