@@ -10,121 +10,13 @@
 //!   binning 4) so that each restart and capture takes a fraction of a second.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed setup is a failed run
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream};
+mod harness;
+
+use harness::{Daemon, FAST_BOOTH, SIX_SLIDES, http, json, write_config};
 use std::os::unix::net::UnixDatagram;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-/// A free loopback port (bound then released: another process could take it in between,
-/// which only makes a test fail loudly).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// One HTTP/1.1 request with `Connection: close`; returns status and body, or `None` if the
-/// server is not reachable (or dies mid-answer).
-fn http(addr: SocketAddr, method: &str, path: &str, body: &str) -> Option<(u16, String)> {
-    let mut stream = TcpStream::connect_timeout(&addr, Duration::from_millis(500)).ok()?;
-    stream
-        .set_read_timeout(Some(Duration::from_secs(30)))
-        .ok()?;
-    let request = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    );
-    stream.write_all(request.as_bytes()).ok()?;
-    let mut response = Vec::new();
-    stream.read_to_end(&mut response).ok()?;
-    let text = String::from_utf8_lossy(&response).into_owned();
-    let status = text.split(' ').nth(1)?.parse().ok()?;
-    let body = text.split_once("\r\n\r\n").map(|(_, b)| b.to_owned())?;
-    // Chunked bodies (axum's JSON is not chunked, but be safe): keep the raw text.
-    Some((status, body))
-}
-
-fn json(body: &str) -> serde_json::Value {
-    serde_json::from_str(body).unwrap_or_else(|e| panic!("{e}: {body}"))
-}
-
-struct Daemon {
-    child: Child,
-    addr: SocketAddr,
-}
-
-impl Daemon {
-    fn start(data: &Path, config: &Path, envs: &[(&str, &str)]) -> Self {
-        let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_rigd"));
-        cmd.args(["serve", "--simulate", "--listen", &addr.to_string()])
-            .arg("--config")
-            .arg(config)
-            .arg("--data")
-            .arg(data)
-            .env_remove("RUST_LOG")
-            .env_remove("NOTIFY_SOCKET")
-            .env_remove("WATCHDOG_USEC")
-            .env_remove("WATCHDOG_PID")
-            .args(["--log", "warn"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null());
-        for (k, v) in envs {
-            cmd.env(k, v);
-        }
-        Self {
-            child: cmd.spawn().expect("rigd starts"),
-            addr,
-        }
-    }
-
-    fn wait_healthy(&mut self, within: Duration) {
-        let deadline = Instant::now() + within;
-        while Instant::now() < deadline {
-            if let Some((200, _)) = http(self.addr, "GET", "/healthz", "") {
-                return;
-            }
-            if let Some(status) = self.child.try_wait().unwrap() {
-                panic!("rigd exited early: {status}");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        panic!("rigd not healthy within {within:?}");
-    }
-
-    fn signal(&self, name: &str) {
-        let status = Command::new("kill")
-            .args([format!("-{name}"), self.child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(status.success());
-    }
-
-    fn kill(mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn write_config(dir: &Path, body: &str) -> PathBuf {
-    let path = dir.join("rigd.toml");
-    std::fs::write(&path, body).unwrap();
-    path
-}
-
-/// Small, fast booth: a sphere (no mesh to load) before a 320×256 camera.
-const FAST_BOOTH: &str = "[devices.simulated]\nscene = \"sphere\"\ncamera_binning = 4\nseed = 5\n[store]\nmin_free_mb = 1\n";
-
-/// A 6-slide phase-shift pattern (3 steps at 10 and 1 periods across): shorter captures, so
-/// the kill test's kills land in every stage.
-const SIX_SLIDES: &str = r#"{"format": "rigd-pattern", "version": 1,
-  "projector": {"width": 1280, "height": 1024},
-  "codec": {"name": "phase-shift", "axes": [{"axis": "columns", "steps": 3, "periods_across": [10.0, 1.0]}],
-            "white_frame": false, "step_sign": "negative", "phase_offset_rad": 0.0, "quantization": "8-bit"}}"#;
 
 #[test]
 fn notify_protocol_ready_status_watchdog_stopping() {
@@ -138,6 +30,7 @@ fn notify_protocol_ready_status_watchdog_stopping() {
     let mut daemon = Daemon::start(
         &dir.path().join("data"),
         &config,
+        &[],
         &[
             ("NOTIFY_SOCKET", socket_path.to_str().unwrap()),
             ("WATCHDOG_USEC", "1000000"),
@@ -291,7 +184,7 @@ fn sigkill_during_capture_and_store_loses_nothing_reported_and_leaves_no_half_fo
     let mut killed_mid_capture = 0usize;
     let started = Instant::now();
     for round in 0..kills {
-        let mut daemon = Daemon::start(&data, &config, &[]);
+        let mut daemon = Daemon::start(&data, &config, &[], &[]);
         daemon.wait_healthy(Duration::from_secs(60));
         // After every restart: nothing half-written is visible, every reported capture is
         // listed and verifies.
@@ -343,7 +236,7 @@ fn sigkill_during_capture_and_store_loses_nothing_reported_and_leaves_no_half_fo
         daemon.kill();
     }
     // Final restart: every capture folder verifies (checksums) through a fresh store.
-    let mut daemon = Daemon::start(&data, &config, &[]);
+    let mut daemon = Daemon::start(&data, &config, &[], &[]);
     daemon.wait_healthy(Duration::from_secs(60));
     let (_, hidden) = visible_folders(&data);
     assert!(hidden.is_empty(), "staging folders visible: {hidden:?}");
