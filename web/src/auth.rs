@@ -2,17 +2,34 @@
 //! `users.json`), login sessions held in memory behind an HttpOnly, SameSite=Strict cookie, and
 //! the two roles (`operator` captures and reviews; `admin` also deletes and calibrates).
 //!
-//! Authentication is *enforced* when the data folder had at least one account when the API
-//! started; then every request but `/healthz` and the login itself needs a live session (401
-//! without one, 403 when its role may not). Without accounts the API is open, and the server
-//! refuses to listen anywhere but loopback. Logins re-read the accounts file, so accounts added
-//! with `rigd user add` while the daemon runs can log in at once (the first account needs a
-//! restart to switch enforcement on).
+//! Authentication is *enforced* while the data folder has at least one account, and always on
+//! a non-loopback listener (fail closed: removing the last account never opens it); then every
+//! request but `/healthz`, the login and the static UI shell needs a live session (401 without
+//! one, 403 when its role may not). Without accounts the API is open, and the server refuses to
+//! listen anywhere but loopback. `users.json` is re-read whenever it changes (its size,
+//! modification time or inode, checked on every request: one `stat`), so `rigd user add` takes
+//! effect at once, the first account included; no restart or signal is needed.
+//!
+//! Password guessing is throttled ([`LoginThrottle`]): after [`FREE_LOGIN_FAILURES`] failed
+//! logins for one account name or from one client address, further attempts for it are
+//! refused with 429 `too_many_attempts` and `Retry-After` for a back-off that doubles with each
+//! further failure (1 s, 2 s, 4 s, … up to [`MAX_LOGIN_BACKOFF`]), without checking the
+//! password; a successful login clears its account and address.
+//!
+//! `/metrics` is also answered without a session to a client on loopback (a local Prometheus
+//! or node agent) and to a request carrying the scrape token (`Authorization: Bearer TOKEN`,
+//! the token read from `[http] metrics_token_file`, what Prometheus' `credentials_file`
+//! sends).
 
 use std::collections::HashMap;
+use std::net::{IpAddr, SocketAddr};
+use std::os::unix::fs::MetadataExt;
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, MutexGuard, OnceLock};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
+
+use axum::extract::ConnectInfo;
 
 use argon2::Argon2;
 use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
@@ -124,13 +141,137 @@ struct Session {
     expires: Instant,
 }
 
-/// Accounts, sessions and cookie policy.
+/// Failed logins tolerated per account name and per client address before back-off starts.
+pub const FREE_LOGIN_FAILURES: u32 = 5;
+/// The longest back-off after repeated failed logins.
+pub const MAX_LOGIN_BACKOFF: Duration = Duration::from_secs(15 * 60);
+/// Failures of a key are forgotten after this long without another one (and once unlocked).
+const FAILURE_MEMORY: Duration = Duration::from_secs(15 * 60);
+/// Keys tracked at most (beyond it, the stalest unlocked ones are dropped).
+const MAX_TRACKED_KEYS: usize = 10_000;
+/// Account names longer than this are tracked by their first this many characters.
+const MAX_TRACKED_NAME: usize = 64;
+
+/// What failed logins are counted against.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub enum ThrottleKey {
+    /// An account name as typed.
+    Account(String),
+    /// A client address.
+    Address(IpAddr),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Failures {
+    count: u32,
+    last: Instant,
+    locked_until: Instant,
+}
+
+/// Failed-login counting with exponential back-off, per [`ThrottleKey`]. Pure: time is passed
+/// in.
+#[derive(Debug, Default)]
+pub struct LoginThrottle {
+    failures: HashMap<ThrottleKey, Failures>,
+}
+
+impl LoginThrottle {
+    /// How long until an attempt for all of `keys` is allowed at `now` (`None`: now).
+    pub fn wait(&self, keys: &[ThrottleKey], now: Instant) -> Option<Duration> {
+        keys.iter()
+            .filter_map(|k| self.failures.get(k))
+            .map(|f| f.locked_until.saturating_duration_since(now))
+            .filter(|d| !d.is_zero())
+            .max()
+    }
+
+    /// Counts a failed attempt for each of `keys` at `now`.
+    pub fn failed(&mut self, keys: &[ThrottleKey], now: Instant) {
+        self.prune(now);
+        for key in keys {
+            let f = self.failures.entry(key.clone()).or_insert(Failures {
+                count: 0,
+                last: now,
+                locked_until: now,
+            });
+            f.count = f.count.saturating_add(1);
+            f.last = now;
+            if f.count >= FREE_LOGIN_FAILURES {
+                let doublings = (f.count - FREE_LOGIN_FAILURES).min(20);
+                let backoff = Duration::from_secs(1u64 << doublings).min(MAX_LOGIN_BACKOFF);
+                f.locked_until = now + backoff;
+            }
+        }
+    }
+
+    /// A successful login: forgets `keys`' failures.
+    pub fn succeeded(&mut self, keys: &[ThrottleKey]) {
+        for key in keys {
+            self.failures.remove(key);
+        }
+    }
+
+    fn prune(&mut self, now: Instant) {
+        let stale = |f: &Failures| {
+            f.locked_until <= now && now.saturating_duration_since(f.last) > FAILURE_MEMORY
+        };
+        self.failures.retain(|_, f| !stale(f));
+        if self.failures.len() >= MAX_TRACKED_KEYS {
+            let mut unlocked: Vec<(ThrottleKey, Instant)> = self
+                .failures
+                .iter()
+                .filter(|(_, f)| f.locked_until <= now)
+                .map(|(k, f)| (k.clone(), f.last))
+                .collect();
+            unlocked.sort_by_key(|&(_, last)| last);
+            let excess = self.failures.len() + 1 - MAX_TRACKED_KEYS;
+            for (key, _) in unlocked.into_iter().take(excess) {
+                self.failures.remove(&key);
+            }
+        }
+    }
+}
+
+/// The keys a login attempt for `name` from `peer` counts against.
+pub(crate) fn throttle_keys(name: &str, peer: Option<SocketAddr>) -> Vec<ThrottleKey> {
+    let mut keys = vec![ThrottleKey::Account(
+        name.chars().take(MAX_TRACKED_NAME).collect(),
+    )];
+    if let Some(peer) = peer {
+        keys.push(ThrottleKey::Address(peer.ip()));
+    }
+    keys
+}
+
+/// What identifies a version of `users.json` without reading it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FileStamp {
+    modified: Option<SystemTime>,
+    len: u64,
+    inode: u64,
+}
+
+/// The accounts file as last read.
+#[derive(Debug, Default)]
+struct AccountsSeen {
+    /// `None` inside: the file did not exist; outer `None`: never looked.
+    stamp: Option<Option<FileStamp>>,
+    any: bool,
+}
+
+/// Accounts, sessions, failed-login throttle and cookie policy.
 pub(crate) struct Authenticator {
     users: UsersFile,
-    enforced: bool,
+    /// Enforce whatever the accounts: the accounts file could not be read at start, or the
+    /// API listens beyond loopback.
+    always: AtomicBool,
+    accounts: Mutex<AccountsSeen>,
     ttl: Duration,
     secure_cookies: bool,
     sessions: Mutex<HashMap<String, Session>>,
+    throttle: Mutex<LoginThrottle>,
+    /// The `/metrics` scrape token, if configured.
+    metrics_token: Option<String>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -153,31 +294,99 @@ impl Authenticator {
         secure_cookies: bool,
     ) -> Result<Self, UsersError> {
         let users = UsersFile::new(data_dir);
-        let enforced = !users.load()?.is_empty();
-        Ok(Self {
+        // Unreadable accounts at start are an error the daemon reports (later: fail closed).
+        users.load()?;
+        let auth = Self::with_users(users, false, ttl, secure_cookies);
+        auth.has_accounts();
+        Ok(auth)
+    }
+
+    fn with_users(users: UsersFile, always: bool, ttl: Duration, secure_cookies: bool) -> Self {
+        Self {
             users,
-            enforced,
+            always: AtomicBool::new(always),
+            accounts: Mutex::new(AccountsSeen::default()),
             ttl,
             secure_cookies,
             sessions: Mutex::new(HashMap::new()),
-        })
+            throttle: Mutex::new(LoginThrottle::default()),
+            metrics_token: None,
+        }
+    }
+
+    /// Accepts `token` as the `/metrics` scrape token.
+    pub(crate) fn set_metrics_token(&mut self, token: String) {
+        self.metrics_token = Some(token);
+    }
+
+    /// From now on enforce authentication whatever the accounts (a non-loopback listener).
+    pub(crate) fn enforce_always(&self) {
+        self.always.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether the accounts file has an account now (re-read when it changed; unreadable:
+    /// `true`, fail closed).
+    fn has_accounts(&self) -> bool {
+        let path = self.users.path();
+        let stamp = std::fs::metadata(&path).ok().map(|m| FileStamp {
+            modified: m.modified().ok(),
+            len: m.len(),
+            inode: m.ino(),
+        });
+        let mut seen = lock(&self.accounts);
+        if seen.stamp != Some(stamp) {
+            seen.any = match self.users.load() {
+                Ok(accounts) => !accounts.is_empty(),
+                Err(e) => {
+                    tracing::error!(
+                        "cannot read {}: {e}; refusing unauthenticated requests",
+                        path.display()
+                    );
+                    true
+                }
+            };
+            seen.stamp = Some(stamp);
+        }
+        seen.any
+    }
+
+    /// How long logins for `keys` are refused from now (`None`: allowed).
+    pub(crate) fn login_wait(&self, keys: &[ThrottleKey]) -> Option<Duration> {
+        lock(&self.throttle).wait(keys, Instant::now())
+    }
+
+    /// Records the outcome of a login attempt for `keys`.
+    pub(crate) fn login_outcome(&self, keys: &[ThrottleKey], succeeded: bool) {
+        let mut throttle = lock(&self.throttle);
+        if succeeded {
+            throttle.succeeded(keys);
+        } else {
+            throttle.failed(keys, Instant::now());
+        }
+    }
+
+    /// Whether `headers` carry the `/metrics` scrape token.
+    fn has_metrics_token(&self, headers: &HeaderMap) -> bool {
+        let Some(token) = &self.metrics_token else {
+            return false;
+        };
+        headers
+            .get_all(header::AUTHORIZATION)
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .filter_map(|v| v.strip_prefix("Bearer "))
+            .any(|given| constant_time_eq(given.trim().as_bytes(), token.as_bytes()))
     }
 
     /// An authenticator that enforces authentication with whatever accounts `data_dir` has
     /// (used when the accounts file could not be read: fail closed).
     pub(crate) fn closed(data_dir: &Path, ttl: Duration, secure_cookies: bool) -> Self {
-        Self {
-            users: UsersFile::new(data_dir),
-            enforced: true,
-            ttl,
-            secure_cookies,
-            sessions: Mutex::new(HashMap::new()),
-        }
+        Self::with_users(UsersFile::new(data_dir), true, ttl, secure_cookies)
     }
 
-    /// Whether requests need a session.
+    /// Whether requests need a session (now: accounts are re-read when they change).
     pub(crate) fn enforced(&self) -> bool {
-        self.enforced
+        self.always.load(Ordering::SeqCst) || self.has_accounts()
     }
 
     /// Checks `name` and `password` (blocking: argon2 takes tens of milliseconds); on success
@@ -267,19 +476,38 @@ pub(crate) fn session_token(headers: &HeaderMap) -> Option<String> {
         .filter(|v| !v.is_empty())
 }
 
+/// Compares two byte strings in time independent of where they differ.
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The client's address (present when served by [`crate::serve_api`]).
+pub(crate) fn peer(request: &Request) -> Option<SocketAddr> {
+    request
+        .extensions()
+        .get::<ConnectInfo<SocketAddr>>()
+        .map(|c| c.0)
+}
+
 /// Middleware: establishes the [`Caller`] of every request, refusing (401) requests without a live
-/// session when authentication is enforced, except for [`PUBLIC_PATHS`].
+/// session when authentication is enforced, except for [`PUBLIC_PATHS`] (and `/metrics` for a
+/// loopback client or the scrape token).
 pub(crate) async fn authenticate(
     State(state): State<AppState>,
     mut request: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
     let auth = state.auth();
+    let path = request.uri().path();
     let caller = if !auth.enforced() {
         Caller::Open
     } else if let Some(caller) = session_token(request.headers()).and_then(|t| auth.caller(&t)) {
         caller
-    } else if PUBLIC_PATHS.contains(&request.uri().path()) {
+    } else if PUBLIC_PATHS.contains(&path)
+        || (path == "/metrics"
+            && (peer(&request).is_some_and(|p| p.ip().is_loopback())
+                || auth.has_metrics_token(request.headers())))
+    {
         Caller::Open
     } else {
         let mut refusal = ApiError::unauthorized(
@@ -320,6 +548,57 @@ mod tests {
             Err(AuthError::WeakPassword)
         ));
         add_user(dir.path(), &name, UserRole::Admin, "long enough").unwrap();
+    }
+
+    #[test]
+    fn failed_logins_back_off_exponentially_per_key_and_success_clears() {
+        let mut t = LoginThrottle::default();
+        let t0 = Instant::now();
+        let ada = throttle_keys("ada", Some("192.0.2.7:5000".parse().unwrap()));
+        let eve_same_host = throttle_keys("eve", Some("192.0.2.7:6000".parse().unwrap()));
+        let ada_elsewhere = throttle_keys("ada", Some("192.0.2.8:5000".parse().unwrap()));
+        for i in 1..FREE_LOGIN_FAILURES {
+            t.failed(&ada, t0);
+            assert_eq!(t.wait(&ada, t0), None, "failure {i} is free");
+        }
+        t.failed(&ada, t0);
+        assert_eq!(t.wait(&ada, t0), Some(Duration::from_secs(1)));
+        // Both the account (from anywhere) and the address (for any account) are held.
+        assert_eq!(t.wait(&ada_elsewhere, t0), Some(Duration::from_secs(1)));
+        assert_eq!(t.wait(&eve_same_host, t0), Some(Duration::from_secs(1)));
+        let t1 = t0 + Duration::from_secs(1);
+        assert_eq!(t.wait(&ada, t1), None, "the back-off has passed");
+        t.failed(&ada, t1);
+        assert_eq!(t.wait(&ada, t1), Some(Duration::from_secs(2)), "doubles");
+        t.failed(&ada, t1);
+        assert_eq!(t.wait(&ada, t1), Some(Duration::from_secs(4)));
+        for _ in 0..40 {
+            t.failed(&ada, t1);
+        }
+        assert_eq!(t.wait(&ada, t1), Some(MAX_LOGIN_BACKOFF), "capped");
+        t.succeeded(&ada);
+        assert_eq!(t.wait(&ada, t1), None);
+        assert_eq!(t.wait(&eve_same_host, t1), None);
+    }
+
+    #[test]
+    fn the_throttle_forgets_old_failures_and_stays_bounded() {
+        let mut t = LoginThrottle::default();
+        let t0 = Instant::now();
+        for i in 0..(MAX_TRACKED_KEYS + 50) {
+            t.failed(&throttle_keys(&format!("user{i}"), None), t0);
+        }
+        assert!(t.failures.len() <= MAX_TRACKED_KEYS, "{}", t.failures.len());
+        let later = t0 + FAILURE_MEMORY + Duration::from_secs(1);
+        t.failed(&throttle_keys("fresh", None), later);
+        assert_eq!(t.failures.len(), 1, "stale keys pruned");
+    }
+
+    #[test]
+    fn tokens_compare_in_constant_time_and_exactly() {
+        assert!(constant_time_eq(b"secret", b"secret"));
+        assert!(!constant_time_eq(b"secret", b"secreT"));
+        assert!(!constant_time_eq(b"secret", b"secret2"));
     }
 
     #[test]

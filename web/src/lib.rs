@@ -30,8 +30,11 @@
 //! path can never escape the store.
 //!
 //! Authentication ([`auth`]): with no accounts in the data folder the API is open and listens on
-//! loopback only; once `rigd user add` created one, every route but `/healthz` needs a login
-//! (401), deleting needs the `admin` role (403), and non-loopback listeners are allowed.
+//! loopback only; once `rigd user add` created one (taking effect at once, no restart), every
+//! route but `/healthz`, the login and the static UI shell needs a login (401), deleting and
+//! fault injection need the `admin` role (403), non-loopback listeners are allowed and keep
+//! authentication enforced for good. Failed logins back off (429 + `Retry-After`); `/metrics`
+//! also answers loopback clients and the scrape token.
 //!
 //! Wiring: build an [`AppState`] (with [`HttpSettings`], which the daemon's TOML `[http]` table
 //! maps onto) and run [`serve_api`].
@@ -49,6 +52,6 @@ mod ui;
 
 pub use auth::{AuthError, add_user};
 pub use error::ApiError;
-pub use routes::{AppState, openapi, router};
+pub use routes::{AppState, StateError, openapi, router};
 pub use server::{ListenError, check_listen_address, serve, serve_api};
 pub use settings::{DEFAULT_LISTEN, DEFAULT_SESSION_TTL_S, HttpSettings};

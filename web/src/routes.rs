@@ -7,7 +7,7 @@ use std::sync::{Arc, OnceLock};
 
 use axum::body::Bytes;
 use axum::extract::rejection::{PathRejection, QueryRejection};
-use axum::extract::{Path, Query, State};
+use axum::extract::{Path, Query, Request, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::sse::{KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -29,6 +29,23 @@ use crate::error::{ApiError, ErrorBody};
 use crate::metrics::Metrics;
 use crate::server::ListenError;
 use crate::settings::HttpSettings;
+
+/// Why the API state could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum StateError {
+    /// The accounts file.
+    #[error(transparent)]
+    Users(#[from] UsersError),
+    /// The `/metrics` scrape token file.
+    #[error("cannot read the metrics token file {}: {source}", path.display())]
+    MetricsToken {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+}
 
 /// What the handlers share. Cheap to clone.
 #[derive(Clone)]
@@ -81,12 +98,28 @@ impl AppState {
         service: CaptureService,
         store: Store,
         settings: &HttpSettings,
-    ) -> Result<Self, UsersError> {
-        let auth = Authenticator::load(
+    ) -> Result<Self, StateError> {
+        let mut auth = Authenticator::load(
             store.root(),
             settings.session_ttl(),
             settings.secure_cookies,
         )?;
+        if let Some(path) = &settings.metrics_token_file {
+            let token = std::fs::read_to_string(path)
+                .map_err(|source| StateError::MetricsToken {
+                    path: path.clone(),
+                    source,
+                })?
+                .trim()
+                .to_owned();
+            if token.is_empty() {
+                return Err(StateError::MetricsToken {
+                    path: path.clone(),
+                    source: std::io::Error::other("the file is empty"),
+                });
+            }
+            auth.set_metrics_token(token);
+        }
         Ok(Self::build(service, store, auth))
     }
 
@@ -129,14 +162,19 @@ impl AppState {
         self.shutdown.send_replace(true);
     }
 
-    /// Whether requests need a login (the data folder had accounts when the state was built).
+    /// Whether requests need a login now (the data folder has accounts, or the API listens
+    /// beyond loopback).
     pub fn auth_required(&self) -> bool {
         self.auth.enforced()
     }
 
-    /// Refuses a non-loopback `addr` unless authentication is required.
+    /// Refuses a non-loopback `addr` unless authentication is required; once a non-loopback
+    /// address is accepted, authentication stays enforced even if every account is removed.
     pub fn check_listen(&self, addr: SocketAddr) -> Result<(), ListenError> {
-        if addr.ip().is_loopback() || self.auth_required() {
+        if addr.ip().is_loopback() {
+            Ok(())
+        } else if self.auth_required() {
+            self.auth.enforce_always();
             Ok(())
         } else {
             Err(ListenError::NotLoopback(addr))
@@ -259,7 +297,9 @@ async fn healthz() -> Json<dto::Health> {
     Json(dto::Health { status: "ok" })
 }
 
-/// Prometheus metrics (text exposition format).
+/// Prometheus metrics (text exposition format). With authentication enforced it needs a
+/// session, a loopback client, or the scrape token (`Authorization: Bearer TOKEN`, from
+/// `[http] metrics_token_file`).
 #[utoipa::path(get, path = "/metrics", tag = "ops",
     responses((status = 200, description = "Prometheus text format 0.0.4", content_type = "text/plain; version=0.0.4", body = String),
               (status = 401, description = "Not logged in", body = ErrorBody)))]
@@ -327,21 +367,41 @@ fn parse_subject(raw: String) -> Result<SubjectId, ApiError> {
     SubjectId::new(raw).map_err(|e| ApiError::bad_request("invalid_subject", e.to_string()))
 }
 
-/// Logs in; sets the HttpOnly, SameSite=Strict `rigd_session` cookie.
+/// Longest login body read.
+const MAX_LOGIN_BODY: usize = 16 * 1024;
+
+/// Logs in; sets the HttpOnly, SameSite=Strict `rigd_session` cookie. After 5 failures for an
+/// account name or from a client address, attempts for it are refused (429, `Retry-After`) for
+/// a back-off that doubles with each further failure, up to 15 minutes.
 #[utoipa::path(post, path = "/api/v1/login", tag = "auth", request_body = dto::Login,
     responses((status = 200, description = "Logged in (Set-Cookie: rigd_session)", body = dto::Me),
               (status = 400, description = "Malformed body", body = ErrorBody),
-              (status = 401, description = "Wrong name or password", body = ErrorBody)))]
-async fn login(State(state): State<AppState>, body: Bytes) -> Result<Response, ApiError> {
+              (status = 401, description = "Wrong name or password", body = ErrorBody),
+              (status = 429, description = "Too many failed logins (`too_many_attempts`); see Retry-After", body = ErrorBody)))]
+async fn login(State(state): State<AppState>, request: Request) -> Result<Response, ApiError> {
+    let peer = crate::auth::peer(&request);
+    let body = axum::body::to_bytes(request.into_body(), MAX_LOGIN_BODY)
+        .await
+        .map_err(|e| ApiError::bad_request("invalid_body", e.to_string()))?;
     let login: dto::Login = serde_json::from_slice(&body)
         .map_err(|e| ApiError::bad_request("invalid_body", e.to_string()))?;
+    let keys = crate::auth::throttle_keys(&login.name, peer);
+    if let Some(wait) = state.auth.login_wait(&keys) {
+        return Ok(too_many_attempts(wait));
+    }
     let _slot = state
         .login_slots
         .acquire()
         .await
         .map_err(ApiError::internal)?;
     let auth = state.auth.clone();
-    let (token, name, role) = blocking(move || auth.login(&login.name, &login.password)).await?;
+    let outcome = blocking(move || auth.login(&login.name, &login.password)).await;
+    match &outcome {
+        Err(e) if e.code == "invalid_credentials" => state.auth.login_outcome(&keys, false),
+        Ok(_) => state.auth.login_outcome(&keys, true),
+        Err(_) => {}
+    }
+    let (token, name, role) = outcome?;
     let cookie =
         HeaderValue::from_str(&state.auth.session_cookie(&token)).map_err(ApiError::internal)?;
     Ok((
@@ -353,6 +413,23 @@ async fn login(State(state): State<AppState>, body: Bytes) -> Result<Response, A
         }),
     )
         .into_response())
+}
+
+/// 429 `too_many_attempts` with `Retry-After` (whole seconds, rounded up).
+fn too_many_attempts(wait: std::time::Duration) -> Response {
+    let seconds = wait.as_secs() + u64::from(wait.subsec_nanos() > 0);
+    let mut response = ApiError {
+        status: StatusCode::TOO_MANY_REQUESTS,
+        code: "too_many_attempts",
+        message: format!(
+            "too many failed logins for this account or from this address; retry in {seconds} s"
+        ),
+    }
+    .into_response();
+    response
+        .headers_mut()
+        .insert(header::RETRY_AFTER, HeaderValue::from(seconds));
+    response
 }
 
 /// Ends the caller's session and clears its cookie.

@@ -61,10 +61,14 @@ async fn run(
     router: Router,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ListenError> {
-    axum::serve(listener, router)
-        .with_graceful_shutdown(shutdown)
-        .await
-        .map_err(|source| ListenError::Io { addr, source })
+    // The client's address reaches the handlers (login throttle, loopback `/metrics`).
+    axum::serve(
+        listener,
+        router.into_make_service_with_connect_info::<SocketAddr>(),
+    )
+    .with_graceful_shutdown(shutdown)
+    .await
+    .map_err(|source| ListenError::Io { addr, source })
 }
 
 /// Serves `router` on a loopback `listener` until `shutdown` completes (in-flight requests finish; open

@@ -5,6 +5,7 @@
 //! listen = "127.0.0.1:8750"     # non-loopback needs at least one account (`rigd user add`)
 //! session_ttl_s = 43200         # login lifetime (absolute, from login)
 //! secure_cookies = false        # set when a TLS-terminating proxy serves the API over https
+//! metrics_token_file = "/etc/rigd/metrics.token"  # optional: Bearer token for /metrics scrapes
 //! ```
 //!
 //! Every field has a default ([`HttpSettings::default`]), unknown fields are refused, so
@@ -33,6 +34,10 @@ pub struct HttpSettings {
     /// through a TLS-terminating reverse proxy; leave it off for plain http, where browsers would
     /// otherwise drop the cookie.
     pub secure_cookies: bool,
+    /// A file holding the `/metrics` scrape token: with authentication enforced, a request
+    /// with `Authorization: Bearer TOKEN` reads `/metrics` without a session (loopback clients
+    /// always may). Absent: scrapes need a session or loopback.
+    pub metrics_token_file: Option<std::path::PathBuf>,
 }
 
 impl Default for HttpSettings {
@@ -41,6 +46,7 @@ impl Default for HttpSettings {
             listen: DEFAULT_LISTEN,
             session_ttl_s: DEFAULT_SESSION_TTL_S,
             secure_cookies: false,
+            metrics_token_file: None,
         }
     }
 }

@@ -34,8 +34,11 @@ struct Api {
 
 #[derive(Clone, Copy)]
 struct Options {
-    /// Listen on 0.0.0.0 instead of 127.0.0.1.
+    /// Listen on a non-loopback address of this machine (0.0.0.0 if it has none) instead of
+    /// 127.0.0.1, and talk to it there.
     any_address: bool,
+    /// `[http] metrics_token_file` contents, if any.
+    metrics_token: Option<&'static str>,
     /// Accounts to create before the API starts: (name, role, password).
     users: &'static [(&'static str, UserRole, &'static str)],
     session_ttl_s: u64,
@@ -44,6 +47,7 @@ struct Options {
 
 const OPEN: Options = Options {
     any_address: false,
+    metrics_token: None,
     users: &[],
     session_ttl_s: 3600,
     event_capacity: 64,
@@ -100,8 +104,14 @@ async fn start(options: Options) -> Api {
     let mut config = StoreConfig::new(&root);
     config.min_free_bytes = 0;
     let store = Store::open(config).unwrap();
+    let metrics_token_file = options.metrics_token.map(|token| {
+        let path = dir.path().join("metrics.token");
+        std::fs::write(&path, format!("{token}\n")).unwrap();
+        path
+    });
     let settings = HttpSettings {
         session_ttl_s: options.session_ttl_s,
+        metrics_token_file,
         ..HttpSettings::default()
     };
     let state = rig_web::AppState::with_settings(
@@ -110,23 +120,33 @@ async fn start(options: Options) -> Api {
         &settings,
     )
     .unwrap();
-    let ip = if options.any_address {
-        "0.0.0.0"
-    } else {
-        "127.0.0.1"
+    let (bind, talk) = match (options.any_address, non_loopback_ip()) {
+        (true, Some(ip)) => (ip, ip),
+        (true, None) => ("0.0.0.0".parse().unwrap(), "127.0.0.1".parse().unwrap()),
+        (false, _) => ("127.0.0.1".parse().unwrap(), "127.0.0.1".parse().unwrap()),
     };
-    let listener = tokio::net::TcpListener::bind(format!("{ip}:0"))
+    let listener = tokio::net::TcpListener::bind(SocketAddr::new(bind, 0))
         .await
         .unwrap();
     let addr = listener.local_addr().unwrap();
     tokio::spawn(rig_web::serve_api(listener, state, std::future::pending()));
     Api {
-        base: format!("http://127.0.0.1:{}", addr.port()),
+        base: format!("http://{}", SocketAddr::new(talk, addr.port())),
         addr,
         store,
         client: reqwest::Client::new(),
         _dir: dir,
     }
+}
+
+/// A non-loopback address of this machine that a listener can bind, if it has one (the
+/// source address of its default route; no packet is sent).
+fn non_loopback_ip() -> Option<std::net::IpAddr> {
+    let probe = std::net::UdpSocket::bind("0.0.0.0:0").ok()?;
+    probe.connect("192.0.2.1:9").ok()?;
+    let ip = probe.local_addr().ok()?.ip();
+    let bindable = std::net::TcpListener::bind(SocketAddr::new(ip, 0)).is_ok();
+    (!ip.is_loopback() && !ip.is_unspecified() && bindable).then_some(ip)
 }
 
 /// Stores a capture of `subject` in `session` at `created_ms` with three files.
@@ -775,6 +795,9 @@ async fn on_a_non_loopback_listener_every_route_but_healthz_needs_a_login() {
             }
             // The login itself answers (here: a malformed body), never anything else.
             "/api/v1/login" => assert_eq!(error_code(resp, 400).await, "invalid_body"),
+            // Without a non-loopback address here the client is on loopback, where scrapes
+            // are allowed.
+            "/metrics" if non_loopback_ip().is_none() => assert_eq!(resp.status(), 200),
             _ => {
                 assert_eq!(resp.headers()["www-authenticate"], "Cookie realm=\"rigd\"");
                 assert_eq!(
@@ -1010,4 +1033,113 @@ fn cpu_seconds() -> f64 {
     };
     // Fields 14 and 15 (utime, stime) are at 11 and 12 after the name; 100 ticks per second.
     (ticks(11) + ticks(12)) / 100.0
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn repeated_failed_logins_are_throttled_with_retry_after() {
+    let api = start(Options {
+        users: ACCOUNTS,
+        ..OPEN
+    })
+    .await;
+    for _ in 0..5 {
+        assert_eq!(
+            error_code(login(&api, "otto", "guess").await, 401).await,
+            "invalid_credentials"
+        );
+    }
+    // Locked: even the right password is refused, without a password check.
+    let resp = login(&api, "otto", "otto's long password").await;
+    let retry: u64 = resp.headers()["retry-after"]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(
+        (1..=1).contains(&retry),
+        "first back-off is 1 s, got {retry}"
+    );
+    assert_eq!(error_code(resp, 429).await, "too_many_attempts");
+    // The client address is held too: another account from here waits as well.
+    assert_eq!(
+        error_code(login(&api, "ada", "ada's long password").await, 429).await,
+        "too_many_attempts"
+    );
+    tokio::time::sleep(Duration::from_millis(1100)).await;
+    // After the back-off the right password works and clears the count.
+    cookie(&api, "otto", "otto's long password").await;
+    assert_eq!(
+        error_code(login(&api, "otto", "guess").await, 401).await,
+        "invalid_credentials"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_first_account_takes_effect_without_a_restart() {
+    let api = start(OPEN).await;
+    assert_eq!(api.get("/api/v1/status").await.status(), 200, "open");
+    let root = api.store.root().to_path_buf();
+    rig_web::add_user(
+        &root,
+        &UserName::new("ada").unwrap(),
+        UserRole::Admin,
+        "ada's long password",
+    )
+    .unwrap();
+    assert_eq!(
+        error_code(api.get("/api/v1/status").await, 401).await,
+        "unauthenticated"
+    );
+    let ada = cookie(&api, "ada", "ada's long password").await;
+    let resp = request(&api, "get", "/api/v1/status", Some(&ada)).await;
+    assert_eq!(resp.status(), 200);
+    // The client is on loopback: scrapes need no session.
+    assert_eq!(api.get("/metrics").await.status(), 200);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn on_a_non_loopback_listener_metrics_need_the_scrape_token() {
+    let Some(_) = non_loopback_ip() else {
+        eprintln!("no non-loopback address on this machine: skipped");
+        return;
+    };
+    let api = start(Options {
+        any_address: true,
+        users: ACCOUNTS,
+        metrics_token: Some("scrape-me-7f3a"),
+        ..OPEN
+    })
+    .await;
+    assert!(!api.addr.ip().is_loopback() && !api.addr.ip().is_unspecified());
+    assert_eq!(
+        error_code(api.get("/metrics").await, 401).await,
+        "unauthenticated"
+    );
+    let with = |token: &'static str| {
+        api.client
+            .get(api.url("/metrics"))
+            .header("authorization", format!("Bearer {token}"))
+            .send()
+    };
+    let resp = with("scrape-me-7f3a").await.unwrap();
+    assert_eq!(resp.status(), 200);
+    assert!(
+        resp.text()
+            .await
+            .unwrap()
+            .contains("rigd_store_below_floor 0")
+    );
+    assert_eq!(
+        error_code(with("scrape-me-7f3b").await.unwrap(), 401).await,
+        "unauthenticated"
+    );
+    // The token opens /metrics only.
+    let resp = api
+        .client
+        .get(api.url("/api/v1/status"))
+        .header("authorization", "Bearer scrape-me-7f3a")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(error_code(resp, 401).await, "unauthenticated");
 }
