@@ -57,6 +57,13 @@ impl Plane {
             .unwrap_or_else(|| crate::GrayF32::new(0, 0))
     }
 
+    /// Converts to a [`crate::GrayF32`] image without copying the samples.
+    pub fn into_gray(self) -> crate::GrayF32 {
+        // As in `to_gray`: the length matches by construction, the fallback is unreachable.
+        crate::GrayF32::from_raw(self.width as u32, self.height as u32, self.data)
+            .unwrap_or_else(|| crate::GrayF32::new(0, 0))
+    }
+
     /// Sample at (x, y).
     #[inline]
     pub fn at(&self, x: usize, y: usize) -> f32 {
@@ -244,6 +251,191 @@ impl LowPass {
     }
 }
 
+/// The FIR kernel equal to the cascade of box filters of these (odd) widths: the boxes
+/// convolved with each other, unit sum, length `Σ (width − 1) + 1`. Zero-padded boxes commute,
+/// so filtering rows first and columns second with it equals [`blur_cols`] after [`blur_rows`].
+pub fn box_cascade_kernel(widths: [usize; 3]) -> Vec<f32> {
+    let mut kernel = vec![1.0f64];
+    for &bw in widths.iter().filter(|&&bw| bw > 1) {
+        let mut next = vec![0.0f64; kernel.len() + bw - 1];
+        for (i, &k) in kernel.iter().enumerate() {
+            for v in &mut next[i..i + bw] {
+                *v += k / bw as f64;
+            }
+        }
+        kernel = next;
+    }
+    kernel.into_iter().map(|k| k as f32).collect()
+}
+
+/// Rows of a band for [`vertical_fir_band`] when `height` rows are split for the rayon pool:
+/// about four bands per thread (load balance on a shared machine), at least 16 rows (each band
+/// recomputes the kernel's reach above and below it).
+pub fn band_rows(height: usize) -> usize {
+    let bands = 4 * rayon::current_num_threads().max(1);
+    height.div_ceil(bands).max(16)
+}
+
+/// One band of a separable filter, fused: `produce(y, row)` fills row `y` of `K`-channel
+/// samples (already filtered along x by the caller), the rows are combined along y with the
+/// symmetric FIR `kernel` (zero outside rows `0..height`), and `consume(y, filtered)` receives
+/// each output row of `rows`, in order. Only `kernel.len()` produced rows are held at a time (a
+/// ring), so no image-sized multi-channel buffer is ever written: the moments of a local fit
+/// stay in cache. Serial; callers run bands in parallel.
+pub fn vertical_fir_band<const K: usize>(
+    width: usize,
+    height: usize,
+    kernel: &[f32],
+    rows: std::ops::Range<usize>,
+    produce: &mut impl FnMut(usize, &mut [[f32; K]]),
+    consume: &mut impl FnMut(usize, &[[f32; K]]),
+) {
+    let taps = kernel.len().max(1);
+    let r = taps / 2;
+    let mut ring = vec![[0.0f32; K]; taps * width];
+    let mut out = vec![[0.0f32; K]; width];
+    // Next row to produce; a produced row t lives in ring slot t % taps.
+    let mut next = rows.start.saturating_sub(r);
+    for y in rows {
+        let last = (y + r).min(height.saturating_sub(1));
+        while next <= last {
+            let slot = next % taps;
+            produce(next, &mut ring[slot * width..(slot + 1) * width]);
+            next += 1;
+        }
+        let acc = out.as_flattened_mut();
+        acc.fill(0.0);
+        for (j, &k) in kernel.iter().enumerate() {
+            let Some(t) = (y + j).checked_sub(r) else {
+                continue;
+            };
+            if t >= height {
+                break;
+            }
+            let slot = t % taps;
+            let src = ring[slot * width..(slot + 1) * width].as_flattened();
+            for (a, &v) in acc.iter_mut().zip(src) {
+                *a += k * v;
+            }
+        }
+        consume(y, &out);
+    }
+}
+
+/// Runs [`vertical_fir_band`] over all rows in parallel bands. `outputs` is split into the
+/// bands' rows (`per_row` elements per image row) and handed to `consume(y, filtered, out_row)`
+/// as the slice of output row `y`.
+pub fn separable_filter<const K: usize, T: Send>(
+    width: usize,
+    height: usize,
+    kernel: &[f32],
+    outputs: &mut [T],
+    per_row: usize,
+    produce: impl Fn(usize, &mut [[f32; K]]) + Sync,
+    consume: impl Fn(usize, &[[f32; K]], &mut [T]) + Sync,
+) {
+    if width == 0 || height == 0 || per_row == 0 {
+        return;
+    }
+    let band = band_rows(height);
+    outputs
+        .par_chunks_mut(band * per_row)
+        .enumerate()
+        .for_each(|(b, chunk)| {
+            let y0 = b * band;
+            let y1 = (y0 + chunk.len() / per_row).min(height);
+            vertical_fir_band(
+                width,
+                height,
+                kernel,
+                y0..y1,
+                &mut |y, row| produce(y, row),
+                &mut |y, row| {
+                    let k = y - y0;
+                    consume(y, row, &mut chunk[k * per_row..(k + 1) * per_row]);
+                },
+            );
+        });
+}
+
+/// Box cascade along one row of `K`-channel samples, in place (`scratch` holds one row; the
+/// passes alternate between the two buffers).
+pub fn box_cascade_row<const K: usize>(
+    row: &mut [[f32; K]],
+    scratch: &mut Vec<[f32; K]>,
+    widths: [usize; 3],
+) {
+    scratch.resize(row.len(), [0.0; K]);
+    let mut in_scratch = false;
+    for &bw in widths.iter().filter(|&&bw| bw > 1) {
+        if in_scratch {
+            box_row(scratch, row, bw);
+        } else {
+            box_row(row, scratch, bw);
+        }
+        in_scratch = !in_scratch;
+    }
+    if in_scratch {
+        row.copy_from_slice(scratch);
+    }
+}
+
+/// `src` (width × height, row-major) transposed into `dst` (height × width), in cache blocks,
+/// parallel over blocks of source columns.
+pub fn transpose<T: Copy + Send + Sync>(src: &[T], width: usize, height: usize, dst: &mut [T]) {
+    const BLOCK: usize = 32;
+    if width == 0 || height == 0 {
+        return;
+    }
+    // dst rows are source columns: split dst into bands of BLOCK source columns.
+    dst.par_chunks_mut(BLOCK * height)
+        .enumerate()
+        .for_each(|(b, band)| {
+            let x0 = b * BLOCK;
+            let cols = band.len() / height;
+            for y0 in (0..height).step_by(BLOCK) {
+                let y1 = (y0 + BLOCK).min(height);
+                for dx in 0..cols {
+                    let x = x0 + dx;
+                    for y in y0..y1 {
+                        band[dx * height + y] = src[y * width + x];
+                    }
+                }
+            }
+        });
+}
+
+/// `atan2(y, x)` to within 1e-6 rad (a minimax polynomial for atan on [0, 1], Abramowitz &
+/// Stegun 4.4.49, plus octant folding), several times faster than the library call; `(0, 0)`
+/// gives 0 and NaN propagates.
+#[inline]
+pub fn fast_atan2(y: f32, x: f32) -> f32 {
+    use std::f32::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    let (num, den) = if ay > ax { (ax, ay) } else { (ay, ax) };
+    if den == 0.0 {
+        return if x.is_nan() || y.is_nan() {
+            f32::NAN
+        } else {
+            0.0
+        };
+    }
+    let t = num / den;
+    let t2 = t * t;
+    let p = t
+        * (1.0
+            + t2 * (-0.333_331_45
+                + t2 * (0.199_935_51
+                    + t2 * (-0.142_089
+                        + t2 * (0.106_562_64
+                            + t2 * (-0.075_289_64
+                                + t2 * (0.042_909_61
+                                    + t2 * (-0.016_165_737 + t2 * 0.002_866_225))))))));
+    let a = if ay > ax { FRAC_PI_2 - p } else { p };
+    let a = if x < 0.0 { PI - a } else { a };
+    if y < 0.0 { -a } else { a }
+}
+
 /// A sampled Gaussian kernel of standard deviation `sigma` (px), radius ⌈3.5σ⌉, unit sum.
 pub fn gaussian_kernel(sigma: f64) -> Vec<f32> {
     let r = (3.5 * sigma).ceil().max(1.0) as i64;
@@ -254,61 +446,111 @@ pub fn gaussian_kernel(sigma: f64) -> Vec<f32> {
     raw.iter().map(|v| (v / sum) as f32).collect()
 }
 
+/// A symmetric FIR filter for rows of one width, applied through the FFT: channels are
+/// packed in pairs as complex rows, zero-padded to a power of two ≥ width + kernel radius (so
+/// the circular convolution is the linear one), multiplied by the kernel's (real) spectrum and
+/// transformed back. Same result as the direct sum up to rounding, at O(log n) instead of
+/// O(kernel length) per sample: the Gaussian of the first Gabor pass is 81 taps wide at
+/// λ_cam ≈ 22 px. Unlike a box cascade (or a recursive Gaussian of low order, measured worse
+/// on the simulated face: 1.9 instead of 0.9 mm RMS through a changed unwrapping) its frequency
+/// response is the sampled Gaussian's, without side lobes, which matters where the filter
+/// output is used directly (the first Gabor pass).
+pub struct RowFir {
+    forward: std::sync::Arc<dyn rustfft::Fft<f32>>,
+    inverse: std::sync::Arc<dyn rustfft::Fft<f32>>,
+    /// The kernel's spectrum divided by the transform length.
+    gain: Vec<f32>,
+    /// Transform length.
+    n: usize,
+    scratch_len: usize,
+}
+
+/// Per-thread buffers of [`RowFir::apply`].
+#[derive(Default)]
+pub struct RowFirBuffers {
+    buffer: Vec<rustfft::num_complex::Complex32>,
+    scratch: Vec<rustfft::num_complex::Complex32>,
+}
+
+impl RowFir {
+    /// The filter of `kernel` (odd length, symmetric) for rows of `width` samples.
+    pub fn new(kernel: &[f32], width: usize) -> Self {
+        use rustfft::{FftPlanner, num_complex::Complex32};
+        let r = kernel.len() / 2;
+        let n = (width + r + 1).next_power_of_two();
+        let mut planner = FftPlanner::<f32>::new();
+        let forward = planner.plan_fft_forward(n);
+        let inverse = planner.plan_fft_inverse(n);
+        // The kernel centred on index 0, wrapped; its spectrum is real because it is symmetric.
+        let mut spectrum = vec![Complex32::new(0.0, 0.0); n];
+        for (j, &k) in kernel.iter().enumerate() {
+            spectrum[(j + n - r) % n] = Complex32::new(k, 0.0);
+        }
+        forward.process(&mut spectrum);
+        let gain = spectrum.iter().map(|c| c.re / n as f32).collect();
+        let scratch_len = forward
+            .get_inplace_scratch_len()
+            .max(inverse.get_inplace_scratch_len());
+        Self {
+            forward,
+            inverse,
+            gain,
+            n,
+            scratch_len,
+        }
+    }
+
+    /// Filters channels `channels` (a range of at most `K` channels, taken in pairs) of one
+    /// row in place.
+    pub fn apply<const K: usize>(
+        &self,
+        row: &mut [[f32; K]],
+        channels: std::ops::Range<usize>,
+        buffers: &mut RowFirBuffers,
+    ) {
+        use rustfft::num_complex::Complex32;
+        let zero = Complex32::new(0.0, 0.0);
+        buffers.buffer.resize(self.n, zero);
+        buffers.scratch.resize(self.scratch_len, zero);
+        let end = channels.end.min(K);
+        for c in channels.step_by(2) {
+            if c >= end {
+                break;
+            }
+            let pair = c + 1 < end;
+            let buffer = &mut buffers.buffer;
+            buffer.fill(zero);
+            for (b, v) in buffer.iter_mut().zip(row.iter()) {
+                *b = Complex32::new(v[c], if pair { v[c + 1] } else { 0.0 });
+            }
+            self.forward
+                .process_with_scratch(buffer, &mut buffers.scratch);
+            for (b, &g) in buffer.iter_mut().zip(&self.gain) {
+                *b *= g;
+            }
+            self.inverse
+                .process_with_scratch(buffer, &mut buffers.scratch);
+            for (v, b) in row.iter_mut().zip(buffer.iter()) {
+                v[c] = b.re;
+                if pair {
+                    v[c + 1] = b.im;
+                }
+            }
+        }
+    }
+}
+
 /// Convolves every row of `K`-channel samples with a symmetric FIR `kernel` (zero outside the
-/// image), in place, through the FFT: channels are packed in pairs as complex rows, zero-padded
-/// to a power of two ≥ width + kernel radius (so the circular convolution is the linear one),
-/// multiplied by the kernel's (real) spectrum and transformed back. Same result as the direct
-/// sum up to rounding, at O(log n) instead of O(kernel length) per sample: the Gaussian of the
-/// first Gabor pass is 81 taps wide at λ_cam ≈ 22 px. Parallel over rows. Unlike the box
-/// cascade its frequency response has no side lobes, which matters where the filter output is
-/// used directly (the first Gabor pass).
+/// image), in place, through [`RowFir`]. Parallel over rows.
 pub fn fir_rows<const K: usize>(data: &mut [[f32; K]], width: usize, kernel: &[f32]) {
-    use rustfft::{FftPlanner, num_complex::Complex32};
     if width == 0 || kernel.len() <= 1 {
         return;
     }
-    let r = kernel.len() / 2;
-    let n = (width + r + 1).next_power_of_two();
-    let mut planner = FftPlanner::<f32>::new();
-    let forward = planner.plan_fft_forward(n);
-    let inverse = planner.plan_fft_inverse(n);
-    // The kernel centred on index 0, wrapped; its spectrum is real because it is symmetric.
-    let mut spectrum = vec![Complex32::new(0.0, 0.0); n];
-    for (j, &k) in kernel.iter().enumerate() {
-        spectrum[(j + n - r) % n] = Complex32::new(k, 0.0);
-    }
-    forward.process(&mut spectrum);
-    let gain: Vec<f32> = spectrum.iter().map(|c| c.re / n as f32).collect();
-    let scratch_len = forward
-        .get_inplace_scratch_len()
-        .max(inverse.get_inplace_scratch_len());
-    data.par_chunks_mut(width).for_each_init(
-        || {
-            (
-                vec![Complex32::new(0.0, 0.0); n],
-                vec![Complex32::new(0.0, 0.0); scratch_len],
-            )
-        },
-        |(buffer, scratch), row| {
-            for c in (0..K).step_by(2) {
-                buffer.fill(Complex32::new(0.0, 0.0));
-                for (b, v) in buffer.iter_mut().zip(row.iter()) {
-                    *b = Complex32::new(v[c], if c + 1 < K { v[c + 1] } else { 0.0 });
-                }
-                forward.process_with_scratch(buffer, scratch);
-                for (b, &g) in buffer.iter_mut().zip(&gain) {
-                    *b *= g;
-                }
-                inverse.process_with_scratch(buffer, scratch);
-                for (v, b) in row.iter_mut().zip(buffer.iter()) {
-                    v[c] = b.re;
-                    if c + 1 < K {
-                        v[c + 1] = b.im;
-                    }
-                }
-            }
-        },
-    );
+    let fir = RowFir::new(kernel, width);
+    data.par_chunks_mut(width)
+        .for_each_init(RowFirBuffers::default, |buffers, row| {
+            fir.apply(row, 0..K, buffers)
+        });
 }
 
 #[cfg(test)]
@@ -357,6 +599,70 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn fused_band_filter_equals_rows_then_columns() {
+        let (w, h) = (37, 53);
+        let data: Vec<[f32; 2]> = (0..w * h)
+            .map(|i| [((i * 7919) % 101) as f32 / 101.0, (i % 13) as f32])
+            .collect();
+        let lp = LowPass::gaussian(4.0, 1.5);
+        let mut reference = data.clone();
+        lp.apply(&mut reference, w);
+        let kernel = box_cascade_kernel(lp.y);
+        assert!((kernel.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        let mut fused = vec![[0.0f32; 2]; w * h];
+        separable_filter(
+            w,
+            h,
+            &kernel,
+            &mut fused,
+            w,
+            |y, row: &mut [[f32; 2]]| {
+                row.copy_from_slice(&data[y * w..(y + 1) * w]);
+                box_cascade_row(row, &mut Vec::new(), lp.x);
+            },
+            |_, filtered, out| out.copy_from_slice(filtered),
+        );
+        // The cascade truncates each box's output to the image, the fused kernel only its
+        // input: they differ within the kernel's reach (3 rows) of the top and bottom.
+        let reach = kernel.len() / 2;
+        for (i, (a, b)) in reference.iter().zip(&fused).enumerate() {
+            if !(reach * w..(h - reach) * w).contains(&i) {
+                continue;
+            }
+            for c in 0..2 {
+                assert!((a[c] - b[c]).abs() < 1e-5, "{i} {c}: {} vs {}", a[c], b[c]);
+            }
+        }
+    }
+
+    #[test]
+    fn fast_atan2_within_a_microradian() {
+        let mut worst = 0.0f32;
+        for k in 0..20000 {
+            let a = k as f32 * 0.000_314_16 - std::f32::consts::PI;
+            for r in [1e-3f32, 1.0, 300.0] {
+                let (y, x) = (r * a.sin(), r * a.cos());
+                worst = worst.max((fast_atan2(y, x) - y.atan2(x)).abs());
+            }
+        }
+        assert!(worst < 1e-6, "worst {worst} rad (tolerance 1e-6 rad)");
+        assert_eq!(fast_atan2(0.0, 0.0), 0.0);
+        assert!(fast_atan2(f32::NAN, 1.0).is_nan());
+    }
+
+    #[test]
+    fn transpose_round_trips() {
+        let (w, h) = (70, 45);
+        let src: Vec<u32> = (0..(w * h) as u32).collect();
+        let mut t = vec![0; w * h];
+        transpose(&src, w, h, &mut t);
+        assert_eq!(t[3 * h + 5], src[5 * w + 3]);
+        let mut back = vec![0; w * h];
+        transpose(&t, h, w, &mut back);
+        assert_eq!(src, back);
     }
 
     #[test]

@@ -21,7 +21,10 @@
 //! band, a window cut by the mask) do not bias the fixed point. No trigonometric function is
 //! evaluated in the loop: the carrier is a unit complex number updated by complex products.
 
-use super::filter::{LowPass, Plane, blur_cols, fir_rows, gaussian_kernel};
+use super::filter::{
+    LowPass, Plane, RowFir, RowFirBuffers, box_cascade_kernel, box_cascade_row, fast_atan2,
+    gaussian_kernel, separable_filter,
+};
 use rayon::prelude::*;
 use std::f64::consts::TAU;
 
@@ -41,7 +44,11 @@ pub const MIN_SUPPORT: f32 = 0.3;
 #[inline]
 pub fn wrap(x: f32) -> f32 {
     use std::f32::consts::{PI, TAU};
-    let y = x - TAU * (x / TAU).round();
+    // Round to the nearest whole turn through an integer cast (`round` is a library call
+    // without SSE4.1); NaN casts to 0 and stays NaN, huge values saturate (and stay huge).
+    let turns = x * (1.0 / TAU);
+    let k = (turns + if turns >= 0.0 { 0.5 } else { -0.5 }) as i32 as f32;
+    let y = x - TAU * k;
     if y <= -PI {
         y + TAU
     } else if y > PI {
@@ -63,67 +70,105 @@ fn column_carrier(width: usize, omega: f64) -> Vec<(f32, f32)> {
 
 /// The Gabor pass: sine/cosine Gabor filters along x at the given camera period, with the
 /// envelope `envelope` (its σ_y > 0 averages a few rows as well).
+///
+/// Two fused passes ([`super::filter::separable_filter`]), each producing rows, filtering them
+/// along x, combining them along y with the envelope's box-cascade kernel and consuming the
+/// result in cache: the local mean (box cascade along x), then the demodulated signal with the
+/// Gabor envelope along x, a sampled Gaussian ([`RowFir`]: no side lobes, so no ripple at twice
+/// the fringe frequency). The support channel of a row without missing samples is the same for
+/// every row (the filtered ones), so only rows with NaN samples transform it.
 pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) -> GaborPhase {
     let (w, h) = (signal.width, signal.height);
     let omega = TAU / period_px;
     let carrier = column_carrier(w, omega);
+    let kernel_y = box_cascade_kernel(envelope.y);
     // Local mean first (normalised convolution over finite samples).
-    let mut mean: Vec<[f32; 2]> = signal
-        .data
-        .iter()
-        .map(|&v| if v.is_finite() { [1.0, v] } else { [0.0, 0.0] })
-        .collect();
-    envelope.apply(&mut mean, w);
-    let mut demod: Vec<[f32; 3]> = vec![[0.0; 3]; w * h];
-    demod
-        .par_chunks_mut(w)
-        .zip(signal.data.par_chunks(w))
-        .zip(mean.par_chunks(w))
-        .for_each(|((out, row), mrow)| {
-            for x in 0..w {
-                let v = row[x];
-                let m = mrow[x];
-                if v.is_finite() && m[0] > 0.0 {
-                    let d = v - m[1] / m[0];
-                    let (c, s) = carrier[x];
-                    out[x] = [d * c, -d * s, 1.0];
-                }
+    let mut mean = vec![f32::NAN; w * h];
+    separable_filter(
+        w,
+        h,
+        &kernel_y,
+        &mut mean,
+        w,
+        |y, row: &mut [[f32; 2]]| {
+            for (r, &v) in row.iter_mut().zip(&signal.data[y * w..(y + 1) * w]) {
+                *r = if v.is_finite() { [1.0, v] } else { [0.0, 0.0] };
             }
-        });
-    // The Gabor envelope itself: a sampled Gaussian along x (no side lobes, so no ripple at
-    // twice the fringe frequency), the envelope's box cascade along y.
-    let sigma_x = super::filter::cascade_sigma(envelope.x);
-    fir_rows(&mut demod, w, &gaussian_kernel(sigma_x));
-    blur_cols(&mut demod, w, h, envelope.y);
-    let mut phase = Plane::filled(w, h, f32::NAN);
-    let mut modulation = Plane::filled(w, h, f32::NAN);
-    phase
-        .data
-        .par_chunks_mut(w)
-        .zip(modulation.data.par_chunks_mut(w))
-        .zip(demod.par_chunks(w))
-        .for_each(|((prow, mrow), drow)| {
-            for x in 0..w {
-                let support = drow[x][2];
-                if support < MIN_SUPPORT {
+            box_cascade_row(row, &mut Vec::new(), envelope.x);
+        },
+        |_, filtered, out| {
+            for (o, f) in out.iter_mut().zip(filtered) {
+                *o = if f[0] > 0.0 { f[1] / f[0] } else { f32::NAN };
+            }
+        },
+    );
+    // The Gabor envelope itself along x, the envelope's box cascade along y.
+    let fir = RowFir::new(
+        &gaussian_kernel(super::filter::cascade_sigma(envelope.x)),
+        w,
+    );
+    let mut full_support = vec![[1.0f32]; w];
+    fir.apply(&mut full_support, 0..1, &mut RowFirBuffers::default());
+    let mut out = vec![(f32::NAN, f32::NAN); w * h];
+    separable_filter(
+        w,
+        h,
+        &kernel_y,
+        &mut out,
+        w,
+        |y, row: &mut [[f32; 3]]| {
+            let signal_row = &signal.data[y * w..(y + 1) * w];
+            let mean_row = &mean[y * w..(y + 1) * w];
+            let mut complete = true;
+            for (x, r) in row.iter_mut().enumerate() {
+                let (v, m) = (signal_row[x], mean_row[x]);
+                *r = if v.is_finite() && m.is_finite() {
+                    let d = v - m;
+                    let (c, s) = carrier[x];
+                    [d * c, -d * s, 1.0]
+                } else {
+                    complete = false;
+                    [0.0; 3]
+                };
+            }
+            let mut buffers = RowFirBuffers::default();
+            if complete {
+                fir.apply(row, 0..2, &mut buffers);
+                for (r, f) in row.iter_mut().zip(&full_support) {
+                    r[2] = f[0];
+                }
+            } else {
+                fir.apply(row, 0..3, &mut buffers);
+            }
+        },
+        |y, filtered, out| {
+            let signal_row = &signal.data[y * w..(y + 1) * w];
+            for (x, (o, f)) in out.iter_mut().zip(filtered).enumerate() {
+                let support = f[2];
+                if support < MIN_SUPPORT || !signal_row[x].is_finite() {
                     continue;
                 }
-                let (br, bi) = (drow[x][0] / support, drow[x][1] / support);
+                let (br, bi) = (f[0] / support, f[1] / support);
                 let (c, s) = carrier[x];
                 // arg(B · e^{iωx})
                 let (pr, pi) = (br * c - bi * s, br * s + bi * c);
-                prow[x] = pi.atan2(pr);
-                mrow[x] = 2.0 * (br * br + bi * bi).sqrt();
+                *o = (fast_atan2(pi, pr), 2.0 * (br * br + bi * bi).sqrt());
             }
-        });
-    // Pixels that are themselves NaN get no estimate.
-    for (i, &v) in signal.data.iter().enumerate() {
-        if !v.is_finite() {
-            phase.data[i] = f32::NAN;
-            modulation.data[i] = f32::NAN;
-        }
+        },
+    );
+    let (phase, modulation): (Vec<f32>, Vec<f32>) = out.into_par_iter().unzip();
+    GaborPhase {
+        phase: Plane {
+            width: w,
+            height: h,
+            data: phase,
+        },
+        modulation: Plane {
+            width: w,
+            height: h,
+            data: modulation,
+        },
     }
-    GaborPhase { phase, modulation }
 }
 
 /// Result of [`refine_phase_by_local_fit`].
@@ -138,6 +183,8 @@ pub struct LocalFit {
     /// RMS of the residual `s − c − a cos Φ` in the window, divided by the carrier's RMS
     /// `a/√2`: near 0 where the model fits, ≳ 1 where there is no clean fringe.
     pub fit_error: Plane,
+    /// The fitted fringe without its offset, `a cos Φ` (units of the input signal).
+    pub carrier: Plane,
 }
 
 /// Refines a wrapped phase by fitting `c + a cos Φ` locally (see the module docs).
@@ -159,21 +206,25 @@ pub fn refine_phase_by_local_fit(
         amplitude: nan(),
         offset: nan(),
         fit_error: nan(),
+        carrier: nan(),
     };
     let usable =
         |i: usize| weight[i] && signal.data[i].is_finite() && initial_phase.data[i].is_finite();
     // Bounding box of the weights, with a margin of the filter's reach.
-    let (mut x0, mut x1, mut y0, mut y1) = (w, 0, h, 0);
-    for y in 0..h {
-        for x in 0..w {
-            if usable(y * w + x) {
-                x0 = x0.min(x);
-                x1 = x1.max(x);
-                y0 = y0.min(y);
-                y1 = y1.max(y);
+    let (x0, x1, y0, y1) = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let first = (0..w).find(|&x| usable(y * w + x));
+            let last = (0..w).rev().find(|&x| usable(y * w + x));
+            match (first, last) {
+                (Some(a), Some(b)) => (a, b, y, y),
+                _ => (w, 0, h, 0),
             }
-        }
-    }
+        })
+        .reduce(
+            || (w, 0, h, 0),
+            |a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)),
+        );
     if x0 > x1 || y0 > y1 {
         return out;
     }
@@ -186,80 +237,172 @@ pub fn refine_phase_by_local_fit(
     let idx = |i: usize| (y0 + i / cw) * w + x0 + i % cw;
 
     let m: Vec<f32> = (0..n)
+        .into_par_iter()
         .map(|i| if usable(idx(i)) { 1.0 } else { 0.0 })
         .collect();
     let s: Vec<f32> = (0..n)
+        .into_par_iter()
         .map(|i| if m[i] > 0.0 { signal.data[idx(i)] } else { 0.0 })
         .collect();
     // Reference carrier u = e^{iΦ̂}; each iteration fits c₀ + Re(b·e^{iΦ̂}) in every window.
     let mut u: Vec<[f32; 2]> = (0..n)
+        .into_par_iter()
         .map(|i| {
             let p = initial_phase.data[idx(i)];
             if m[i] > 0.0 {
-                [p.cos(), p.sin()]
+                let (sin, cos) = p.sin_cos();
+                [cos, sin]
             } else {
                 [1.0, 0.0]
             }
         })
         .collect();
-    let mut solution: Vec<Option<WindowFit>> = vec![None; n];
-    let mut moments: Vec<[f32; 9]> = vec![[0.0; 9]; n];
-    for _ in 0..iterations.max(1) {
-        moments.par_iter_mut().enumerate().for_each(|(i, mo)| {
-            let (wv, sv) = (m[i], s[i]);
-            let [ur, ui] = u[i];
-            let ws = wv * sv;
-            *mo = [
-                wv,
-                wv * ur,
-                wv * ui,
-                wv * (ur * ur - ui * ui),
-                wv * 2.0 * ur * ui,
-                ws,
-                ws * ur,
-                -ws * ui,
-                ws * sv,
-            ];
-        });
-        envelope.apply(&mut moments, cw);
+    let kernel_y = box_cascade_kernel(envelope.y);
+    let mut next: Vec<PixelFit> = vec![PixelFit::default(); n];
+    let iterations = iterations.max(1);
+    let crop = Crop {
+        width: cw,
+        height: ch,
+        weight: &m,
+        signal: &s,
+        kernel_y: &kernel_y,
+        envelope,
+    };
+    for k in 0..iterations {
+        // Only the last iteration needs Σws² (the fit error): 8 moments before it, 9 then.
+        if k + 1 < iterations {
+            fit_iteration::<8>(&crop, &u, &mut next);
+        } else {
+            fit_iteration::<9>(&crop, &u, &mut next);
+        }
         u.par_iter_mut()
-            .zip(solution.par_iter_mut())
-            .zip(moments.par_iter().zip(m.par_iter()))
-            .for_each(|((u, sol), (mo, &mv))| {
-                *sol = None;
-                if mv == 0.0 || mo[0] < MIN_SUPPORT {
-                    return;
+            .zip(next.par_iter())
+            .for_each(|(u, p)| *u = p.u);
+    }
+    // Scatter the crop's results into the image-sized planes, row by row.
+    let rows = y0 * w..(y1 + 1) * w;
+    out.phase.data[rows.clone()]
+        .par_chunks_mut(w)
+        .zip(out.amplitude.data[rows.clone()].par_chunks_mut(w))
+        .zip(out.offset.data[rows.clone()].par_chunks_mut(w))
+        .zip(out.fit_error.data[rows.clone()].par_chunks_mut(w))
+        .zip(out.carrier.data[rows].par_chunks_mut(w))
+        .zip(next.par_chunks(cw))
+        .for_each(
+            |(((((phase, amplitude), offset), fit_error), carrier), fits)| {
+                for (k, p) in fits.iter().enumerate() {
+                    let Some(fit) = p.fit else {
+                        continue;
+                    };
+                    let j = x0 + k;
+                    let amp = (fit.br * fit.br + fit.bi * fit.bi).sqrt();
+                    phase[j] = fast_atan2(p.u[1], p.u[0]);
+                    amplitude[j] = amp;
+                    offset[j] = fit.c0;
+                    carrier[j] = amp * p.u[0];
+                    let carrier_rms = amp * std::f32::consts::FRAC_1_SQRT_2;
+                    fit_error[j] = if carrier_rms > 0.0 {
+                        fit.residual_ms.max(0.0).sqrt() / carrier_rms
+                    } else {
+                        f32::INFINITY
+                    };
+                }
+            },
+        );
+    out
+}
+
+/// The cropped inputs of the local fit.
+struct Crop<'a> {
+    width: usize,
+    height: usize,
+    /// 1 where a pixel takes part, 0 elsewhere.
+    weight: &'a [f32],
+    /// The signal (0 where the weight is 0).
+    signal: &'a [f32],
+    kernel_y: &'a [f32],
+    envelope: LowPass,
+}
+
+/// One backfitting iteration: the window moments of each row (`K` = 8 without `Σws²`, 9 with)
+/// are made, filtered along x and combined along y in cache (the moment image is never
+/// written out), solved, and the carrier rotated by the fit's phase.
+fn fit_iteration<const K: usize>(crop: &Crop<'_>, u: &[[f32; 2]], next: &mut [PixelFit]) {
+    let cw = crop.width;
+    let (m, s) = (crop.weight, crop.signal);
+    separable_filter(
+        cw,
+        crop.height,
+        crop.kernel_y,
+        next,
+        cw,
+        |y, row: &mut [[f32; K]]| {
+            let (mr, sr, ur) = (
+                &m[y * cw..(y + 1) * cw],
+                &s[y * cw..(y + 1) * cw],
+                &u[y * cw..(y + 1) * cw],
+            );
+            for (x, mo) in row.iter_mut().enumerate() {
+                let (wv, sv) = (mr[x], sr[x]);
+                *mo = [0.0; K];
+                if wv == 0.0 {
+                    continue;
+                }
+                let [ur, ui] = ur[x];
+                let ws = wv * sv;
+                let all = [
+                    wv,
+                    wv * ur,
+                    wv * ui,
+                    wv * (ur * ur - ui * ui),
+                    wv * 2.0 * ur * ui,
+                    ws,
+                    ws * ur,
+                    -ws * ui,
+                    ws * sv,
+                ];
+                mo.copy_from_slice(&all[..K]);
+            }
+            box_cascade_row(row, &mut Vec::new(), crop.envelope.x);
+        },
+        |y, moments, out| {
+            let (mr, ur) = (&m[y * cw..(y + 1) * cw], &u[y * cw..(y + 1) * cw]);
+            for (x, (o, mo)) in out.iter_mut().zip(moments).enumerate() {
+                let u = ur[x];
+                *o = PixelFit { u, fit: None };
+                if mr[x] == 0.0 || mo[0] < MIN_SUPPORT {
+                    continue;
                 }
                 let Some(fit) = solve_window(mo) else {
-                    return;
+                    continue;
                 };
                 let norm = (fit.br * fit.br + fit.bi * fit.bi).sqrt();
                 if norm > 0.0 {
                     let (er, ei) = (fit.br / norm, fit.bi / norm);
-                    let (ur, ui) = (u[0] * er - u[1] * ei, u[0] * ei + u[1] * er);
-                    let un = (ur * ur + ui * ui).sqrt();
-                    *u = [ur / un, ui / un];
+                    let (vr, vi) = (u[0] * er - u[1] * ei, u[0] * ei + u[1] * er);
+                    let vn = (vr * vr + vi * vi).sqrt();
+                    o.u = [vr / vn, vi / vn];
                 }
-                *sol = Some(fit);
-            });
+                o.fit = Some(fit);
+            }
+        },
+    );
+}
+
+/// One pixel's state between local-fit iterations: its carrier and its window's fit.
+#[derive(Debug, Clone, Copy)]
+struct PixelFit {
+    u: [f32; 2],
+    fit: Option<WindowFit>,
+}
+
+impl Default for PixelFit {
+    fn default() -> Self {
+        Self {
+            u: [1.0, 0.0],
+            fit: None,
+        }
     }
-    for i in 0..n {
-        let Some(fit) = solution[i] else {
-            continue;
-        };
-        let j = idx(i);
-        let amp = (fit.br * fit.br + fit.bi * fit.bi).sqrt();
-        out.phase.data[j] = u[i][1].atan2(u[i][0]);
-        out.amplitude.data[j] = amp;
-        out.offset.data[j] = fit.c0;
-        let carrier_rms = amp * std::f32::consts::FRAC_1_SQRT_2;
-        out.fit_error.data[j] = if carrier_rms > 0.0 {
-            fit.residual_ms.max(0.0).sqrt() / carrier_rms
-        } else {
-            f32::INFINITY
-        };
-    }
-    out
 }
 
 /// The least-squares fit in one window.
@@ -276,8 +419,11 @@ struct WindowFit {
 /// `[M0, Re M1, Im M1, Re M2, Im M2, S0, Re S1, Im S1, S2]` with `M_k = Σw e^{ikΦ̂}`,
 /// `S0 = Σws`, `S1 = Σws e^{−iΦ̂}`, `S2 = Σws²`. `None` when the system is ill-conditioned
 /// (the window does not see enough of a fringe).
-fn solve_window(mo: &[f32; 9]) -> Option<WindowFit> {
-    let [m0, m1r, m1i, m2r, m2i, s0, s1r, s1i, s2] = mo.map(f64::from);
+/// With 8 moments (no `S2`) the residual is not known and comes out NaN.
+fn solve_window(mo: &[f32]) -> Option<WindowFit> {
+    let at = |k: usize| mo.get(k).map_or(f64::NAN, |&v| f64::from(v));
+    let (m0, m1r, m1i, m2r, m2i) = (at(0), at(1), at(2), at(3), at(4));
+    let (s0, s1r, s1i, s2) = (at(5), at(6), at(7), at(8));
     // Symmetric matrix [[a, b, c], [b, d, e], [c, e, f]].
     let (a, b, c) = (m0, m1r, -m1i);
     let (d, e, f) = (0.5 * (m0 + m2r), -0.5 * m2i, 0.5 * (m0 - m2r));

@@ -15,7 +15,7 @@
 //! refinement can subtract it: the added grating is a step in the signal's mean at the band
 //! edges, the main bias source there.
 
-use super::filter::{LowPass, Plane};
+use super::filter::{LowPass, Plane, box_cascade_row, fast_atan2, transpose};
 use rayon::prelude::*;
 use std::f64::consts::TAU;
 
@@ -33,6 +33,11 @@ pub struct MarkerEnergy {
 
 /// Demodulates `residual` (the signal minus its main carrier) along y at `period_px`, over the
 /// pixels `weight` marks; `main_amplitude` normalises the energy.
+///
+/// All filtering is along y, so the image is transposed (cache blocks) and every column is
+/// handled as one contiguous row: local mean, demodulation and the Gaussian-like box cascade
+/// (σ = 0.75 marker periods) in one pass per column, in parallel; the results are transposed
+/// back.
 pub fn marker_energy(
     residual: &Plane,
     weight: &[bool],
@@ -48,54 +53,81 @@ pub fn marker_energy(
             (p.cos() as f32, p.sin() as f32)
         })
         .collect();
-    let ok = |i: usize| weight[i] && residual.data[i].is_finite();
-    let mut mean: Vec<[f32; 2]> = (0..w * h)
-        .map(|i| {
-            if ok(i) {
-                [1.0, residual.data[i]]
-            } else {
-                [0.0, 0.0]
-            }
-        })
+    let masked: Vec<f32> = residual
+        .data
+        .par_iter()
+        .zip(weight)
+        .map(|(&v, &ok)| if ok && v.is_finite() { v } else { f32::NAN })
         .collect();
-    envelope.apply(&mut mean, w);
-    let mut demod: Vec<[f32; 2]> = vec![[0.0; 2]; w * h];
-    demod.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        let (c, s) = carrier[y];
-        for (x, d) in row.iter_mut().enumerate() {
-            let i = y * w + x;
-            if ok(i) && mean[i][0] > 0.0 {
-                let v = residual.data[i] - mean[i][1] / mean[i][0];
-                *d = [v * c, -v * s];
-            }
-        }
-    });
-    envelope.apply(&mut demod, w);
-    let mut out = MarkerEnergy {
-        relative_amplitude: Plane::filled(w, h, f32::NAN),
-        amplitude: Plane::filled(w, h, f32::NAN),
-        phase: Plane::filled(w, h, f32::NAN),
-    };
-    for (y, &(c, s)) in carrier.iter().enumerate() {
-        for x in 0..w {
-            let i = y * w + x;
-            let support = mean[i][0];
-            if !ok(i) || support < super::gabor::MIN_SUPPORT {
-                continue;
-            }
-            let (br, bi) = (demod[i][0] / support, demod[i][1] / support);
-            let amp = 2.0 * (br * br + bi * bi).sqrt();
-            out.amplitude.data[i] = amp;
-            out.phase.data[i] = (br * s + bi * c).atan2(br * c - bi * s);
-            let a = main_amplitude.data[i];
-            out.relative_amplitude.data[i] = if a.is_finite() && a > 0.0 {
+    let mut columns = vec![0.0f32; w * h];
+    transpose(&masked, w, h, &mut columns);
+    // Per column (a row of `columns`): (amplitude, phase), NaN where undefined.
+    let mut out_t = vec![(f32::NAN, f32::NAN); w * h];
+    out_t
+        .par_chunks_mut(h)
+        .zip(columns.par_chunks(h))
+        .for_each_init(
+            || (vec![[0.0f32; 2]; h], vec![[0.0f32; 2]; h], Vec::new()),
+            |(mean, demod, scratch), (out, column)| {
+                for (m, &v) in mean.iter_mut().zip(column.iter()) {
+                    *m = if v.is_finite() { [1.0, v] } else { [0.0, 0.0] };
+                }
+                box_cascade_row(mean, scratch, envelope.y);
+                for (y, ((d, &v), m)) in demod
+                    .iter_mut()
+                    .zip(column.iter())
+                    .zip(mean.iter())
+                    .enumerate()
+                {
+                    *d = if v.is_finite() && m[0] > 0.0 {
+                        let v = v - m[1] / m[0];
+                        let (c, s) = carrier[y];
+                        [v * c, -v * s]
+                    } else {
+                        [0.0, 0.0]
+                    };
+                }
+                box_cascade_row(demod, scratch, envelope.y);
+                for (y, o) in out.iter_mut().enumerate() {
+                    let support = mean[y][0];
+                    if !column[y].is_finite() || support < super::gabor::MIN_SUPPORT {
+                        continue;
+                    }
+                    let (br, bi) = (demod[y][0] / support, demod[y][1] / support);
+                    let (c, s) = carrier[y];
+                    *o = (
+                        2.0 * (br * br + bi * bi).sqrt(),
+                        fast_atan2(br * s + bi * c, br * c - bi * s),
+                    );
+                }
+            },
+        );
+    let (amplitude_t, phase_t): (Vec<f32>, Vec<f32>) = out_t.into_par_iter().unzip();
+    let mut amplitude = Plane::filled(w, h, f32::NAN);
+    let mut phase = Plane::filled(w, h, f32::NAN);
+    transpose(&amplitude_t, h, w, &mut amplitude.data);
+    transpose(&phase_t, h, w, &mut phase.data);
+    let relative = amplitude
+        .data
+        .par_iter()
+        .zip(&main_amplitude.data)
+        .map(|(&amp, &a)| {
+            if amp.is_finite() && a.is_finite() && a > 0.0 {
                 amp / a
             } else {
                 f32::NAN
-            };
-        }
+            }
+        })
+        .collect();
+    MarkerEnergy {
+        relative_amplitude: Plane {
+            width: w,
+            height: h,
+            data: relative,
+        },
+        amplitude,
+        phase,
     }
-    out
 }
 
 /// Pixels whose absolute phase the marker band gives directly, without unwrapping.

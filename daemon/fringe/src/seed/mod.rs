@@ -31,6 +31,7 @@ use crate::{
 };
 use filter::{LowPass, Plane};
 use gabor::wrap;
+use rayon::prelude::*;
 use std::f64::consts::TAU;
 
 /// Tuning of the seed decoder: the accuracy measures, switchable so their effect can be
@@ -157,7 +158,7 @@ pub fn decode_tuned(
     let signal: Vec<bool> = gabor
         .modulation
         .data
-        .iter()
+        .par_iter()
         .map(|&m| m.is_finite() && m >= min_mod)
         .collect();
     observer.stage_done("gabor");
@@ -173,7 +174,7 @@ pub fn decode_tuned(
         None
     };
     let normalised = difference::normalise_by_albedo(&diff, reference.as_ref());
-    let (phase, amplitude, fit_error) = if tuning.fit_iterations > 0 {
+    let (phase, amplitude, fit_error, carrier) = if tuning.fit_iterations > 0 {
         let fit = gabor::refine_phase_by_local_fit(
             &normalised,
             &signal,
@@ -181,7 +182,7 @@ pub fn decode_tuned(
             fit_window,
             tuning.fit_iterations,
         );
-        (fit.phase, fit.amplitude, fit.fit_error)
+        (fit.phase, fit.amplitude, fit.fit_error, fit.carrier)
     } else {
         let amplitude = match &reference {
             None => gabor.modulation.clone(),
@@ -189,20 +190,37 @@ pub fn decode_tuned(
                 data: gabor
                     .modulation
                     .data
-                    .iter()
+                    .par_iter()
                     .zip(&r.data)
                     .map(|(m, r)| m / r)
                     .collect(),
-                ..gabor.modulation.clone()
+                width: w,
+                height: h,
             },
         };
-        (gabor.phase.clone(), amplitude, Plane::filled(w, h, 0.0))
+        let carrier = Plane {
+            data: amplitude
+                .data
+                .par_iter()
+                .zip(&gabor.phase.data)
+                .map(|(a, p)| a * p.cos())
+                .collect(),
+            width: w,
+            height: h,
+        };
+        (
+            gabor.phase.clone(),
+            amplitude,
+            Plane::filled(w, h, 0.0),
+            carrier,
+        )
     };
     observer.stage_done("local_fit");
     let omega = (TAU / period) as f32;
     let (flo, fhi) = tuning.local_frequency_range;
     let fmax = (fhi * omega).min(0.8 * std::f32::consts::PI);
-    let mut valid: Vec<bool> = (0..n)
+    let fit_ok: Vec<bool> = (0..n)
+        .into_par_iter()
         .map(|i| {
             signal[i]
                 && phase.data[i].is_finite()
@@ -210,38 +228,38 @@ pub fn decode_tuned(
                 && fit_error.data[i] <= tuning.max_fit_error
         })
         .collect();
-    if flo.is_finite() || fhi.is_finite() {
-        let freq_ok: Vec<bool> = (0..n)
+    let frequency_ok: Vec<bool> = if flo.is_finite() || fhi.is_finite() {
+        (0..n)
+            .into_par_iter()
             .map(|i| {
                 let x = i % w;
-                if !valid[i] || x == 0 || x + 1 >= w || !valid[i - 1] || !valid[i + 1] {
-                    return valid[i];
+                if !fit_ok[i] || x == 0 || x + 1 >= w || !fit_ok[i - 1] || !fit_ok[i + 1] {
+                    return fit_ok[i];
                 }
                 let f = 0.5 * wrap(phase.data[i + 1] - phase.data[i - 1]);
                 f >= flo * omega && f <= fmax
             })
-            .collect();
-        for (v, ok) in valid.iter_mut().zip(freq_ok) {
-            *v &= ok;
-        }
-    }
-    if tuning.max_phase_step_y.is_finite() {
+            .collect()
+    } else {
+        fit_ok
+    };
+    let valid: Vec<bool> = if tuning.max_phase_step_y.is_finite() {
         // Occlusion steps (chin over neck, nose over cheek) shift the fringes between two rows
         // without leaving a residue: mask both sides of a large vertical phase step.
-        let mut step = vec![false; n];
-        for i in 0..n.saturating_sub(w) {
-            if valid[i]
-                && valid[i + w]
-                && wrap(phase.data[i + w] - phase.data[i]).abs() > tuning.max_phase_step_y
-            {
-                step[i] = true;
-                step[i + w] = true;
-            }
-        }
-        for (v, s) in valid.iter_mut().zip(step) {
-            *v &= !s;
-        }
-    }
+        let step = |i: usize, j: usize| {
+            frequency_ok[i]
+                && frequency_ok[j]
+                && wrap(phase.data[j] - phase.data[i]).abs() > tuning.max_phase_step_y
+        };
+        (0..n)
+            .into_par_iter()
+            .map(|i| {
+                frequency_ok[i] && !(i >= w && step(i - w, i)) && !(i + w < n && step(i, i + w))
+            })
+            .collect()
+    } else {
+        frequency_ok
+    };
     observer.stage_done("masks");
 
     // 4. Residues and branch cuts.
@@ -254,6 +272,7 @@ pub fn decode_tuned(
         width: w,
         height: h,
         data: (0..n)
+            .into_par_iter()
             .map(|i| {
                 let m = gabor.modulation.data[i];
                 let e = fit_error.data[i];
@@ -275,11 +294,15 @@ pub fn decode_tuned(
     let carrier_residual = Plane {
         width: w,
         height: h,
-        data: (0..n)
-            .map(|i| normalised.data[i] - amplitude.data[i] * phase.data[i].cos())
+        data: normalised
+            .data
+            .par_iter()
+            .zip(&carrier.data)
+            .map(|(s, c)| s - c)
             .collect(),
     };
     let energy = marker::marker_energy(&carrier_residual, &valid, &amplitude, marker_period_cam);
+    observer.stage_done("marker_energy");
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
     let band = marker::band_seeds(
         &phase,
@@ -288,7 +311,7 @@ pub fn decode_tuned(
         centre_phase,
         marker_period_cam,
     );
-    observer.stage_done("marker");
+    observer.stage_done("band_seeds");
     if band.seeds.is_empty() {
         return Err(DecodeError::MarkerNotFound(format!(
             "no vertical strip of marker-band pixels ({} candidate pixels in clusters too small)",
@@ -311,7 +334,7 @@ pub fn decode_tuned(
     let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
     let phase_per_px = f64::from(omega);
     let fraction: Vec<f32> = absolute
-        .iter()
+        .par_iter()
         .map(|&p| {
             if p.is_finite() {
                 marker::band_fraction(f64::from(p), centre_phase, half_width_phase, phase_per_px)
@@ -372,9 +395,9 @@ pub fn decode_tuned(
 
     // 7. Projector columns.
     let to_column = (seed.period_px / TAU) as f32;
-    let projector_x: Vec<f32> = absolute.iter().map(|&p| p * to_column).collect();
+    let projector_x: Vec<f32> = absolute.par_iter().map(|&p| p * to_column).collect();
     let mask: Vec<f32> = projector_x
-        .iter()
+        .par_iter()
         .map(|v| if v.is_finite() { 1.0 } else { 0.0 })
         .collect();
     let decoded_count = mask.iter().filter(|&&m| m > 0.0).count();
@@ -391,16 +414,17 @@ pub fn decode_tuned(
     let wrapped_out = Plane {
         data: phase
             .data
-            .iter()
+            .par_iter()
             .zip(&valid)
             .map(|(&p, &v)| if v { p } else { f32::NAN })
             .collect(),
-        ..phase.clone()
+        width: w,
+        height: h,
     };
-    let intermediate = |name, kind, p: &Plane| Intermediate {
+    let intermediate = |name, kind, p: Plane| Intermediate {
         name,
         kind,
-        image: p.to_gray(),
+        image: p.into_gray(),
     };
     let mask_plane = Plane {
         width: w,
@@ -416,33 +440,41 @@ pub fn decode_tuned(
         seed_labels.data[i as usize] = -1.0;
     }
     let mut intermediates = vec![
-        intermediate("difference", IntermediateKind::Signed, &diff),
-        intermediate("modulation", IntermediateKind::Scalar, &gabor.modulation),
+        intermediate("difference", IntermediateKind::Signed, diff),
+        intermediate(
+            "modulation",
+            IntermediateKind::Scalar,
+            gabor.modulation.clone(),
+        ),
         intermediate(
             "normalised_difference",
             IntermediateKind::Signed,
-            &normalised,
+            normalised,
         ),
-        intermediate("gabor_phase", IntermediateKind::Phase, &gabor.phase),
-        intermediate("wrapped_phase", IntermediateKind::Phase, &wrapped_out),
-        intermediate("fit_error", IntermediateKind::Scalar, &fit_error),
-        intermediate("residues", IntermediateKind::Labels, &residue_labels),
-        intermediate("band_seeds", IntermediateKind::Labels, &seed_labels),
-        intermediate("unwrapped_phase", IntermediateKind::Phase, &unwrapped.phase),
+        intermediate("gabor_phase", IntermediateKind::Phase, gabor.phase),
+        intermediate("wrapped_phase", IntermediateKind::Phase, wrapped_out),
+        intermediate("fit_error", IntermediateKind::Scalar, fit_error),
+        intermediate("residues", IntermediateKind::Labels, residue_labels),
+        intermediate("band_seeds", IntermediateKind::Labels, seed_labels),
+        intermediate("unwrapped_phase", IntermediateKind::Phase, unwrapped.phase),
         intermediate(
             "marker_energy",
             IntermediateKind::Scalar,
-            &energy.relative_amplitude,
+            energy.relative_amplitude,
         ),
     ];
-    if let Some(fp) = &final_phase {
+    if let Some(fp) = final_phase {
         intermediates.push(intermediate(
             "final_wrapped_phase",
             IntermediateKind::Phase,
             fp,
         ));
     }
-    intermediates.push(intermediate("mask", IntermediateKind::Labels, &mask_plane));
+    intermediates.push(intermediate(
+        "mask",
+        IntermediateKind::Labels,
+        mask_plane.clone(),
+    ));
 
     observer.stage_done("outputs");
     let report = DecodeReport {
@@ -461,11 +493,11 @@ pub fn decode_tuned(
                 height: h,
                 data: projector_x,
             }
-            .to_gray(),
+            .into_gray(),
         ),
         projector_y: None,
-        modulation: gabor.modulation.to_gray(),
-        mask: mask_plane.to_gray(),
+        modulation: gabor.modulation.into_gray(),
+        mask: mask_plane.into_gray(),
         texture: frames[0].clone(),
         intermediates,
         report,
