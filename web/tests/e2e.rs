@@ -43,6 +43,7 @@ async fn start() -> Server {
         reconstructor: rig_recon::Reconstructor::new(&calibration, Default::default()).unwrap(),
         calibration_json: serde_json::to_string(&calibration).unwrap(),
         store: store.clone(),
+        outputs: Default::default(),
         session: SessionId::generate(now).unwrap(),
         default_subject: SubjectId::new("e2e").unwrap(),
         metadata: Default::default(),
@@ -243,7 +244,7 @@ async fn capture_over_http_matches_ground_truth() {
 
     for (name, content_type) in [
         ("mesh.glb", "model/gltf-binary"),
-        ("mesh.ply", "application/ply"),
+        ("depth.tiff", "image/tiff"),
         ("frames/000.png", "image/png"),
     ] {
         let resp = c

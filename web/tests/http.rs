@@ -80,6 +80,7 @@ fn service(store: &Store, event_capacity: usize) -> CaptureService {
             reconstructor,
             calibration_json: "{}".into(),
             store: store.clone(),
+            outputs: Default::default(),
             session,
             default_subject: SubjectId::new("http-test").unwrap(),
             metadata: Default::default(),

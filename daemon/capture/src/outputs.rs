@@ -1,8 +1,10 @@
 //! The files of a stored capture, encoded in memory (the store checksums what it writes):
 //! raw frames (`frames/NNN.png`), `depth.tiff` (float32 mm, NaN = none), `depth.png` (colour
 //! preview), `mask.png`,
-//! `texture.png`, `mesh.ply`, `mesh.glb`, `pattern.json`, `calibration.json`, `report.json`.
-//! OBJ/VRML and the decoder intermediates are left to `rigd reconstruct`.
+//! `texture.png`, `mesh.glb`, `mesh.ply` (off by default, see [`OutputSet`]), `pattern.json`,
+//! `calibration.json`, `report.json`. OBJ/VRML and the decoder intermediates are left to
+//! `rigd reconstruct`. Frames are encoded while the later slides are grabbed
+//! ([`FrameEncodings`]), the other files in parallel once the reconstruction is done.
 
 use image::ImageEncoder;
 use rig_fringe::{IntermediateKind, PatternDescription, StageObserver};
@@ -94,40 +96,188 @@ fn tiff_f32(width: u32, height: u32, data: &[f32]) -> Result<Vec<u8>, String> {
     Ok(out.into_inner())
 }
 
-/// Encodes every file of a capture: `(name, bytes)` in writing order.
+/// One optional file (or group of files) of a stored capture; which are written is
+/// configurable (`[capture] outputs` in the daemon's TOML). `pattern.json`,
+/// `calibration.json` and `report.json` are always written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CaptureOutput {
+    /// The raw camera frames, `frames/NNN.png`.
+    Frames,
+    /// `depth.tiff`: float32 depth (mm, NaN = none).
+    Depth,
+    /// `depth.png`: the depth colour-mapped for browsers.
+    DepthPreview,
+    /// `mask.png`: 255 where the depth is measured (not filled).
+    Mask,
+    /// `texture.png`: the decoded texture.
+    Texture,
+    /// `mesh.glb`: the textured mesh (glTF binary).
+    MeshGlb,
+    /// `mesh.ply`: the same mesh as PLY (untextured; off by default: it duplicates the GLB
+    /// and costs ~20 MB per capture on the trigger-to-stored path).
+    MeshPly,
+}
+
+/// Which optional outputs a capture gets.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OutputSet(std::collections::BTreeSet<CaptureOutput>);
+
+impl Default for OutputSet {
+    /// Everything but `mesh.ply`.
+    fn default() -> Self {
+        use CaptureOutput::*;
+        Self::new([Frames, Depth, DepthPreview, Mask, Texture, MeshGlb])
+    }
+}
+
+impl OutputSet {
+    /// Exactly `outputs`.
+    pub fn new(outputs: impl IntoIterator<Item = CaptureOutput>) -> Self {
+        Self(outputs.into_iter().collect())
+    }
+
+    /// Every output.
+    pub fn all() -> Self {
+        use CaptureOutput::*;
+        Self::new([Frames, Depth, DepthPreview, Mask, Texture, MeshGlb, MeshPly])
+    }
+
+    /// Whether `output` is written.
+    pub fn contains(&self, output: CaptureOutput) -> bool {
+        self.0.contains(&output)
+    }
+}
+
+/// The raw frames' PNGs, encoded on background threads as the frames are kept (while the
+/// next slides are shown and grabbed), collected when the capture is stored.
+#[derive(Debug, Default)]
+pub struct FrameEncodings {
+    pending: Vec<(usize, Encoding)>,
+}
+
+#[derive(Debug)]
+enum Encoding {
+    Running(std::thread::JoinHandle<Result<Vec<u8>, String>>),
+    Done(Result<Vec<u8>, String>),
+}
+
+impl FrameEncodings {
+    /// Starts encoding slide `step`'s frame.
+    pub fn start(&mut self, step: usize, frame: Frame) {
+        let frame = std::sync::Arc::new(frame);
+        let for_thread = frame.clone();
+        let encoding = match std::thread::Builder::new()
+            .name("rigd-frame-png".into())
+            .spawn(move || png_frame(&for_thread))
+        {
+            Ok(handle) => Encoding::Running(handle),
+            // No thread to spare: encode here, in the capture loop.
+            Err(_) => Encoding::Done(png_frame(&frame)),
+        };
+        self.pending.push((step, encoding));
+    }
+
+    /// Drops every encoding (a failed capture); running ones finish on their own.
+    pub fn clear(&mut self) {
+        self.pending.clear();
+    }
+
+    /// Waits for every encoding: `(frames/NNN.png, bytes)` by slide.
+    pub fn finish(&mut self) -> Result<Vec<(String, Vec<u8>)>, String> {
+        let mut pending = std::mem::take(&mut self.pending);
+        pending.sort_by_key(|(step, _)| *step);
+        pending
+            .into_iter()
+            .map(|(step, encoding)| {
+                let bytes = match encoding {
+                    Encoding::Running(handle) => handle
+                        .join()
+                        .map_err(|_| format!("encoding frame {step} panicked"))??,
+                    Encoding::Done(result) => result?,
+                };
+                Ok((format!("frames/{step:03}.png"), bytes))
+            })
+            .collect()
+    }
+}
+
+/// Encodes every file of a capture but the raw frames (see [`FrameEncodings`]): `(name,
+/// bytes)`. The encoders run in parallel (one scoped thread per file).
 pub fn encode_outputs(
     rec: &Reconstruction,
-    frames: &[&Frame],
+    outputs: &OutputSet,
     pattern: &PatternDescription,
     calibration_json: &str,
     timings: &[StageTiming],
 ) -> Result<Vec<(String, Vec<u8>)>, String> {
-    let mut files = Vec::new();
-    for (i, frame) in frames.iter().enumerate() {
-        files.push((format!("frames/{i:03}.png"), png_frame(frame)?));
-    }
+    type Encoder<'s> = Box<dyn FnOnce() -> Result<Vec<(String, Vec<u8>)>, String> + Send + 's>;
     let (w, h) = rec.depth_mm.dimensions();
-    files.push(("depth.tiff".into(), tiff_f32(w, h, rec.depth_mm.as_raw())?));
-    // The depth as a colour-mapped preview (viridis over the robust depth range) for browsers.
-    let depth_preview = rig_recon::output::colour_map(&rec.depth_mm, IntermediateKind::Scalar);
-    files.push((
-        "depth.png".into(),
-        png(w, h, depth_preview.as_raw(), image::ExtendedColorType::Rgb8)?,
-    ));
-    let mask: Vec<u8> = (0..(w as usize * h as usize))
-        .map(|i| if rec.measured(i) { 255 } else { 0 })
-        .collect();
-    files.push(("mask.png".into(), png_gray8(w, h, &mask)?));
-    let texture =
-        rig_recon::export::texture_png(&rec.decoded.texture).map_err(|e| e.to_string())?;
-    let mut ply = Vec::new();
-    rig_recon::export::ply::write_ply(&rec.mesh, PlyContent::Mesh, &mut ply)
-        .map_err(|e| e.to_string())?;
-    files.push(("mesh.ply".into(), ply));
-    let mut glb = Vec::new();
-    rig_recon::export::gltf::write_glb(&rec.mesh, &texture, &mut glb).map_err(|e| e.to_string())?;
-    files.push(("mesh.glb".into(), glb));
-    files.push(("texture.png".into(), texture));
+    let mut jobs: Vec<Encoder<'_>> = Vec::new();
+    if outputs.contains(CaptureOutput::Depth) {
+        jobs.push(Box::new(move || {
+            Ok(vec![(
+                "depth.tiff".into(),
+                tiff_f32(w, h, rec.depth_mm.as_raw())?,
+            )])
+        }));
+    }
+    if outputs.contains(CaptureOutput::DepthPreview) {
+        jobs.push(Box::new(move || {
+            // The depth as a colour-mapped preview (viridis over the robust depth range).
+            let preview = rig_recon::output::colour_map(&rec.depth_mm, IntermediateKind::Scalar);
+            Ok(vec![(
+                "depth.png".into(),
+                png(w, h, preview.as_raw(), image::ExtendedColorType::Rgb8)?,
+            )])
+        }));
+    }
+    if outputs.contains(CaptureOutput::Mask) {
+        jobs.push(Box::new(move || {
+            let mask: Vec<u8> = (0..(w as usize * h as usize))
+                .map(|i| if rec.measured(i) { 255 } else { 0 })
+                .collect();
+            Ok(vec![("mask.png".into(), png_gray8(w, h, &mask)?)])
+        }));
+    }
+    let glb = outputs.contains(CaptureOutput::MeshGlb);
+    let texture = outputs.contains(CaptureOutput::Texture);
+    if glb || texture {
+        jobs.push(Box::new(move || {
+            let png =
+                rig_recon::export::texture_png(&rec.decoded.texture).map_err(|e| e.to_string())?;
+            let mut files = Vec::new();
+            if glb {
+                let mut bytes = Vec::new();
+                rig_recon::export::gltf::write_glb(&rec.mesh, &png, &mut bytes)
+                    .map_err(|e| e.to_string())?;
+                files.push(("mesh.glb".into(), bytes));
+            }
+            if texture {
+                files.push(("texture.png".into(), png));
+            }
+            Ok(files)
+        }));
+    }
+    if outputs.contains(CaptureOutput::MeshPly) {
+        jobs.push(Box::new(move || {
+            let mut ply = Vec::new();
+            rig_recon::export::ply::write_ply(&rec.mesh, PlyContent::Mesh, &mut ply)
+                .map_err(|e| e.to_string())?;
+            Ok(vec![("mesh.ply".into(), ply)])
+        }));
+    }
+    let mut files: Vec<(String, Vec<u8>)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = jobs.into_iter().map(|job| scope.spawn(job)).collect();
+        let mut files = Vec::new();
+        for handle in handles {
+            let encoded = handle
+                .join()
+                .map_err(|_| "an output encoder panicked".to_owned())??;
+            files.extend(encoded);
+        }
+        Ok::<_, String>(files)
+    })?;
     files.push(("pattern.json".into(), pattern.to_json().into_bytes()));
     files.push((
         "calibration.json".into(),

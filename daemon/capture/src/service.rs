@@ -14,7 +14,7 @@ use crate::machine::{
     Action, CaptureMachine, CaptureNumber, FailReason, Input, MachineConfig, Notice, Refusal,
     State, SyncReport,
 };
-use crate::outputs::{StageClock, encode_outputs};
+use crate::outputs::{CaptureOutput, FrameEncodings, OutputSet, StageClock, encode_outputs};
 use rig_fringe::{GrayF32, PatternDescription, StageObserver};
 use rig_hal::{Camera, Clock, DeviceError, DeviceKind, Frame, MonoTime, Projector};
 use rig_recon::Reconstructor;
@@ -39,6 +39,8 @@ pub struct ServiceConfig {
     pub reconstructor: Reconstructor,
     /// The calibration snapshot written into each capture (`calibration.json`).
     pub calibration_json: String,
+    /// Which optional files each capture gets.
+    pub outputs: OutputSet,
     /// Where captures go.
     pub store: Store,
     /// The session captures are filed under.
@@ -367,6 +369,7 @@ impl CaptureService {
             reconstruction: None,
             capture: None,
             device_times: DeviceTimes::default(),
+            frame_encodings: FrameEncodings::default(),
         };
         let handle = std::thread::Builder::new()
             .name("rigd-capture".into())
@@ -501,6 +504,8 @@ struct Worker {
     capture: Option<(CaptureNumber, CaptureId, MonoTime)>,
     /// Device time of the capture in flight (see [`DeviceTimes`]).
     device_times: DeviceTimes,
+    /// PNGs of the kept frames, encoding in the background.
+    frame_encodings: FrameEncodings,
 }
 
 /// Where a capture's time goes before the reconstruction: summed over its slides (and
@@ -621,6 +626,7 @@ impl Worker {
         self.capture = None;
         // A capture that failed on the floor has it published at once.
         self.shared.check_space();
+        self.frame_encodings.clear();
         self.frames.clear();
         self.last_frame = None;
         self.reconstruction = None;
@@ -723,6 +729,11 @@ impl Worker {
             Action::KeepFrame { step } => {
                 if let Some(slot) = self.frames.get_mut(step) {
                     *slot = self.last_frame.take();
+                    if let Some(frame) = slot
+                        && self.config.outputs.contains(CaptureOutput::Frames)
+                    {
+                        self.frame_encodings.start(step, frame.clone());
+                    }
                 }
                 None
             }
@@ -736,6 +747,7 @@ impl Worker {
             Action::Store => Some(self.store()),
             Action::Discard => {
                 self.frames.iter_mut().for_each(|f| *f = None);
+                self.frame_encodings.clear();
                 self.reconstruction = None;
                 if let Some(staged) = self.staged.take()
                     && let Err(e) = staged.abort()
@@ -791,14 +803,19 @@ impl Worker {
             return Input::StoreFailed("nothing staged".into());
         };
         let encoding = self.shared.clock.now();
-        let frames: Vec<&Frame> = self.frames.iter().flatten().collect();
-        let files = match encode_outputs(
+        let encoded = encode_outputs(
             &rec,
-            &frames,
+            &self.config.outputs,
             &self.config.pattern,
             &self.config.calibration_json,
             &timings,
-        ) {
+        )
+        .and_then(|others| {
+            let mut files = self.frame_encodings.finish()?;
+            files.extend(others);
+            Ok(files)
+        });
+        let files = match encoded {
             Ok(files) => files,
             Err(e) => {
                 let _ = staged.abort();

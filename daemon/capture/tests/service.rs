@@ -56,6 +56,7 @@ fn start(object: SimObject, latency_frames: u32) -> Rig {
         reconstructor: rig_recon::Reconstructor::new(&calibration, Default::default()).unwrap(),
         calibration_json: serde_json::to_string(&calibration).unwrap(),
         store: store.clone(),
+        outputs: Default::default(),
         session: SessionId::generate(now).unwrap(),
         default_subject: SubjectId::new("test").unwrap(),
         metadata: Default::default(),
@@ -138,13 +139,14 @@ async fn stale_frames_are_rejected_and_never_stored() {
         "depth.tiff",
         "depth.png",
         "mask.png",
-        "mesh.ply",
         "mesh.glb",
         "texture.png",
         "report.json",
     ] {
         assert!(record.file(name).is_some(), "{name} missing");
     }
+    // PLY is off by default (the GLB carries the same mesh).
+    assert!(record.file("mesh.ply").is_none());
     // Every stored frame carries its own slide's code of this capture.
     let number = record.metadata["capture_number"].as_u64().unwrap();
     for step in 0..rig.slides {

@@ -82,6 +82,22 @@ impl Reconstruction {
     }
 }
 
+/// A capture reconstructed up to its hole-filled depth map: what a live preview needs.
+/// [`Reconstructor::finish`] adds points, normals and the mesh.
+#[derive(Debug, Clone)]
+pub struct DepthMap {
+    /// Depth z per camera pixel, mm, NaN where none (measured and filled).
+    pub depth_mm: GrayF32,
+    /// True where the depth was filled in by hole filling rather than measured (row-major).
+    pub filled: Vec<bool>,
+    /// The decoder's output.
+    pub decoded: Decoded,
+    /// Pixels with measured (triangulated) depth.
+    pub measured_px: usize,
+    /// Hole filling.
+    pub fill: FillReport,
+}
+
 /// Why a capture could not be reconstructed.
 #[derive(Debug, thiserror::Error)]
 pub enum ReconError {
@@ -168,13 +184,25 @@ impl Reconstructor {
     }
 
     /// Reconstructs one capture from its frames (in the capture order of
-    /// [`rig_fringe::slides`]).
+    /// [`rig_fringe::slides`]): [`depth_map`](Self::depth_map), then
+    /// [`finish`](Self::finish).
     pub fn reconstruct(
         &self,
         pattern: &PatternDescription,
         frames: &[GrayF32],
         observer: &mut dyn StageObserver,
     ) -> Result<Reconstruction, ReconError> {
+        let depth = self.depth_map(pattern, frames, observer)?;
+        self.finish(depth, observer)
+    }
+
+    /// Decodes, triangulates and fills small holes (stages up to `"fill"`).
+    pub fn depth_map(
+        &self,
+        pattern: &PatternDescription,
+        frames: &[GrayF32],
+        observer: &mut dyn StageObserver,
+    ) -> Result<DepthMap, ReconError> {
         let (cal_w, cal_h) = self.triangulator.camera_size();
         if let Some(first) = frames.first() {
             let (frame_w, frame_h) = first.dimensions();
@@ -238,8 +266,37 @@ impl Reconstructor {
             &self.options.fill,
         );
         observer.stage_done("fill");
+        let depth_mm = GrayF32::from_raw(width, height, depth).ok_or(MeshError::GridSize {
+            what: "depth map",
+            width,
+            height,
+            expected: width as usize * height as usize,
+            got: 0,
+        })?;
+        Ok(DepthMap {
+            depth_mm,
+            filled,
+            decoded,
+            measured_px,
+            fill: fill_report,
+        })
+    }
 
-        let points = self.triangulator.points(&depth);
+    /// Points, normals and the mesh of a depth map (stages `"normals"`, `"mesh"`).
+    pub fn finish(
+        &self,
+        depth_map: DepthMap,
+        observer: &mut dyn StageObserver,
+    ) -> Result<Reconstruction, ReconError> {
+        let DepthMap {
+            depth_mm,
+            filled,
+            decoded,
+            measured_px,
+            fill: fill_report,
+        } = depth_map;
+        let (width, height) = depth_mm.dimensions();
+        let points = self.triangulator.points(depth_mm.as_raw());
         let normals = normals_from_points(width, height, &points);
         observer.stage_done("normals");
 
@@ -262,13 +319,6 @@ impl Reconstructor {
             depth_fraction: with_depth as f64 / (f64::from(width) * f64::from(height)),
             mesh: mesh_report,
         };
-        let depth_mm = GrayF32::from_raw(width, height, depth).ok_or(MeshError::GridSize {
-            what: "depth map",
-            width,
-            height,
-            expected: width as usize * height as usize,
-            got: 0,
-        })?;
         Ok(Reconstruction {
             depth_mm,
             filled,

@@ -131,17 +131,22 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
     let booth = tokio::task::spawn_blocking(move || crate::booth::build(&booth_settings)).await??;
     // The codecs decode linear intensities: undo the calibrated radiometric response on the
     // camera frames when the calibration has one (`rigd calibrate response`). The column table
-    // stays off: it costs ~2.6 s CPU at every start for ~25 ms per capture.
+    // is built once here (a second or two of CPU at start at 1280×1024) and halves the
+    // triangulation of every capture.
     let recon_options = rig_recon::ReconOptions {
         linearise_with: booth.calibration.file.response.clone(),
+        column_table: true,
         ..rig_recon::ReconOptions::default()
     };
     if recon_options.linearise_with.is_some() {
         tracing::info!("linearising camera frames with the calibration's response curve");
     }
-    let reconstructor =
-        rig_recon::Reconstructor::new(&booth.calibration.file.calibration, recon_options)
-            .context("the calibration cannot be used for reconstruction")?;
+    let calibration = booth.calibration.file.calibration.clone();
+    let reconstructor = tokio::task::spawn_blocking(move || {
+        rig_recon::Reconstructor::new(&calibration, recon_options)
+    })
+    .await?
+    .context("the calibration cannot be used for reconstruction")?;
     let now = Timestamp::from_unix_ms(booth.clock.wall_unix_ms()).context("system clock")?;
     let session = SessionId::generate(now).context("session id")?;
     let default_subject =
@@ -152,6 +157,7 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
         reader: booth.reader,
         reconstructor,
         calibration_json: booth.calibration.json.clone(),
+        outputs: settings.capture.outputs.clone(),
         store: store.clone(),
         session,
         default_subject,

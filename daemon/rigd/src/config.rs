@@ -48,11 +48,15 @@
 //! backdrop_distance_mm = 750      # where the frame-code band is seen (real booth)
 //! subject = "anonymous"
 //! preview = false                 # captures back to back
+//! # optional files of each capture (pattern, calibration and report are always written);
+//! # the default is all but mesh-ply (the GLB holds the same mesh)
+//! outputs = ["frames", "depth", "depth-preview", "mask", "texture", "mesh-glb"]
 //! ```
 //!
 //! Unknown keys are errors (`deny_unknown_fields`), reported with their key path.
 
 use anyhow::{Context, Result, bail};
+use rig_capture::outputs::{CaptureOutput, OutputSet};
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -222,6 +226,8 @@ pub struct CaptureTable {
     pub subject: Option<String>,
     /// Preview mode: captures back to back.
     pub preview: Option<bool>,
+    /// Optional files each capture gets (absent: [`OutputSet::default`]).
+    pub outputs: Option<Vec<CaptureOutput>>,
 }
 
 /// The typed settings the daemon runs with.
@@ -289,6 +295,8 @@ pub struct CaptureSettings {
     pub subject: String,
     /// Preview mode.
     pub preview: bool,
+    /// Optional files each capture gets.
+    pub outputs: OutputSet,
 }
 
 /// Command-line overrides (each `Some` wins over the file).
@@ -439,6 +447,7 @@ impl ConfigFile {
                 backdrop_distance_mm,
                 subject,
                 preview: overrides.preview || c.preview.unwrap_or(false),
+                outputs: c.outputs.clone().map(OutputSet::new).unwrap_or_default(),
             },
             devices,
         })

@@ -75,6 +75,13 @@ impl GeometryBuffer {
         render(self, slide, noise_seed, &self.camera, &self.projector)
     }
 
+    /// [`capture`](Self::capture)'s integer frame only (the same pixels, without the
+    /// normalised and clean copies): what a simulated camera delivers, at less cost.
+    pub fn capture_raw(&self, slide: &GrayF32, noise_seed: u64) -> RawFrame {
+        let signal = camera_signal(self, slide, &self.camera, &self.projector);
+        quantise(self, &signal, noise_seed, &self.camera, None)
+    }
+
     /// Captures with other camera or projector settings over the same geometry (the
     /// `supersampling` of `camera` is ignored: it was fixed at trace time).
     pub fn capture_with(
@@ -130,62 +137,21 @@ fn render(
     projector: &ProjectorSettings,
 ) -> SimFrame {
     let (w, h) = (buffer.width, buffer.height);
-    let mut signal = buffer.irradiance(slide, camera, projector);
-    gaussian_blur(&mut signal, w as usize, camera.psf_sigma_px);
-    let inv_gamma = (1.0 / camera.response_gamma) as f32;
-    let linear = camera.response_gamma == 1.0;
-    signal.par_iter_mut().for_each(|v| {
-        let e = v.max(0.0);
-        *v = if linear { e } else { e.powf(inv_gamma) };
-    });
-    let full = camera.bit_depth.full_scale();
-    let sigma = camera.noise_dn;
-    let wu = (w as usize).max(1);
-    let inv_full = (1.0 / full) as f32;
+    let signal = camera_signal(buffer, slide, camera, projector);
     let pixels = signal.len();
-    let mut dn = vec![0u16; pixels];
     let mut normalized = vec![0.0f32; pixels];
     let mut clean = vec![0.0f32; pixels];
-    dn.par_chunks_mut(wu)
-        .zip(normalized.par_chunks_mut(wu))
-        .zip(clean.par_chunks_mut(wu))
-        .zip(signal.par_chunks(wu))
-        .enumerate()
-        .for_each(|(y, (((dn_row, norm_row), clean_row), signal_row))| {
-            let mut rng = ChaCha8Rng::seed_from_u64(noise_seed);
-            // One independent stream per row: the result does not depend on scheduling.
-            rng.set_stream(y as u64);
-            for (((d, n), c), &v) in dn_row
-                .iter_mut()
-                .zip(norm_row.iter_mut())
-                .zip(clean_row.iter_mut())
-                .zip(signal_row)
-            {
-                let noise: f64 = if sigma > 0.0 {
-                    StandardNormal.sample(&mut rng)
-                } else {
-                    0.0
-                };
-                let value = (f64::from(v) * full + sigma * noise)
-                    .round()
-                    .clamp(0.0, full);
-                // Rounded and clamped to 0..=full ≤ 65535: the cast is exact.
-                *d = value as u16;
-                *n = value as f32 * inv_full;
-                *c = v.clamp(0.0, 1.0);
-            }
-        });
-    let raw = match camera.bit_depth {
-        // 8-bit values are at most 255: the cast is exact.
-        BitDepth::Eight => {
-            GrayImage::from_vec(w, h, dn.iter().map(|&d| d as u8).collect()).map(RawFrame::Gray8)
-        }
-        BitDepth::Sixteen => ImageBuffer::from_vec(w, h, dn).map(RawFrame::Gray16),
-    };
+    let raw = quantise(
+        buffer,
+        &signal,
+        noise_seed,
+        camera,
+        Some((&mut normalized, &mut clean)),
+    );
     let normalized = GrayF32::from_vec(w, h, normalized);
     let clean = GrayF32::from_vec(w, h, clean);
     // The buffers are built with exactly w·h samples, so `from_vec` cannot fail.
-    let (Some(normalized), Some(clean), Some(raw)) = (normalized, clean, raw) else {
+    let (Some(normalized), Some(clean)) = (normalized, clean) else {
         unreachable!("buffers have w·h samples")
     };
     SimFrame {
@@ -193,6 +159,95 @@ fn render(
         normalized,
         clean,
     }
+}
+
+/// The camera signal (fraction of full scale) under `slide`: irradiance, PSF, response.
+fn camera_signal(
+    buffer: &GeometryBuffer,
+    slide: &GrayF32,
+    camera: &CameraSettings,
+    projector: &ProjectorSettings,
+) -> Vec<f32> {
+    let mut signal = buffer.irradiance(slide, camera, projector);
+    gaussian_blur(&mut signal, buffer.width as usize, camera.psf_sigma_px);
+    let inv_gamma = (1.0 / camera.response_gamma) as f32;
+    let linear = camera.response_gamma == 1.0;
+    signal.par_iter_mut().for_each(|v| {
+        let e = v.max(0.0);
+        *v = if linear { e } else { e.powf(inv_gamma) };
+    });
+    signal
+}
+
+/// Noise, rounding and clipping of `signal` into the camera's integer frame; with `copies`,
+/// also the normalised frame and the clean signal clipped to `[0, 1]`.
+fn quantise(
+    buffer: &GeometryBuffer,
+    signal: &[f32],
+    noise_seed: u64,
+    camera: &CameraSettings,
+    copies: Option<(&mut [f32], &mut [f32])>,
+) -> RawFrame {
+    let (w, h) = (buffer.width, buffer.height);
+    let full = camera.bit_depth.full_scale();
+    let sigma = camera.noise_dn;
+    let wu = (w as usize).max(1);
+    let inv_full = (1.0 / full) as f32;
+    let mut dn = vec![0u16; signal.len()];
+    let quantise_row = |y: usize, dn_row: &mut [u16], signal_row: &[f32]| {
+        let mut rng = ChaCha8Rng::seed_from_u64(noise_seed);
+        // One independent stream per row: the result does not depend on scheduling.
+        rng.set_stream(y as u64);
+        for (d, &v) in dn_row.iter_mut().zip(signal_row) {
+            let noise: f64 = if sigma > 0.0 {
+                StandardNormal.sample(&mut rng)
+            } else {
+                0.0
+            };
+            let value = (f64::from(v) * full + sigma * noise)
+                .round()
+                .clamp(0.0, full);
+            // Rounded and clamped to 0..=full ≤ 65535: the cast is exact.
+            *d = value as u16;
+        }
+    };
+    match copies {
+        None => dn
+            .par_chunks_mut(wu)
+            .zip(signal.par_chunks(wu))
+            .enumerate()
+            .for_each(|(y, (dn_row, signal_row))| quantise_row(y, dn_row, signal_row)),
+        Some((normalized, clean)) => dn
+            .par_chunks_mut(wu)
+            .zip(normalized.par_chunks_mut(wu))
+            .zip(clean.par_chunks_mut(wu))
+            .zip(signal.par_chunks(wu))
+            .enumerate()
+            .for_each(|(y, (((dn_row, norm_row), clean_row), signal_row))| {
+                quantise_row(y, dn_row, signal_row);
+                for (((n, c), &d), &v) in norm_row
+                    .iter_mut()
+                    .zip(clean_row.iter_mut())
+                    .zip(dn_row.iter())
+                    .zip(signal_row)
+                {
+                    *n = f32::from(d) * inv_full;
+                    *c = v.clamp(0.0, 1.0);
+                }
+            }),
+    }
+    let raw = match camera.bit_depth {
+        // 8-bit values are at most 255: the cast is exact.
+        BitDepth::Eight => {
+            GrayImage::from_vec(w, h, dn.iter().map(|&d| d as u8).collect()).map(RawFrame::Gray8)
+        }
+        BitDepth::Sixteen => ImageBuffer::from_vec(w, h, dn).map(RawFrame::Gray16),
+    };
+    // `dn` has exactly w·h samples, so `from_vec` cannot fail.
+    let Some(raw) = raw else {
+        unreachable!("buffers have w·h samples")
+    };
+    raw
 }
 
 /// Light leaving each projector pixel for slide value v: `black + (1 − black) · v^γ`.

@@ -126,11 +126,11 @@ impl SimWorld {
 
     /// Renders one frame under `slide` with noise seed `seed`.
     pub fn render(&self, slide: &GrayF32, seed: u64) -> Pixels {
-        let object = self.object.capture(slide, seed).raw;
+        let object = self.object.capture_raw(slide, seed);
         let Some(backdrop) = &self.backdrop else {
             return raw_pixels(object);
         };
-        let back = backdrop.capture(slide, seed ^ 0x9e37_79b9_7f4a_7c15).raw;
+        let back = backdrop.capture_raw(slide, seed ^ 0x9e37_79b9_7f4a_7c15);
         let shows = &self.shows_backdrop;
         match (raw_pixels(object), raw_pixels(back)) {
             (Pixels::Gray8(mut o), Pixels::Gray8(b)) => {

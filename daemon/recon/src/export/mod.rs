@@ -25,9 +25,17 @@ pub fn texture_png(texture: &GrayF32) -> Result<Vec<u8>, image::ImageError> {
         image::Luma([unit_to_byte(texture.get_pixel(x, y).0[0])])
     });
     let mut bytes = Vec::new();
-    grey.write_to(
-        &mut std::io::Cursor::new(&mut bytes),
-        image::ImageFormat::Png,
+    // Fast compression: the daemon writes this on every capture's trigger-to-stored path.
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new_with_quality(
+            &mut bytes,
+            image::codecs::png::CompressionType::Fast,
+            image::codecs::png::FilterType::Sub,
+        ),
+        grey.as_raw(),
+        grey.width(),
+        grey.height(),
+        image::ExtendedColorType::L8,
     )?;
     Ok(bytes)
 }
