@@ -100,7 +100,8 @@ pub fn run(args: &Args) -> Result<()> {
     Ok(())
 }
 
-fn read_line_from_stdin() -> Result<String> {
+/// The first line of stdin without its line ending (a password piped in).
+pub(crate) fn read_line_from_stdin() -> Result<String> {
     let mut line = String::new();
     std::io::stdin()
         .lock()

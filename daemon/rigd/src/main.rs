@@ -12,6 +12,7 @@ mod cmd_patterns;
 mod cmd_pedal_sim;
 mod cmd_reconstruct;
 mod cmd_serve;
+mod cmd_sim_fault;
 mod cmd_simulate;
 mod cmd_user;
 mod common;
@@ -52,6 +53,8 @@ enum Command {
     PedalSim(cmd_pedal_sim::Args),
     /// Manage the operator accounts of the HTTP API.
     User(cmd_user::Args),
+    /// Rehearse a fault on a running simulated booth (`rigd serve --simulate`).
+    SimFault(cmd_sim_fault::Args),
 }
 
 fn main() -> ExitCode {
@@ -66,6 +69,7 @@ fn main() -> ExitCode {
         Command::Calibrate(args) => cmd_calibrate::run(&args),
         Command::PedalSim(args) => cmd_pedal_sim::run(&args),
         Command::User(args) => cmd_user::run(&args),
+        Command::SimFault(args) => cmd_sim_fault::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -246,7 +246,15 @@ fn faults_are_reported_refused_never_stored_and_recovered_from() {
     assert_eq!(json(&body)["camera_gone"], false);
     booth.capture_is_stored();
 
-    // Unknown faults are refused with a typed error naming the known ones.
+    // Unknown faults are refused with a typed error naming the known ones, by the command
+    // before it reaches the daemon and by the API.
+    let out = Command::new(env!("CARGO_BIN_EXE_rigd"))
+        .args(["sim-fault", "camera-on-fire", "--listen"])
+        .arg(booth.addr().to_string())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("camera_gone"));
     let (code, body) = http(
         booth.addr(),
         "POST",
@@ -257,10 +265,22 @@ fn faults_are_reported_refused_never_stored_and_recovered_from() {
     assert_eq!(code, 400, "{body}");
     assert_eq!(json(&body)["error"]["code"], "invalid_fault");
 
-    // 1. The camera disappears mid-capture (after 3 of the capture's grabs).
+    // 1. The camera disappears mid-capture (after 3 of the capture's grabs), armed with the
+    // operator's command.
     let t = Instant::now();
-    let armed = booth.fault("camera_gone", 3);
+    let out = Command::new(env!("CARGO_BIN_EXE_rigd"))
+        .args(["sim-fault", "camera-gone", "--after-grabs", "3", "--listen"])
+        .arg(booth.addr().to_string())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let armed = json(&String::from_utf8_lossy(&out.stdout));
     assert_eq!(armed["armed"][0]["fault"], "camera_gone", "{armed}");
+    assert_eq!(armed["armed"][0]["after_grabs"], 3, "{armed}");
     let message = booth.capture_fails("device");
     assert!(message.contains("camera disconnected"), "{message}");
     booth.device_event("device_down", "camera");
@@ -391,4 +411,115 @@ fn faults_are_reported_refused_never_stored_and_recovered_from() {
         status["failed"],
         started.elapsed().as_secs_f64()
     );
+}
+
+/// Runs `rigd ARGS` with `stdin` piped in; returns exit code, stdout and stderr.
+fn rigd_with_stdin(args: &[&str], stdin: &str) -> (Option<i32>, String, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rigd"))
+        .args(args)
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(stdin.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn accounts_added_while_running_guard_fault_injection_and_logins_back_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let config = harness::write_config(dir.path(), harness::FAST_BOOTH);
+    let mut daemon = Daemon::start(&data, &config, &[], &[]);
+    daemon.wait_healthy(Duration::from_secs(60));
+    let addr = daemon.addr.to_string();
+    let data_arg = data.to_str().unwrap();
+    assert_eq!(
+        http(daemon.addr, "GET", "/api/v1/status", "").unwrap().0,
+        200
+    );
+
+    // The first accounts take effect without a restart.
+    for (name, role, password) in [
+        ("ada", "admin", "ada's long password\n"),
+        ("otto", "operator", "otto's long password\n"),
+    ] {
+        let (code, _, err) = rigd_with_stdin(
+            &[
+                "user",
+                "add",
+                name,
+                "--role",
+                role,
+                "--password-stdin",
+                "--data",
+                data_arg,
+            ],
+            password,
+        );
+        assert_eq!(code, Some(0), "{err}");
+    }
+    let (code, body) = http(daemon.addr, "GET", "/api/v1/status", "").unwrap();
+    assert_eq!(code, 401, "{body}");
+    assert_eq!(http(daemon.addr, "GET", "/healthz", "").unwrap().0, 200);
+
+    // Fault injection needs a login, and the admin role.
+    let (code, _, err) = rigd_with_stdin(&["sim-fault", "show", "--listen", &addr], "");
+    assert_eq!(code, Some(1));
+    assert!(err.contains("log in"), "{err}");
+    let (code, _, err) = rigd_with_stdin(
+        &[
+            "sim-fault",
+            "camera-gone",
+            "--user",
+            "otto",
+            "--listen",
+            &addr,
+        ],
+        "otto's long password\n",
+    );
+    assert_eq!(code, Some(1));
+    assert!(err.contains("admin"), "{err}");
+    let (code, out, err) = rigd_with_stdin(
+        &[
+            "sim-fault",
+            "flip-stall",
+            "--user",
+            "ada",
+            "--listen",
+            &addr,
+        ],
+        "ada's long password\n",
+    );
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(json(&out)["flip_stalls"], true, "{out}");
+
+    // Password guessing against the real daemon: 5 free failures, then 429 + Retry-After.
+    let guess = r#"{"name": "ada", "password": "guess"}"#;
+    for _ in 0..5 {
+        let (code, body) = http(daemon.addr, "POST", "/api/v1/login", guess).unwrap();
+        assert_eq!(code, 401, "{body}");
+    }
+    let right = r#"{"name": "ada", "password": "ada's long password"}"#;
+    let (code, head, body) =
+        harness::http_full(daemon.addr, "POST", "/api/v1/login", right, &[]).unwrap();
+    assert_eq!(code, 429, "{body}");
+    assert_eq!(json(&body)["error"]["code"], "too_many_attempts");
+    assert!(
+        head.to_ascii_lowercase().contains("retry-after: 1"),
+        "{head}"
+    );
+    assert!(daemon.running());
 }
