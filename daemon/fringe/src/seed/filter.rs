@@ -278,7 +278,7 @@ pub fn band_rows(height: usize) -> usize {
 
 /// One band of a separable filter, fused: `produce(y, row)` fills row `y` of `K`-channel
 /// samples (already filtered along x by the caller), the rows are combined along y with the
-/// symmetric FIR `kernel` (zero outside rows `0..height`), and `consume(y, filtered)` receives
+/// symmetric FIR `kernel` (odd length, zero outside rows `0..height`), and `consume(y, filtered)` receives
 /// each output row of `rows`, in order. Only `kernel.len()` produced rows are held at a time (a
 /// ring), so no image-sized multi-channel buffer is ever written: the moments of a local fit
 /// stay in cache. Serial; callers run bands in parallel.
@@ -304,18 +304,28 @@ pub fn vertical_fir_band<const K: usize>(
             next += 1;
         }
         let acc = out.as_flattened_mut();
-        acc.fill(0.0);
-        for (j, &k) in kernel.iter().enumerate() {
-            let Some(t) = (y + j).checked_sub(r) else {
-                continue;
-            };
-            if t >= height {
-                break;
-            }
+        let row_of = |t: usize| {
             let slot = t % taps;
-            let src = ring[slot * width..(slot + 1) * width].as_flattened();
-            for (a, &v) in acc.iter_mut().zip(src) {
-                *a += k * v;
+            ring[slot * width..(slot + 1) * width].as_flattened()
+        };
+        // The centre tap, then the symmetric pairs (one multiply per pair).
+        for (a, &v) in acc.iter_mut().zip(row_of(y)) {
+            *a = kernel[r] * v;
+        }
+        for d in 1..=r {
+            let k = kernel[r + d];
+            match (y.checked_sub(d), (y + d < height).then_some(y + d)) {
+                (Some(above), Some(below)) => {
+                    for ((a, &u), &v) in acc.iter_mut().zip(row_of(above)).zip(row_of(below)) {
+                        *a += k * (u + v);
+                    }
+                }
+                (Some(t), None) | (None, Some(t)) => {
+                    for (a, &v) in acc.iter_mut().zip(row_of(t)) {
+                        *a += k * v;
+                    }
+                }
+                (None, None) => {}
             }
         }
         consume(y, &out);

@@ -14,6 +14,7 @@
 
 use super::filter::Plane;
 use super::gabor::wrap;
+use rayon::prelude::*;
 use std::collections::VecDeque;
 
 /// An unwrapped phase map.
@@ -56,7 +57,7 @@ pub fn seed_pixel(traversable: &[bool], w: usize, h: usize) -> Option<(usize, us
 
 /// `valid && !cut` per pixel.
 fn traversable(valid: &[bool], cut: &[bool]) -> Vec<bool> {
-    valid.iter().zip(cut).map(|(&v, &c)| v && !c).collect()
+    valid.par_iter().zip(cut).map(|(&v, &c)| v && !c).collect()
 }
 
 /// 4-neighbours of pixel `i`.
@@ -82,23 +83,24 @@ fn unwrap_cut_pixels(
     phase: &mut Plane,
 ) -> usize {
     let (w, h) = (wrapped.width as u32, wrapped.height as u32);
-    let mut added = Vec::new();
-    for i in 0..(w * h) {
-        let iu = i as usize;
-        if !(cut[iu] && valid[iu]) || phase.data[iu].is_finite() {
-            continue;
-        }
-        let best = neighbours(i, w, h)
-            .filter(|&j| !cut[j as usize] && phase.data[j as usize].is_finite())
-            .max_by(|&a, &b| {
-                let q = |k: u32| quality.map_or(0.0, |q| q.data[k as usize]);
-                q(a).total_cmp(&q(b))
-            });
-        if let Some(j) = best {
-            let nb = phase.data[j as usize];
-            added.push((iu, nb + wrap(wrapped.data[iu] - nb)));
-        }
-    }
+    let current: &Plane = phase;
+    let added: Vec<(usize, f32)> = (0..(w * h))
+        .into_par_iter()
+        .filter_map(|i| {
+            let iu = i as usize;
+            if !(cut[iu] && valid[iu]) || current.data[iu].is_finite() {
+                return None;
+            }
+            let best = neighbours(i, w, h)
+                .filter(|&j| !cut[j as usize] && current.data[j as usize].is_finite())
+                .max_by(|&a, &b| {
+                    let q = |k: u32| quality.map_or(0.0, |q| q.data[k as usize]);
+                    q(a).total_cmp(&q(b))
+                })?;
+            let nb = current.data[best as usize];
+            Some((iu, nb + wrap(wrapped.data[iu] - nb)))
+        })
+        .collect();
     for &(i, v) in &added {
         phase.data[i] = v;
     }
@@ -195,10 +197,11 @@ impl<'a> Frontier<'a> {
         // Quality on any non-negative scale, normalised by its maximum over traversable pixels.
         let qmax = quality
             .data
-            .iter()
+            .par_iter()
             .zip(trav)
             .filter(|(q, t)| **t && q.is_finite())
-            .fold(0.0f32, |m, (&q, _)| m.max(q));
+            .map(|(&q, _)| q)
+            .reduce(|| 0.0f32, f32::max);
         let scale = if qmax > 0.0 {
             (LEVELS - 1) as f32 / qmax
         } else {
