@@ -24,6 +24,7 @@ pub(crate) fn event_name(event: &ServiceEvent) -> &'static str {
         ServiceEvent::DeviceUp { .. } => "device_up",
         ServiceEvent::StoreFull { .. } => "store_full",
         ServiceEvent::StoreOk { .. } => "store_ok",
+        ServiceEvent::PreviewDepth { .. } => "preview_depth",
     }
 }
 

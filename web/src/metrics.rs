@@ -147,7 +147,8 @@ impl Metrics {
             }
             ServiceEvent::DeviceUp { .. }
             | ServiceEvent::StoreFull { .. }
-            | ServiceEvent::StoreOk { .. } => {}
+            | ServiceEvent::StoreOk { .. }
+            | ServiceEvent::PreviewDepth { .. } => {}
         }
     }
 

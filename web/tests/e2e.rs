@@ -51,6 +51,7 @@ async fn start() -> Server {
         flip_timeout: Duration::from_millis(200),
         poll_interval: Duration::from_millis(50),
         event_capacity: 64,
+        preview: None,
     };
     let service = CaptureService::start(
         config,

@@ -88,6 +88,7 @@ fn service(store: &Store, event_capacity: usize) -> CaptureService {
             flip_timeout: Duration::from_millis(500),
             poll_interval: Duration::from_millis(50),
             event_capacity,
+            preview: None,
         },
         Box::new(booth.devices.camera),
         Box::new(booth.devices.projector),

@@ -282,13 +282,14 @@ pub struct CaptureMachine {
     /// Why the projector is down (`None`: up).
     projector_fault: Option<String>,
     last_failure: Option<FailReason>,
+    /// Slides of the capture in flight (the configured count, or a preview's).
+    slides_in_flight: usize,
 }
 
 impl CaptureMachine {
     /// An idle machine with both devices up.
     pub fn new(config: MachineConfig) -> Self {
         Self {
-            config,
             state: State::Idle,
             next_capture: 1,
             started_at: MonoTime::default(),
@@ -298,6 +299,8 @@ impl CaptureMachine {
             camera_fault: None,
             projector_fault: None,
             last_failure: None,
+            slides_in_flight: config.slide_count,
+            config,
         }
     }
 
@@ -336,6 +339,16 @@ impl CaptureMachine {
 
     /// A trigger (API or pedal) at `now`.
     pub fn trigger(&mut self, now: MonoTime) -> Result<(CaptureNumber, Vec<Action>), Refusal> {
+        self.trigger_with_slides(now, self.config.slide_count)
+    }
+
+    /// A trigger of a capture of `slide_count` slides (a live preview's pattern, shorter than
+    /// the configured one), otherwise as [`trigger`](Self::trigger).
+    pub fn trigger_with_slides(
+        &mut self,
+        now: MonoTime,
+        slide_count: usize,
+    ) -> Result<(CaptureNumber, Vec<Action>), Refusal> {
         if self.state != State::Idle {
             return Err(Refusal::Busy);
         }
@@ -347,6 +360,7 @@ impl CaptureMachine {
         }
         let capture = self.next_capture;
         self.next_capture += 1;
+        self.slides_in_flight = slide_count.max(1);
         self.started_at = now;
         self.sync = SyncReport::default();
         let mut actions = vec![Action::Notify(Notice::Started(capture))];
@@ -502,7 +516,7 @@ impl CaptureMachine {
         stats.flip_to_frame_ms = frame_time.since(self.flipped_at).as_millis() as u64;
         self.sync.steps.push(*stats);
         let mut actions = vec![Action::KeepFrame { step }];
-        if step + 1 < self.config.slide_count {
+        if step + 1 < self.slides_in_flight {
             actions.extend(self.begin_step(capture, step + 1));
         } else {
             self.state = State::Decoding { capture };

@@ -290,3 +290,111 @@ pub fn encode_outputs(
     ));
     Ok(files)
 }
+
+/// A live-preview depth map, ready for the event stream.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreviewPng {
+    /// Width (px).
+    pub width: u32,
+    /// Height (px).
+    pub height: u32,
+    /// Depth at the bottom of the colour scale (mm; NaN without depth).
+    pub z_min_mm: f32,
+    /// Depth at the top (mm).
+    pub z_max_mm: f32,
+    /// Fraction of pixels with depth.
+    pub depth_fraction: f32,
+    /// The colour-mapped PNG, base64.
+    pub base64: String,
+}
+
+/// `depth_mm` shrunk by `shrink` (mean of the finite depths of each `shrink × shrink` block,
+/// NaN when none), colour-mapped over its robust range (viridis) and PNG-encoded (fast).
+pub fn preview_png(depth_mm: &rig_fringe::GrayF32, shrink: u32) -> Result<PreviewPng, String> {
+    use base64::Engine as _;
+    let k = shrink.max(1);
+    let (w, h) = depth_mm.dimensions();
+    let (sw, sh) = (w.div_ceil(k).max(1), h.div_ceil(k).max(1));
+    let data = depth_mm.as_raw();
+    let mut small = vec![f32::NAN; sw as usize * sh as usize];
+    for (i, out) in small.iter_mut().enumerate() {
+        let (bx, by) = (i as u32 % sw, i as u32 / sw);
+        let (mut sum, mut n) = (0.0f64, 0u32);
+        for y in by * k..((by + 1) * k).min(h) {
+            let row = &data[(y * w) as usize..((y + 1) * w) as usize];
+            for &z in &row[(bx * k) as usize..((bx + 1) * k).min(w) as usize] {
+                if z.is_finite() {
+                    sum += f64::from(z);
+                    n += 1;
+                }
+            }
+        }
+        if n > 0 {
+            *out = (sum / f64::from(n)) as f32;
+        }
+    }
+    let with_depth = small.iter().filter(|z| z.is_finite()).count();
+    let (z_min_mm, z_max_mm) =
+        rig_recon::output::robust_range(&small).unwrap_or((f32::NAN, f32::NAN));
+    let small = rig_fringe::GrayF32::from_raw(sw, sh, small)
+        .ok_or_else(|| "preview size mismatch".to_owned())?;
+    let rgb = rig_recon::output::colour_map(&small, IntermediateKind::Scalar);
+    let bytes = png(sw, sh, rgb.as_raw(), image::ExtendedColorType::Rgb8)?;
+    Ok(PreviewPng {
+        width: sw,
+        height: sh,
+        z_min_mm,
+        z_max_mm,
+        depth_fraction: with_depth as f32 / (sw as f32 * sh as f32),
+        base64: base64::engine::general_purpose::STANDARD.encode(bytes),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_preview_averages_blocks_and_keeps_holes() {
+        // 8×4 depth map: left half 500 mm, right half 600 mm with one NaN, and a 4×4 block
+        // without any depth at all on a third column of blocks.
+        let (w, h) = (12u32, 4u32);
+        let mut depth = vec![f32::NAN; (w * h) as usize];
+        for y in 0..h {
+            for x in 0..8 {
+                depth[(y * w + x) as usize] = if x < 4 { 500.0 } else { 600.0 };
+            }
+        }
+        depth[(w + 5) as usize] = f32::NAN;
+        let map = rig_fringe::GrayF32::from_raw(w, h, depth).unwrap();
+        let preview = preview_png(&map, 4).unwrap();
+        assert_eq!((preview.width, preview.height), (3, 1));
+        assert_eq!((preview.z_min_mm, preview.z_max_mm), (500.0, 600.0));
+        assert!((preview.depth_fraction - 2.0 / 3.0).abs() < 1e-6);
+        use base64::Engine as _;
+        let png = base64::engine::general_purpose::STANDARD
+            .decode(&preview.base64)
+            .unwrap();
+        let image = image::load_from_memory(&png).unwrap().to_rgb8();
+        assert_eq!(image.dimensions(), (3, 1));
+        // The two measured blocks get different colours.
+        assert_ne!(image.get_pixel(0, 0), image.get_pixel(1, 0));
+    }
+
+    #[test]
+    fn ply_is_off_by_default_and_every_output_has_a_name() {
+        assert!(!OutputSet::default().contains(CaptureOutput::MeshPly));
+        assert!(OutputSet::all().contains(CaptureOutput::MeshPly));
+        let parsed: Vec<CaptureOutput> =
+            serde_json::from_str(r#"["frames", "depth-preview", "mesh-glb", "mesh-ply"]"#).unwrap();
+        assert_eq!(
+            parsed,
+            [
+                CaptureOutput::Frames,
+                CaptureOutput::DepthPreview,
+                CaptureOutput::MeshGlb,
+                CaptureOutput::MeshPly
+            ]
+        );
+    }
+}

@@ -21,7 +21,7 @@ use rig_recon::Reconstructor;
 use rig_recon::output::StageTiming;
 use rig_store::{CaptureId, SessionId, StagedCapture, Store, SubjectId, Timestamp};
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, mpsc};
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -57,6 +57,20 @@ pub struct ServiceConfig {
     pub poll_interval: Duration,
     /// Capacity of the event channel (events beyond it are dropped for slow subscribers).
     pub event_capacity: usize,
+    /// Live preview: while set, the worker runs preview captures back to back whenever no
+    /// trigger is waiting (a trigger pre-empts the preview between two preview frames).
+    pub preview: Option<PreviewConfig>,
+}
+
+/// The live preview: a short pattern, captured and decoded back to back, never stored; each
+/// depth map goes out as a [`ServiceEvent::PreviewDepth`].
+#[derive(Debug, Clone)]
+pub struct PreviewConfig {
+    /// The preview's pattern (few slides; must decode absolutely on its own).
+    pub pattern: PatternDescription,
+    /// Each streamed depth map is the full one shrunk by this factor (mean of the valid depths
+    /// in each `k × k` block).
+    pub shrink: u32,
 }
 
 /// What the service tells subscribers.
@@ -117,6 +131,25 @@ pub enum ServiceEvent {
         available_bytes: u64,
         /// The floor.
         floor_bytes: u64,
+    },
+    /// A live-preview depth map (preview mode only; not stored).
+    PreviewDepth {
+        /// Preview frame number since start.
+        seq: u64,
+        /// Width of the streamed map (px).
+        width: u32,
+        /// Height (px).
+        height: u32,
+        /// Depth shown as the bottom of the colour scale (mm).
+        z_min_mm: f32,
+        /// Depth shown as the top of the colour scale (mm).
+        z_max_mm: f32,
+        /// Fraction of the map's pixels with depth.
+        depth_fraction: f32,
+        /// Trigger to depth map (ms).
+        elapsed_ms: u64,
+        /// The depth map colour-mapped, as a PNG in base64.
+        png_base64: String,
     },
 }
 
@@ -208,6 +241,11 @@ struct Shared {
     heartbeat_us: AtomicU64,
     /// Set when the worker thread has left its loop.
     worker_done: AtomicBool,
+    /// Triggers waiting for a preview frame to end (the worker starts no new preview frame
+    /// while this is non-zero).
+    triggers_waiting: AtomicUsize,
+    /// The capture in flight is a preview frame.
+    previewing: AtomicBool,
 }
 
 impl Shared {
@@ -348,19 +386,32 @@ impl CaptureService {
             pedal_up: Mutex::new(None),
             heartbeat_us: AtomicU64::new(0),
             worker_done: AtomicBool::new(false),
+            triggers_waiting: AtomicUsize::new(0),
+            previewing: AtomicBool::new(false),
         });
         shared.beat();
         shared.check_space();
         let (commands, receiver) = mpsc::channel();
         let default_subject = config.default_subject.clone();
-        let slides: Vec<GrayF32> = rig_fringe::slides(&config.pattern)
-            .into_iter()
-            .map(|s| s.image)
-            .collect();
+        let slide_images = |pattern: &PatternDescription| -> Vec<GrayF32> {
+            rig_fringe::slides(pattern)
+                .into_iter()
+                .map(|s| s.image)
+                .collect()
+        };
+        let slides = slide_images(&config.pattern);
+        let preview_slides = config
+            .preview
+            .as_ref()
+            .map(|p| slide_images(&p.pattern))
+            .unwrap_or_default();
         let worker = Worker {
             shared: shared.clone(),
             config,
             slides,
+            preview_slides,
+            preview: None,
+            preview_seq: 0,
             camera,
             projector,
             staged: None,
@@ -390,13 +441,7 @@ impl CaptureService {
         }
         // One statvfs: the refusal is immediate and the event stream hears of the floor.
         self.shared.refuse_if_full()?;
-        let now = self.shared.clock.now();
-        let (capture, actions) = lock(&self.shared.machine)
-            .trigger(now)
-            .map_err(|r| match r {
-                Refusal::Busy => TriggerError::Busy,
-                Refusal::DeviceDown(d) => TriggerError::DeviceDown(d),
-            })?;
+        let (capture, actions) = self.trigger_machine().await?;
         let (reply, answer) = oneshot::channel();
         let command = Command::Start {
             capture,
@@ -410,6 +455,31 @@ impl CaptureService {
         answer.await.unwrap_or(Err(TriggerError::Stopped))
     }
 
+    /// Triggers the machine; a preview frame in flight is waited out (the worker starts no
+    /// new one meanwhile), a real capture in flight refuses with [`TriggerError::Busy`].
+    async fn trigger_machine(&self) -> Result<(CaptureNumber, Vec<Action>), TriggerError> {
+        self.shared.triggers_waiting.fetch_add(1, Ordering::SeqCst);
+        // A preview frame takes well under a second; beyond that the worker is stuck.
+        let deadline = self.shared.clock.now().plus(Duration::from_secs(5));
+        let result = loop {
+            let now = self.shared.clock.now();
+            let result = lock(&self.shared.machine).trigger(now);
+            match result {
+                Err(Refusal::Busy)
+                    if self.shared.previewing.load(Ordering::SeqCst) && now < deadline =>
+                {
+                    tokio::time::sleep(Duration::from_millis(2)).await;
+                }
+                other => break other,
+            }
+        };
+        self.shared.triggers_waiting.fetch_sub(1, Ordering::SeqCst);
+        result.map_err(|r| match r {
+            Refusal::Busy => TriggerError::Busy,
+            Refusal::DeviceDown(d) => TriggerError::DeviceDown(d),
+        })
+    }
+
     /// Subscribes to events from now on.
     pub fn subscribe(&self) -> broadcast::Receiver<ServiceEvent> {
         self.shared.events.subscribe()
@@ -418,7 +488,9 @@ impl CaptureService {
     /// The current status.
     pub fn status(&self) -> ServiceStatus {
         let machine = lock(&self.shared.machine);
+        let previewing = self.shared.previewing.load(Ordering::SeqCst);
         let (state, step) = match machine.state() {
+            _ if previewing => ("idle", None),
             State::Idle => ("idle", None),
             State::Capturing { step, .. } => ("capturing", Some(*step)),
             State::Decoding { .. } => ("decoding", None),
@@ -492,6 +564,12 @@ struct Worker {
     shared: Arc<Shared>,
     config: ServiceConfig,
     slides: Vec<GrayF32>,
+    /// The preview pattern's slides (empty without preview).
+    preview_slides: Vec<GrayF32>,
+    /// The preview frame in flight: when it started, its depth map once reconstructed.
+    preview: Option<(MonoTime, Option<rig_recon::DepthMap>)>,
+    /// Preview frames published.
+    preview_seq: u64,
     camera: Box<dyn Camera>,
     projector: Box<dyn Projector>,
     staged: Option<StagedCapture>,
@@ -557,14 +635,20 @@ impl Worker {
             if self.shared.stopping.load(Ordering::SeqCst) {
                 break;
             }
-            match commands.recv_timeout(self.config.poll_interval) {
+            let wait = if self.config.preview.is_some() {
+                // Preview: only a short look for commands between preview frames.
+                Duration::from_millis(1)
+            } else {
+                self.config.poll_interval
+            };
+            match commands.recv_timeout(wait) {
                 Ok(Command::Start {
                     capture,
                     subject,
                     actions,
                     reply,
                 }) => self.run_capture(capture, subject, actions, reply),
-                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Timeout) => self.run_preview_frame(),
                 Err(mpsc::RecvTimeoutError::Disconnected) => break,
             }
             // While idle: device presence, recovery of devices that are down, free space.
@@ -575,6 +659,44 @@ impl Worker {
         if let Err(e) = self.projector.blank() {
             tracing::warn!("cannot blank the projector at shutdown: {e}");
         }
+    }
+
+    /// One preview frame, unless no preview is configured, a trigger is waiting or the
+    /// machine refuses (device down: the device poll below notices its return).
+    fn run_preview_frame(&mut self) {
+        let Some(preview) = &self.config.preview else {
+            return;
+        };
+        if self.shared.triggers_waiting.load(Ordering::SeqCst) > 0 {
+            return;
+        }
+        let slide_count = preview.pattern.frame_count();
+        let now = self.shared.clock.now();
+        let mut machine = lock(&self.shared.machine);
+        // Set before the machine leaves idle, so a trigger seeing it busy knows to wait.
+        self.shared.previewing.store(true, Ordering::SeqCst);
+        let Ok((capture, actions)) = machine.trigger_with_slides(now, slide_count) else {
+            self.shared.previewing.store(false, Ordering::SeqCst);
+            drop(machine);
+            std::thread::sleep(self.config.poll_interval);
+            return;
+        };
+        drop(machine);
+        // No capture id: the capture notices of a preview frame are not published.
+        self.preview = Some((now, None));
+        self.frames = vec![None; slide_count];
+        self.device_times = DeviceTimes::default();
+        self.execute(actions.into());
+        if lock(&self.shared.machine).capture_in_flight() == Some(capture) {
+            self.feed(
+                VecDeque::new(),
+                Input::Abort("the preview loop stopped early".into()),
+            );
+        }
+        self.preview = None;
+        self.frames.clear();
+        self.last_frame = None;
+        self.shared.previewing.store(false, Ordering::SeqCst);
     }
 
     fn run_capture(
@@ -695,7 +817,12 @@ impl Worker {
     fn perform(&mut self, action: Action) -> Option<Input> {
         match action {
             Action::Show { step, code } => {
-                let Some(slide) = self.slides.get(step) else {
+                let slides = if self.preview.is_some() {
+                    &self.preview_slides
+                } else {
+                    &self.slides
+                };
+                let Some(slide) = slides.get(step) else {
                     return Some(Input::Abort(format!("the pattern has no slide {step}")));
                 };
                 let started = self.shared.clock.now();
@@ -730,6 +857,7 @@ impl Worker {
                 if let Some(slot) = self.frames.get_mut(step) {
                     *slot = self.last_frame.take();
                     if let Some(frame) = slot
+                        && self.preview.is_none()
                         && self.config.outputs.contains(CaptureOutput::Frames)
                     {
                         self.frame_encodings.start(step, frame.clone());
@@ -783,6 +911,19 @@ impl Worker {
             }
         }
         clock.stage_done("frames_to_float");
+        if let (Some((_, depth)), Some(preview)) = (&mut self.preview, &self.config.preview) {
+            return match self
+                .config
+                .reconstructor
+                .depth_map(&preview.pattern, &images, &mut clock)
+            {
+                Ok(map) => {
+                    *depth = Some(map);
+                    Input::Reconstructed
+                }
+                Err(e) => Input::ReconstructFailed(error_chain(&e)),
+            };
+        }
         match self
             .config
             .reconstructor
@@ -796,7 +937,39 @@ impl Worker {
         }
     }
 
+    /// A preview frame's "store": its depth map goes out on the event stream.
+    fn publish_preview(&mut self, started: MonoTime, depth: &rig_recon::DepthMap) -> Input {
+        let shrink = self.config.preview.as_ref().map_or(1, |p| p.shrink);
+        match crate::outputs::preview_png(&depth.depth_mm, shrink) {
+            Ok(png) => {
+                self.preview_seq += 1;
+                let elapsed = self.shared.clock.now().since(started);
+                // No subscribers is fine; slow ones lose frames (bounded channel).
+                let _ = self.shared.events.send(ServiceEvent::PreviewDepth {
+                    seq: self.preview_seq,
+                    width: png.width,
+                    height: png.height,
+                    z_min_mm: png.z_min_mm,
+                    z_max_mm: png.z_max_mm,
+                    depth_fraction: png.depth_fraction,
+                    elapsed_ms: elapsed.as_millis() as u64,
+                    png_base64: png.base64,
+                });
+                Input::Stored
+            }
+            Err(e) => Input::StoreFailed(e),
+        }
+    }
+
     fn store(&mut self) -> Input {
+        if let Some((started, depth)) = self.preview.take() {
+            let input = match &depth {
+                Some(depth) => self.publish_preview(started, depth),
+                None => Input::StoreFailed("no preview depth map".into()),
+            };
+            self.preview = Some((started, None));
+            return input;
+        }
         let (Some(mut staged), Some((rec, timings))) =
             (self.staged.take(), self.reconstruction.take())
         else {

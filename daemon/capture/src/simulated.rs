@@ -51,6 +51,22 @@ pub struct SimOptions {
 pub const BOOTH_PATTERN_JSON: &str =
     include_str!("../../../examples/phase-shift-1280x1024.pattern.json");
 
+/// The live preview's pattern: a 3-step phase shift with one period across the projector
+/// (3 slides, absolute without unwrapping). Its depth is noisier than the booth pattern's
+/// (one period instead of a hundred: about 100× the phase-to-column gain), which the
+/// preview's block averaging (see [`crate::PreviewConfig::shrink`]) partly recovers.
+pub const PREVIEW_PATTERN_JSON: &str = r#"{"format": "rigd-pattern", "version": 1,
+  "projector": {"width": 1280, "height": 1024},
+  "codec": {"name": "phase-shift",
+            "axes": [{"axis": "columns", "steps": 3, "periods_across": [1.0]}],
+            "white_frame": false, "step_sign": "negative", "phase_offset_rad": 0.0,
+            "quantization": "8-bit"}}"#;
+
+/// [`PREVIEW_PATTERN_JSON`], parsed and validated.
+pub fn preview_pattern() -> Result<PatternDescription, PatternError> {
+    PatternDescription::from_json(PREVIEW_PATTERN_JSON)
+}
+
 /// [`BOOTH_PATTERN_JSON`], parsed and validated.
 pub fn booth_pattern() -> Result<PatternDescription, PatternError> {
     PatternDescription::from_json(BOOTH_PATTERN_JSON)

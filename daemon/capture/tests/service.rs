@@ -64,6 +64,7 @@ fn start(object: SimObject, latency_frames: u32) -> Rig {
         flip_timeout: Duration::from_millis(100),
         poll_interval: Duration::from_millis(20),
         event_capacity: 64,
+        preview: None,
     };
     let faults = devices.faults.clone();
     let service = CaptureService::start(

@@ -278,7 +278,7 @@ pub mod colormap {
 
 /// The 1st and 99th percentile of the finite values (a robust display range); `None` when
 /// there are none.
-fn robust_range(values: &[f32]) -> Option<(f32, f32)> {
+pub fn robust_range(values: &[f32]) -> Option<(f32, f32)> {
     let mut finite: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
     if finite.is_empty() {
         return None;

@@ -71,14 +71,22 @@ pub struct Reconstruction {
     pub report: ReconReport,
 }
 
+impl DepthMap {
+    /// True where the pixel has measured (not filled) depth.
+    pub fn measured(&self, index: usize) -> bool {
+        measured(&self.depth_mm, &self.filled, index)
+    }
+}
+
+fn measured(depth_mm: &GrayF32, filled: &[bool], index: usize) -> bool {
+    depth_mm.as_raw().get(index).is_some_and(|z| z.is_finite())
+        && !filled.get(index).copied().unwrap_or(false)
+}
+
 impl Reconstruction {
     /// True where the pixel has measured (not filled) depth.
     pub fn measured(&self, index: usize) -> bool {
-        self.depth_mm
-            .as_raw()
-            .get(index)
-            .is_some_and(|z| z.is_finite())
-            && !self.filled.get(index).copied().unwrap_or(false)
+        measured(&self.depth_mm, &self.filled, index)
     }
 }
 
@@ -282,12 +290,45 @@ impl Reconstructor {
         })
     }
 
-    /// Points, normals and the mesh of a depth map (stages `"normals"`, `"mesh"`).
+    /// Points, normals and the mesh of a depth map (stages `"normals"`, `"mesh"`): the
+    /// rest of [`reconstruct`](Self::reconstruct).
     pub fn finish(
         &self,
         depth_map: DepthMap,
         observer: &mut dyn StageObserver,
     ) -> Result<Reconstruction, ReconError> {
+        let mesh = self.mesh(&depth_map, observer)?;
+        Ok(Reconstruction::assemble(depth_map, mesh))
+    }
+
+    /// The mesh of a depth map (stages `"normals"`, `"mesh"`), borrowing it so that its
+    /// other outputs can be encoded meanwhile; [`Reconstruction::assemble`] puts the two
+    /// together.
+    pub fn mesh(
+        &self,
+        depth_map: &DepthMap,
+        observer: &mut dyn StageObserver,
+    ) -> Result<(Mesh, MeshReport), ReconError> {
+        let (width, height) = depth_map.depth_mm.dimensions();
+        let points = self.triangulator.points(depth_map.depth_mm.as_raw());
+        let normals = normals_from_points(width, height, &points);
+        observer.stage_done("normals");
+        let mesh = build_mesh(
+            width,
+            height,
+            &points,
+            &normals,
+            &depth_map.decoded.texture,
+            &self.options.mesh,
+        )?;
+        observer.stage_done("mesh");
+        Ok(mesh)
+    }
+}
+
+impl Reconstruction {
+    /// A depth map and its mesh ([`Reconstructor::mesh`]) as one reconstruction.
+    pub fn assemble(depth_map: DepthMap, (mesh, mesh_report): (Mesh, MeshReport)) -> Self {
         let DepthMap {
             depth_mm,
             filled,
@@ -296,21 +337,6 @@ impl Reconstructor {
             fill: fill_report,
         } = depth_map;
         let (width, height) = depth_mm.dimensions();
-        let points = self.triangulator.points(depth_mm.as_raw());
-        let normals = normals_from_points(width, height, &points);
-        observer.stage_done("normals");
-
-        let (mesh, mesh_report) = build_mesh(
-            width,
-            height,
-            &points,
-            &normals,
-            &decoded.texture,
-            &self.options.mesh,
-        )?;
-        drop((points, normals));
-        observer.stage_done("mesh");
-
         let with_depth = measured_px + fill_report.filled_px;
         let report = ReconReport {
             decode: decoded.report.clone(),
@@ -319,13 +345,13 @@ impl Reconstructor {
             depth_fraction: with_depth as f64 / (f64::from(width) * f64::from(height)),
             mesh: mesh_report,
         };
-        Ok(Reconstruction {
+        Self {
             depth_mm,
             filled,
             mesh,
             decoded,
             report,
-        })
+        }
     }
 }
 

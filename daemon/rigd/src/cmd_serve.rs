@@ -50,7 +50,8 @@ pub struct Args {
     /// Subject of captures whose trigger names none [default: anonymous].
     #[arg(long)]
     pub subject: Option<String>,
-    /// Preview mode: captures back to back.
+    /// Preview mode: live depth maps on the event stream (`preview_depth`: a 3-slide pattern
+    /// captured back to back, never stored); triggers still make full captures.
     #[arg(long)]
     pub preview: bool,
 }
@@ -166,6 +167,17 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
         flip_timeout: settings.capture.flip_timeout,
         poll_interval: Duration::from_millis(500),
         event_capacity: 256,
+        // Preview mode: the 3-slide preview pattern back to back, depth maps (320×256 at the
+        // booth's 1280×1024) on the event stream, nothing stored; triggers pre-empt it.
+        preview: if settings.capture.preview {
+            Some(rig_capture::PreviewConfig {
+                pattern: rig_capture::simulated::preview_pattern()
+                    .context("the preview pattern")?,
+                shrink: 4,
+            })
+        } else {
+            None
+        },
     };
     let sim_faults = booth.sim_faults;
     let service = CaptureService::start(config, booth.camera, booth.projector, booth.clock)?;
@@ -203,9 +215,6 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
     if let Some(period) = notifier.watchdog_period() {
         tokio::spawn(feed_watchdog(service.clone(), notifier.clone(), period));
     }
-    if settings.capture.preview {
-        tokio::spawn(preview(service.clone()));
-    }
 
     let signal = shutdown_signal().await?;
     tracing::info!("{signal}: shutting down");
@@ -220,11 +229,13 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
     Ok(())
 }
 
-/// `STATUS=` on every service event.
+/// `STATUS=` on every service event but preview depth maps.
 async fn report_status(service: CaptureService, notifier: Notifier) {
     let mut events = service.subscribe();
     loop {
         match events.recv().await {
+            // Preview depth maps change nothing the status line shows.
+            Ok(ServiceEvent::PreviewDepth { .. }) => {}
             Ok(_) | Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {
                 notifier.status(&status_line(&service.status()));
             }
@@ -244,32 +255,6 @@ async fn feed_watchdog(service: CaptureService, notifier: Notifier, period: Dura
             notifier.watchdog();
         } else {
             tracing::error!("capture loop made no progress for {half:?}: not feeding the watchdog");
-        }
-    }
-}
-
-/// Preview mode: a new capture as soon as the previous one ends.
-async fn preview(service: CaptureService) {
-    let mut events = service.subscribe();
-    loop {
-        match service.trigger(None).await {
-            Ok(_) => {}
-            Err(rig_capture::TriggerError::Stopped) => return,
-            Err(e) => {
-                tracing::debug!("preview trigger refused: {e}");
-                tokio::time::sleep(Duration::from_millis(200)).await;
-                continue;
-            }
-        }
-        loop {
-            match events.recv().await {
-                Ok(ServiceEvent::CaptureStored { .. } | ServiceEvent::CaptureFailed { .. }) => {
-                    break;
-                }
-                Ok(_) => {}
-                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => break,
-                Err(tokio::sync::broadcast::error::RecvError::Closed) => return,
-            }
         }
     }
 }

@@ -47,7 +47,7 @@
 //! flip_timeout_ms = 500
 //! backdrop_distance_mm = 750      # where the frame-code band is seen (real booth)
 //! subject = "anonymous"
-//! preview = false                 # captures back to back
+//! preview = false                 # live depth maps on the event stream, back to back
 //! # optional files of each capture (pattern, calibration and report are always written);
 //! # the default is all but mesh-ply (the GLB holds the same mesh)
 //! outputs = ["frames", "depth", "depth-preview", "mask", "texture", "mesh-glb"]

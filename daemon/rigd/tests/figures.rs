@@ -290,6 +290,9 @@ const FACE_BOOTH: &str =
 struct CaptureFigures {
     /// Trigger → stored (the `capture_stored` event), ms.
     elapsed_ms: f64,
+    /// Daemon CPU time between the `frames_grabbed` and `capture_stored` events (ms): the
+    /// processing after the exposure, whatever the machine's load.
+    cpu_after_grab_ms: f64,
     /// Stage → ms, from `capture.json`, in the order recorded (repeated stages summed).
     stages: Vec<(String, f64)>,
 }
@@ -312,7 +315,7 @@ impl CaptureFigures {
 fn capture_once(
     client: &mut Client,
     events: &mpsc::Receiver<SseEvent>,
-    data: &Path,
+    daemon: &Daemon,
 ) -> Option<CaptureFigures> {
     let (status, body) = client.json("POST", "/api/v1/captures", "{}");
     if status != 202 {
@@ -320,16 +323,20 @@ fn capture_once(
         return None;
     }
     let id = body["id"].as_str()?.to_owned();
+    let mut cpu_at_grab = daemon.cpu_seconds();
     loop {
         let event = events.recv_timeout(Duration::from_secs(120)).ok()?;
         if event.data["id"].as_str() != Some(id.as_str()) {
             continue;
         }
         match event.name.as_str() {
+            "frames_grabbed" => cpu_at_grab = daemon.cpu_seconds(),
             "capture_stored" => {
+                let cpu_after_grab_ms = (daemon.cpu_seconds() - cpu_at_grab) * 1e3;
                 let elapsed_ms = event.data["elapsed_ms"].as_f64()?;
                 let record: serde_json::Value = serde_json::from_slice(
-                    &std::fs::read(data.join("captures").join(&id).join("capture.json")).ok()?,
+                    &std::fs::read(daemon.data.join("captures").join(&id).join("capture.json"))
+                        .ok()?,
                 )
                 .ok()?;
                 let timings = find_key(&record, "timings_ms")?;
@@ -341,7 +348,11 @@ fn capture_once(
                         None => stages.push((stage.to_owned(), ms)),
                     }
                 }
-                return Some(CaptureFigures { elapsed_ms, stages });
+                return Some(CaptureFigures {
+                    elapsed_ms,
+                    cpu_after_grab_ms,
+                    stages,
+                });
             }
             "capture_failed" => {
                 eprintln!("capture {id} failed: {}", event.data);
@@ -365,11 +376,11 @@ fn find_key<'a>(value: &'a serde_json::Value, key: &str) -> Option<&'a serde_jso
 fn capture_series(daemon: &Daemon, n: usize) -> (Vec<CaptureFigures>, f64, f64) {
     let events = follow_events(daemon.addr, Duration::ZERO);
     let mut client = Client::new(daemon.addr);
-    capture_once(&mut client, &events, &daemon.data).expect("warm-up capture");
+    capture_once(&mut client, &events, daemon).expect("warm-up capture");
     let cpu_start = daemon.cpu_seconds();
     let wall_start = Instant::now();
     let figures: Vec<CaptureFigures> = (0..n)
-        .filter_map(|_| capture_once(&mut client, &events, &daemon.data))
+        .filter_map(|_| capture_once(&mut client, &events, daemon))
         .collect();
     let cpu = daemon.cpu_seconds() - cpu_start;
     (figures, cpu, wall_start.elapsed().as_secs_f64())
@@ -391,6 +402,7 @@ fn print_series(label: &str, figures: &[CaptureFigures], cpu_s: f64, wall_s: f64
     };
     let elapsed = column(&|f| f.elapsed_ms);
     let excluding = column(&|f| f.excluding_exposure_ms());
+    let cpu_after_grab = column(&|f| f.cpu_after_grab_ms);
     let accounted = column(&|f| f.stages.iter().map(|(_, ms)| ms).sum::<f64>());
     println!(
         "{label}: {} captures, load average {}; daemon CPU {:.2} s over {:.1} s wall ({:.0} ms CPU per capture)",
@@ -408,6 +420,10 @@ fn print_series(label: &str, figures: &[CaptureFigures], cpu_s: f64, wall_s: f64
         median(&excluding),
         excluding.iter().copied().fold(f64::INFINITY, f64::min),
         excluding.iter().copied().fold(0.0, f64::max),
+    );
+    println!(
+        "  daemon CPU from frames grabbed to stored: median {:.0} ms (/proc, 10 ms ticks)",
+        median(&cpu_after_grab)
     );
     let mut rows: Vec<(String, f64)> = names
         .iter()
@@ -436,4 +452,241 @@ fn trigger_to_stored_stages() {
     let daemon = Daemon::start(dir.path(), FACE_BOOTH, &[]);
     let (figures, cpu, wall) = capture_series(&daemon, n);
     print_series("trigger -> stored, 1280x1024 face", &figures, cpu, wall);
+}
+
+/// `rigd serve --preview` with two event-stream clients reading as fast as they can and a
+/// third that takes 0.5 s per event (a slow browser: it must lose frames, not slow the
+/// others): preview depth maps per second each receives over `RIGD_PREVIEW_SECONDS`
+/// (default 20) after a 3 s warm-up.
+#[test]
+#[ignore = "speed figures: prints, asserts nothing about time"]
+fn preview_rate_with_two_sse_clients() {
+    let seconds = env_number("RIGD_PREVIEW_SECONDS", 20);
+    let dir = tempfile::tempdir().unwrap();
+    let daemon = Daemon::start(dir.path(), FACE_BOOTH, &["--preview"]);
+    let clients = [
+        follow_events(daemon.addr, Duration::ZERO),
+        follow_events(daemon.addr, Duration::ZERO),
+        follow_events(daemon.addr, Duration::from_millis(500)),
+    ];
+    std::thread::sleep(Duration::from_secs(3));
+    for c in &clients {
+        while c.try_recv().is_ok() {}
+    }
+    let cpu_start = daemon.cpu_seconds();
+    let start = Instant::now();
+    let stop = start + Duration::from_secs(seconds);
+    let results: Vec<(usize, Vec<f64>, usize, u64)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = clients
+            .into_iter()
+            .map(|rx| {
+                scope.spawn(move || {
+                    let (mut n, mut elapsed, mut bytes, mut lagged) = (0, Vec::new(), 0, 0);
+                    while let Some(left) = stop.checked_duration_since(Instant::now()) {
+                        let Ok(event) = rx.recv_timeout(left) else {
+                            break;
+                        };
+                        match event.name.as_str() {
+                            "preview_depth" => {
+                                n += 1;
+                                elapsed.push(event.data["elapsed_ms"].as_f64().unwrap_or(0.0));
+                                bytes += event.data["png_base64"].as_str().map_or(0, str::len);
+                            }
+                            "lagged" => lagged += event.data["missed"].as_u64().unwrap_or(0),
+                            _ => {}
+                        }
+                    }
+                    (n, elapsed, bytes, lagged)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    let wall = start.elapsed().as_secs_f64();
+    let cpu = daemon.cpu_seconds() - cpu_start;
+    println!(
+        "preview, 1280x1024 face: {seconds} s, load average {}; daemon CPU {cpu:.1} s over {wall:.1} s wall",
+        load_average()
+    );
+    for (i, (n, elapsed, bytes, lagged)) in results.iter().enumerate() {
+        let kind = if i < 2 {
+            "fast"
+        } else {
+            "slow (0.5 s per event)"
+        };
+        println!(
+            "  client {i} ({kind}): {n} depth maps, {:.2} per s; trigger -> depth map median {:.0} ms; {:.0} kB per map; {lagged} events dropped for it",
+            *n as f64 / wall,
+            median(elapsed),
+            *bytes as f64 / (*n).max(1) as f64 / 1e3,
+        );
+    }
+}
+
+/// Fills `data` with `count` small captures (40 subjects) before the daemon starts, so that
+/// listing works on an index of realistic size.
+fn populate_store(data: &Path, count: u64) {
+    let store = rig_store::Store::open(rig_store::StoreConfig {
+        min_free_bytes: 0,
+        ..rig_store::StoreConfig::new(data)
+    })
+    .unwrap();
+    let start_ms: i64 = 1_764_547_200_000; // 2025-12-01
+    let session =
+        rig_store::SessionId::generate(rig_store::Timestamp::from_unix_ms(start_ms).unwrap())
+            .unwrap();
+    for i in 0..count {
+        let created = rig_store::Timestamp::from_unix_ms(start_ms + i as i64 * 1000).unwrap();
+        let subject = rig_store::SubjectId::new(format!("S-{}", i % 40)).unwrap();
+        let mut staged = store.stage(subject, session.clone(), created).unwrap();
+        staged.write_file("depth.png", &[0u8; 4096]).unwrap();
+        staged
+            .commit(serde_json::json!({"codec": "phase-shift", "depth_fraction": 0.4}))
+            .unwrap();
+    }
+}
+
+/// 50 clients on keep-alive connections listing (`limit=50`, by subject) and downloading a
+/// capture's `depth.png` back to back for `RIGD_LOAD_SECONDS` (default 30) while captures run
+/// one after the other; against the same captures without load. 1000 captures are indexed.
+#[test]
+#[ignore = "speed figures: prints, asserts nothing about time"]
+fn api_under_load() {
+    let seconds = env_number("RIGD_LOAD_SECONDS", 30);
+    let n = env_number("RIGD_FIGURES_CAPTURES", 7) as usize;
+    let dir = tempfile::tempdir().unwrap();
+    populate_store(&dir.path().join("data"), 1000);
+    let daemon = Daemon::start(dir.path(), FACE_BOOTH, &[]);
+    let (baseline, cpu, wall) = capture_series(&daemon, n);
+    print_series("without load", &baseline, cpu, wall);
+    let (status, list) = Client::new(daemon.addr).json("GET", "/api/v1/captures?limit=1", "");
+    assert_eq!(status, 200, "{list}");
+    let newest = list["items"][0]["id"].as_str().unwrap().to_owned();
+    let file = format!("/api/v1/captures/{newest}/files/depth.png");
+
+    let cpu_start = daemon.cpu_seconds();
+    let start = Instant::now();
+    let stop = start + Duration::from_secs(seconds);
+    // Per client: listing latencies, download latencies (ms), errors.
+    type ClientFigures = (Vec<f64>, Vec<f64>, u32);
+    let (loaded, clients): (Vec<CaptureFigures>, Vec<ClientFigures>) =
+        std::thread::scope(|scope| {
+            let clients: Vec<_> = (0..50u32)
+                .map(|c| {
+                    let file = file.clone();
+                    let addr = daemon.addr;
+                    scope.spawn(move || {
+                        let mut client = Client::new(addr);
+                        let (mut list_ms, mut file_ms, mut errors) = (Vec::new(), Vec::new(), 0);
+                        let mut i = 0u32;
+                        while Instant::now() < stop {
+                            let listing = c.is_multiple_of(2) || i.is_multiple_of(2);
+                            let path = if listing {
+                                format!("/api/v1/captures?limit=50&subject=S-{}", (c + i) % 40)
+                            } else {
+                                file.clone()
+                            };
+                            let t = Instant::now();
+                            let ok = matches!(client.request("GET", &path, ""), Some((200, _)));
+                            let ms = t.elapsed().as_secs_f64() * 1e3;
+                            match (ok, listing) {
+                                (false, _) => errors += 1,
+                                (true, true) => list_ms.push(ms),
+                                (true, false) => file_ms.push(ms),
+                            }
+                            i += 1;
+                        }
+                        (list_ms, file_ms, errors)
+                    })
+                })
+                .collect();
+            let events = follow_events(daemon.addr, Duration::ZERO);
+            let mut client = Client::new(daemon.addr);
+            let mut loaded = Vec::new();
+            while Instant::now() < stop {
+                if let Some(f) = capture_once(&mut client, &events, &daemon) {
+                    loaded.push(f);
+                }
+            }
+            let clients = clients.into_iter().map(|h| h.join().unwrap()).collect();
+            (loaded, clients)
+        });
+    let wall = start.elapsed().as_secs_f64();
+    let cpu = daemon.cpu_seconds() - cpu_start;
+    let (mut list_ms, mut file_ms, mut errors) = (Vec::new(), Vec::new(), 0);
+    for (l, f, e) in clients {
+        list_ms.extend(l);
+        file_ms.extend(f);
+        errors += e;
+    }
+    list_ms.sort_by(f64::total_cmp);
+    file_ms.sort_by(f64::total_cmp);
+    println!(
+        "API under load, {seconds} s, 50 clients, 1000+ captures indexed, load average {}: listing n={} p50 {:.1} ms p99 {:.1} ms; depth.png download n={} p50 {:.1} ms p99 {:.1} ms; errors {errors}",
+        load_average(),
+        list_ms.len(),
+        percentile(&list_ms, 0.5),
+        percentile(&list_ms, 0.99),
+        file_ms.len(),
+        percentile(&file_ms, 0.5),
+        percentile(&file_ms, 0.99),
+    );
+    print_series("captures under load", &loaded, cpu, wall);
+    let ratio = |get: &dyn Fn(&CaptureFigures) -> f64| {
+        median(&loaded.iter().map(get).collect::<Vec<_>>())
+            / median(&baseline.iter().map(get).collect::<Vec<_>>())
+    };
+    println!(
+        "  capture timing under load / without: trigger -> stored x{:.2}, excluding the grabs x{:.2}",
+        ratio(&|f| f.elapsed_ms),
+        ratio(&|f| f.excluding_exposure_ms()),
+    );
+}
+
+/// Not a figure: preview mode streams depth maps of the scene (a sphere at 600 mm on a
+/// 320×256 camera, so it runs in seconds) and a trigger pre-empts it for a full, stored
+/// capture.
+#[test]
+fn preview_streams_depth_maps_and_a_trigger_preempts_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let booth = "[devices.simulated]\nscene = \"sphere\"\ncamera_binning = 4\nseed = 5\n[store]\nmin_free_mb = 1\n";
+    let daemon = Daemon::start(dir.path(), booth, &["--preview"]);
+    let events = follow_events(daemon.addr, Duration::ZERO);
+    let mut previews = 0;
+    while previews < 3 {
+        let event = events
+            .recv_timeout(Duration::from_secs(120))
+            .expect("preview depth maps arrive");
+        if event.name == "preview_depth" {
+            previews += 1;
+            let d = &event.data;
+            // 320×256 shrunk by 4.
+            assert_eq!(
+                (d["width"].as_u64(), d["height"].as_u64()),
+                (Some(80), Some(64))
+            );
+            // The sphere's front is 520 mm away, its silhouette 600 mm, the backdrop strip
+            // (where the code band is seen) 750 mm: the colour scale starts on the sphere
+            // (within 30 mm of its front) and ends before the backdrop's far side.
+            let (lo, hi) = (
+                d["z_min_mm"].as_f64().unwrap(),
+                d["z_max_mm"].as_f64().unwrap(),
+            );
+            assert!(
+                lo > 490.0 && lo < 600.0 && hi < 800.0 && lo < hi,
+                "{lo}..{hi}"
+            );
+            assert!(d["depth_fraction"].as_f64().unwrap() > 0.05, "{d}");
+            assert!(d["png_base64"].as_str().unwrap().starts_with("iVBORw0KGgo"));
+        }
+    }
+    // Previews are not stored.
+    let mut client = Client::new(daemon.addr);
+    let (status, list) = client.json("GET", "/api/v1/captures", "");
+    assert_eq!(status, 200);
+    assert_eq!(list["items"].as_array().map(Vec::len), Some(0), "{list}");
+    let figures = capture_once(&mut client, &events, &daemon).expect("a full capture is stored");
+    assert!(figures.stage("triangulate") > 0.0);
+    let (_, list) = client.json("GET", "/api/v1/captures", "");
+    assert_eq!(list["items"].as_array().map(Vec::len), Some(1), "{list}");
 }
