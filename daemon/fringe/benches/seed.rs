@@ -235,9 +235,17 @@ fn bench(c: &mut Criterion) {
         ..normalised.clone()
     };
     g.bench_function("6 marker energy", |b| {
-        b.iter(|| marker::marker_energy(black_box(&residual), &valid, &fit.amplitude, 2.0 * period))
+        b.iter(|| {
+            marker::marker_energy(
+                black_box(&residual),
+                &valid,
+                &fit.amplitude,
+                2.0 * period,
+                false,
+            )
+        })
     });
-    let energy = marker::marker_energy(&residual, &valid, &fit.amplitude, 2.0 * period);
+    let energy = marker::marker_energy(&residual, &valid, &fit.amplitude, 2.0 * period, false);
     let centre_phase = std::f64::consts::TAU * seed.marker.center_column / seed.period_px;
     g.bench_function("6 band seeds", |b| {
         b.iter(|| {

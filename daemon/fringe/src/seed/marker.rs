@@ -32,7 +32,8 @@ pub struct MarkerEnergy {
 }
 
 /// Demodulates `residual` (the signal minus its main carrier) along y at `period_px`, over the
-/// pixels `weight` marks; `main_amplitude` normalises the energy.
+/// pixels `weight` marks; `main_amplitude` normalises the energy. The grating's phase (only
+/// [`marker_model`] needs it) is computed when `with_phase`, else left NaN.
 ///
 /// All filtering is along y, so the image is transposed (cache blocks) and every column is
 /// handled as one contiguous row: local mean, demodulation and the Gaussian-like box cascade
@@ -43,6 +44,7 @@ pub fn marker_energy(
     weight: &[bool],
     main_amplitude: &Plane,
     period_px: f64,
+    with_phase: bool,
 ) -> MarkerEnergy {
     let (w, h) = (residual.width, residual.height);
     let envelope = LowPass::gaussian(0.0, 0.75 * period_px);
@@ -95,10 +97,12 @@ pub fn marker_energy(
                     }
                     let (br, bi) = (demod[y][0] / support, demod[y][1] / support);
                     let (c, s) = carrier[y];
-                    *o = (
-                        2.0 * (br * br + bi * bi).sqrt(),
-                        fast_atan2(br * s + bi * c, br * c - bi * s),
-                    );
+                    let psi = if with_phase {
+                        fast_atan2(br * s + bi * c, br * c - bi * s)
+                    } else {
+                        f32::NAN
+                    };
+                    *o = (2.0 * (br * br + bi * bi).sqrt(), psi);
                 }
             },
         );
@@ -106,7 +110,9 @@ pub fn marker_energy(
     let mut amplitude = Plane::filled(w, h, f32::NAN);
     let mut phase = Plane::filled(w, h, f32::NAN);
     transpose(&amplitude_t, h, w, &mut amplitude.data);
-    transpose(&phase_t, h, w, &mut phase.data);
+    if with_phase {
+        transpose(&phase_t, h, w, &mut phase.data);
+    }
     let relative = amplitude
         .data
         .par_iter()
@@ -436,6 +442,7 @@ mod tests {
             &vec![true; w * h],
             &Plane::filled(w, h, 0.25),
             20.0,
+            true,
         );
         (wrapped, e.relative_amplitude, truth)
     }

@@ -301,7 +301,15 @@ pub fn decode_tuned(
             .map(|(s, c)| s - c)
             .collect(),
     };
-    let energy = marker::marker_energy(&carrier_residual, &valid, &amplitude, marker_period_cam);
+    let subtract_marker =
+        tuning.marker_subtraction_iterations > 0 && seed.marker.mode == MarkerMode::Added;
+    let energy = marker::marker_energy(
+        &carrier_residual,
+        &valid,
+        &amplitude,
+        marker_period_cam,
+        subtract_marker,
+    );
     observer.stage_done("marker_energy");
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
     let band = marker::band_seeds(
@@ -343,34 +351,33 @@ pub fn decode_tuned(
             }
         })
         .collect();
-    let final_phase =
-        if tuning.marker_subtraction_iterations > 0 && seed.marker.mode == MarkerMode::Added {
-            let model = marker::marker_model(&energy, &fraction);
-            // Inside an added band the main grating has half its amplitude: without the marker
-            // grating, ΔI/(1 − f/2) is the same stationary fringe `a(1 + cos Φ)` on both sides of
-            // the band's edges, which a fit with one offset and one amplitude per window needs.
-            let cleaned = Plane {
-                width: w,
-                height: h,
-                data: normalised
-                    .data
-                    .iter()
-                    .zip(&model.data)
-                    .zip(&fraction)
-                    .map(|((s, m), f)| (s - m) / (1.0 - 0.5 * f))
-                    .collect(),
-            };
-            let fit = gabor::refine_phase_by_local_fit(
-                &cleaned,
-                &reached,
-                &phase,
-                fit_window,
-                tuning.marker_subtraction_iterations,
-            );
-            Some(fit.phase)
-        } else {
-            None
+    let final_phase = if subtract_marker {
+        let model = marker::marker_model(&energy, &fraction);
+        // Inside an added band the main grating has half its amplitude: without the marker
+        // grating, ΔI/(1 − f/2) is the same stationary fringe `a(1 + cos Φ)` on both sides of
+        // the band's edges, which a fit with one offset and one amplitude per window needs.
+        let cleaned = Plane {
+            width: w,
+            height: h,
+            data: normalised
+                .data
+                .iter()
+                .zip(&model.data)
+                .zip(&fraction)
+                .map(|((s, m), f)| (s - m) / (1.0 - 0.5 * f))
+                .collect(),
         };
+        let fit = gabor::refine_phase_by_local_fit(
+            &cleaned,
+            &reached,
+            &phase,
+            fit_window,
+            tuning.marker_subtraction_iterations,
+        );
+        Some(fit.phase)
+    } else {
+        None
+    };
     if let Some(fp) = &final_phase {
         for (a, &p) in absolute.iter_mut().zip(&fp.data) {
             if a.is_finite() {
