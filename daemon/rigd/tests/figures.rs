@@ -15,6 +15,10 @@
 //! the load duration. Every figure comes with the daemon's CPU time and the load average.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed setup is a failed run
 
+mod harness;
+
+use harness::{FAST_BOOTH, SseEvent, follow_events, follow_events_at_pace, free_port};
+
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
@@ -160,66 +164,6 @@ impl Client {
         let value = serde_json::from_slice(&bytes).unwrap_or(serde_json::Value::Null);
         (status, value)
     }
-}
-
-/// One server-sent event: its name and data.
-struct SseEvent {
-    name: String,
-    data: serde_json::Value,
-}
-
-/// Follows `/api/v1/events` on its own thread; events arrive on the returned channel. With
-/// `read_delay`, the client sleeps that long after each event (a slow browser).
-fn follow_events(addr: SocketAddr, read_delay: Duration) -> mpsc::Receiver<SseEvent> {
-    let (tx, rx) = mpsc::channel();
-    let mut stream = TcpStream::connect(addr).unwrap();
-    stream
-        .write_all(
-            format!(
-                "GET /api/v1/events HTTP/1.1\r\nHost: {addr}\r\nAccept: text/event-stream\r\n\r\n"
-            )
-            .as_bytes(),
-        )
-        .unwrap();
-    std::thread::spawn(move || {
-        let mut reader = BufReader::new(stream);
-        let (mut name, mut data) = (String::new(), String::new());
-        let mut line = String::new();
-        loop {
-            line.clear();
-            match reader.read_line(&mut line) {
-                Ok(0) | Err(_) => return,
-                Ok(_) => {}
-            }
-            let text = line.trim_end();
-            if let Some(v) = text.strip_prefix("event:") {
-                name = v.trim().to_owned();
-            } else if let Some(v) = text.strip_prefix("data:") {
-                data.push_str(v.trim_start());
-            } else if text.is_empty() && !name.is_empty() {
-                let event = SseEvent {
-                    name: std::mem::take(&mut name),
-                    data: serde_json::from_str(&std::mem::take(&mut data))
-                        .unwrap_or(serde_json::Value::Null),
-                };
-                if tx.send(event).is_err() {
-                    return;
-                }
-                if !read_delay.is_zero() {
-                    std::thread::sleep(read_delay);
-                }
-            }
-        }
-    });
-    rx
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// The daemon under measurement (killed on drop).
@@ -374,7 +318,7 @@ fn find_key<'a>(value: &'a serde_json::Value, key: &str) -> Option<&'a serde_jso
 
 /// `n` captures one after the other (after one warm-up capture, not counted).
 fn capture_series(daemon: &Daemon, n: usize) -> (Vec<CaptureFigures>, f64, f64) {
-    let events = follow_events(daemon.addr, Duration::ZERO);
+    let events = follow_events(daemon.addr);
     let mut client = Client::new(daemon.addr);
     capture_once(&mut client, &events, daemon).expect("warm-up capture");
     let cpu_start = daemon.cpu_seconds();
@@ -465,9 +409,9 @@ fn preview_rate_with_two_sse_clients() {
     let dir = tempfile::tempdir().unwrap();
     let daemon = Daemon::start(dir.path(), FACE_BOOTH, &["--preview"]);
     let clients = [
-        follow_events(daemon.addr, Duration::ZERO),
-        follow_events(daemon.addr, Duration::ZERO),
-        follow_events(daemon.addr, Duration::from_millis(500)),
+        follow_events(daemon.addr),
+        follow_events(daemon.addr),
+        follow_events_at_pace(daemon.addr, Duration::from_millis(500)),
     ];
     std::thread::sleep(Duration::from_secs(3));
     for c in &clients {
@@ -600,7 +544,7 @@ fn api_under_load() {
                     })
                 })
                 .collect();
-            let events = follow_events(daemon.addr, Duration::ZERO);
+            let events = follow_events(daemon.addr);
             let mut client = Client::new(daemon.addr);
             let mut loaded = Vec::new();
             while Instant::now() < stop {
@@ -649,9 +593,8 @@ fn api_under_load() {
 #[test]
 fn preview_streams_depth_maps_and_a_trigger_preempts_it() {
     let dir = tempfile::tempdir().unwrap();
-    let booth = "[devices.simulated]\nscene = \"sphere\"\ncamera_binning = 4\nseed = 5\n[store]\nmin_free_mb = 1\n";
-    let daemon = Daemon::start(dir.path(), booth, &["--preview"]);
-    let events = follow_events(daemon.addr, Duration::ZERO);
+    let daemon = Daemon::start(dir.path(), FAST_BOOTH, &["--preview"]);
+    let events = follow_events(daemon.addr);
     let mut previews = 0;
     while previews < 3 {
         let event = events

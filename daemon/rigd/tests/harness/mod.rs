@@ -190,6 +190,12 @@ pub struct SseEvent {
 /// Follows `/api/v1/events` on its own thread; events arrive on the returned channel. Returns
 /// once the stream's response head is in, so no event published afterwards is missed.
 pub fn follow_events(addr: SocketAddr) -> mpsc::Receiver<SseEvent> {
+    follow_events_at_pace(addr, Duration::ZERO)
+}
+
+/// [`follow_events`] for a slow client: after each event the reader sleeps `read_delay`
+/// before reading on, so the server sees the stream drain at that pace.
+pub fn follow_events_at_pace(addr: SocketAddr, read_delay: Duration) -> mpsc::Receiver<SseEvent> {
     let (tx, rx) = mpsc::channel();
     let mut stream = TcpStream::connect(addr).unwrap();
     stream
@@ -234,6 +240,9 @@ pub fn follow_events(addr: SocketAddr) -> mpsc::Receiver<SseEvent> {
                 };
                 if tx.send(event).is_err() {
                     return;
+                }
+                if !read_delay.is_zero() {
+                    std::thread::sleep(read_delay);
                 }
             }
         }
