@@ -238,9 +238,12 @@ pub fn calibrate_rig(
     // No coarse-level smoothing: it makes the level-consistency test agree with noisy fine
     // phases, which at this low modulation threshold (dark board squares) then reach the
     // corner fits (on the real SLStudio set one pose went to 1.85 px projector RMS).
+    // Nor the phase-shift decoder's spatial checks and fine-level plane fit (tuned on faces).
     let decode_opts = DecodeOptions {
         min_modulation: options.min_modulation,
         smooth_coarse_levels: false,
+        mask_discontinuities: false,
+        smooth_fine_level: false,
         ..DecodeOptions::default()
     };
     let decoded: Vec<Result<DecodedView, RejectReason>> = views

@@ -178,9 +178,6 @@ fn chosen() -> PatternDescription {
 }
 
 #[test]
-#[ignore = "target not met yet: face σ 2 DN over both_see RMS 0.348 mm > 0.15 mm, 97.67 %, \
-            44 pixels > 2 mm (up to 199 mm; occlusion edges, dim pixels); over interior(2) RMS \
-            0.330 mm, 7 pixels > 2 mm; median 0.048 mm"]
 fn face_meets_the_issue_targets() {
     let s = Booth::default_booth();
     let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
@@ -211,8 +208,6 @@ fn plane_rms_within_0_05_mm_and_no_gross_errors() {
 }
 
 #[test]
-#[ignore = "target not met yet: sphere σ 2 DN over both_see RMS 0.087 mm > 0.05 mm, 97.78 %, \
-            no pixel > 2 mm (max 1.74 mm); median 0.029 mm"]
 fn sphere_rms_within_0_05_mm_and_no_gross_limb_errors() {
     plane_or_sphere_meets_the_targets("sphere", &Scene::default_sphere());
 }
@@ -411,5 +406,229 @@ fn diagnose_face_unwrap_errors() {
                 &gt.both_see[i - 2..i + 3]
             );
         }
+    }
+}
+
+/// Where the depth error's sum of squares comes from, per scene at σ 2 DN: by distance to the
+/// edge of `both_see` and by modulation, plus every gross pixel (diagnostics:
+/// `--ignored --nocapture`).
+#[test]
+#[ignore]
+#[allow(clippy::needless_range_loop)] // indexes a dozen per-pixel planes at once
+fn diagnose_error_sources() {
+    let s = Booth::default_booth();
+    let p = example();
+    for (name, scene) in [
+        ("face", Scene::default_face().expect("embedded face mesh")),
+        ("sphere", Scene::default_sphere()),
+    ] {
+        let g = s.trace(&scene);
+        let frames = capture(&s.rig, &g, &p, &s.rig.camera).expect("capture");
+        let d = decode(&p, &frames, &DecodeOptions::default(), &mut ()).expect("decodes");
+        let px = d.projector_x.as_ref().expect("columns");
+        let depth = s.tri.depth_from_columns(px.as_raw()).expect("depth");
+        let gt = g.ground_truth();
+        let interiors: Vec<Vec<bool>> = (1..=6).map(|r| gt.both_see_interior(r)).collect();
+        let m = d.modulation.as_raw();
+        let dis = &d
+            .intermediates
+            .iter()
+            .find(|i| i.name == "unwrap_disagreement_columns")
+            .expect("disagreement")
+            .image;
+        let mod_edges = [0.0f32, 0.03, 0.05, 0.08, 0.12, 0.2, f32::INFINITY];
+        // [edge distance 0..=6][modulation bin] → (count, Σe², gross)
+        let mut table = vec![vec![(0usize, 0.0f64, 0usize); mod_edges.len() - 1]; 7];
+        let mut total = 0.0;
+        let mut n = 0usize;
+        let mut gross = Vec::new();
+        for i in 0..m.len() {
+            if !gt.both_see[i] || !depth[i].is_finite() {
+                continue;
+            }
+            let e = f64::from(depth[i]) - gt.depth_mm[i];
+            let dist = interiors.iter().take_while(|v| v[i]).count();
+            let b = mod_edges
+                .windows(2)
+                .position(|w| m[i] >= w[0] && m[i] < w[1])
+                .unwrap_or(0);
+            let cell = &mut table[dist][b];
+            cell.0 += 1;
+            cell.1 += e * e;
+            total += e * e;
+            n += 1;
+            if e.abs() > GROSS_MM {
+                cell.2 += 1;
+                gross.push((i, e, dist));
+            }
+        }
+        println!("{name}: {n} px, RMS {:.3} mm", (total / n as f64).sqrt());
+        // Undecoded both_see pixels by reason (as far as the outputs tell) and edge distance.
+        let mut lost = [[0usize; 7]; 3];
+        for i in 0..m.len() {
+            if gt.both_see[i] && !depth[i].is_finite() {
+                let dist = interiors.iter().take_while(|v| v[i]).count();
+                let reason = if m[i] < DecodeOptions::default().min_modulation {
+                    0
+                } else if dis.as_raw()[i] > 0.25 {
+                    1
+                } else {
+                    2
+                };
+                lost[reason][dist] += 1;
+            }
+        }
+        for (label, row) in ["modulation", "disagreement", "ratio/spatial/edge"]
+            .iter()
+            .zip(lost)
+        {
+            println!("lost to {label} by edge distance 0..=6: {row:?}");
+        }
+        println!("dist | mod bin | count | share of Σe² | RMS mm | gross");
+        for (dist, row) in table.iter().enumerate() {
+            for (b, &(c, s2, gr)) in row.iter().enumerate() {
+                if c > 0 {
+                    println!(
+                        "{dist} | {:.2}–{:.2} | {c} | {:.1} % | {:.3} | {gr}",
+                        mod_edges[b],
+                        mod_edges[b + 1],
+                        100.0 * s2 / total,
+                        (s2 / c as f64).sqrt()
+                    );
+                }
+            }
+        }
+        let w = gt.width as usize;
+        // True |∇x'| (projector px per camera px) by central differences, NaN at edges.
+        let grad = |i: usize| -> f64 {
+            let (x, y) = (i % w, i / w);
+            if x == 0 || y == 0 || x + 1 >= w || y + 1 >= gt.height as usize {
+                return f64::NAN;
+            }
+            let gx = (gt.projector_x[i + 1] - gt.projector_x[i - 1]) / 2.0;
+            let gy = (gt.projector_x[i + w] - gt.projector_x[i - w]) / 2.0;
+            gx.hypot(gy)
+        };
+        let mut hist = [0usize; 8];
+        let mut hist_gross = [0usize; 8];
+        let grad_edges = [0.0, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 10.0];
+        for i in 0..m.len() {
+            if gt.both_see[i] {
+                let g = grad(i);
+                let b = grad_edges.iter().rposition(|&e| g >= e).unwrap_or(7);
+                hist[b] += 1;
+                if depth[i].is_finite() && (f64::from(depth[i]) - gt.depth_mm[i]).abs() > 1.0 {
+                    hist_gross[b] += 1;
+                }
+            }
+        }
+        println!("true |∇x'| ≥ bin edge: both_see count / decoded with error > 1 mm");
+        for b in 0..8 {
+            println!(
+                "  ≥ {:>4}: {:>7} / {}",
+                grad_edges[b], hist[b], hist_gross[b]
+            );
+        }
+        for &(i, e, dist) in gross.iter().take(60) {
+            println!("  true |∇x'| {:.2}", grad(i));
+            println!(
+                "gross ({}, {}): err {e:.1} mm, {:.2} px, dist {dist}, mod {:.4}, dis {:.3}, edge-neighbour {}",
+                i % w,
+                i / w,
+                f64::from(px.as_raw()[i]) - gt.projector_x[i],
+                m[i],
+                dis.as_raw()[i],
+                gt.edge[i]
+            );
+            // 5×5 neighbourhood: error (projector px) or `.` not decoded / `-` not both_see,
+            // then modulation.
+            let (x, y) = (i % w, i / w);
+            for yy in y.saturating_sub(2)..(y + 3).min(gt.height as usize) {
+                let mut line = String::new();
+                for xx in x.saturating_sub(2)..(x + 3).min(w) {
+                    let q = yy * w + xx;
+                    let e = f64::from(px.as_raw()[q]) - gt.projector_x[q];
+                    if !gt.both_see[q] {
+                        line += &format!(" {:>6}", "-");
+                    } else if e.is_finite() {
+                        line += &format!(" {e:>6.2}");
+                    } else {
+                        line += &format!(" {:>6}", ".");
+                    }
+                }
+                line += "  |";
+                for xx in x.saturating_sub(2)..(x + 3).min(w) {
+                    line += &format!(" {:.3}", m[yy * w + xx]);
+                }
+                println!("    {line}");
+            }
+        }
+    }
+}
+
+/// Process CPU time (user + system) in seconds, from `/proc/self/stat` (10 ms ticks).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").expect("/proc/self/stat");
+    // Fields after the command name's closing parenthesis; utime and stime are 14 and 15.
+    let rest = &stat[stat.rfind(')').expect("stat format") + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 =
+        fields[11].parse::<f64>().expect("utime") + fields[12].parse::<f64>().expect("stime");
+    ticks / 100.0
+}
+
+/// Wall-clock time per decoder stage.
+struct StageClock {
+    last: std::time::Instant,
+    stages: Vec<(&'static str, f64)>,
+}
+
+impl rig_fringe::StageObserver for StageClock {
+    fn stage_done(&mut self, stage: &'static str) {
+        let now = std::time::Instant::now();
+        self.stages.push((stage, (now - self.last).as_secs_f64()));
+        self.last = now;
+    }
+}
+
+/// Decode time of the booth pattern on the simulated face, per stage (wall) and in total
+/// (wall and process CPU), over 10 decodes (`--ignored --nocapture`; build with
+/// `--release` for representative figures, and read the load average printed with them).
+#[test]
+#[ignore]
+fn decode_timing() {
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
+    let p = example();
+    let frames = capture(&s.rig, &face, &p, &s.rig.camera).expect("capture");
+    let options = DecodeOptions::default();
+    decode(&p, &frames, &options, &mut ()).expect("warm-up decode");
+    let runs = 10;
+    let mut per_stage: Vec<(&'static str, f64)> = Vec::new();
+    let (cpu0, wall0) = (cpu_seconds(), std::time::Instant::now());
+    for _ in 0..runs {
+        let mut clock = StageClock {
+            last: std::time::Instant::now(),
+            stages: Vec::new(),
+        };
+        decode(&p, &frames, &options, &mut clock).expect("decode");
+        if per_stage.is_empty() {
+            per_stage = clock.stages.iter().map(|&(n, _)| (n, 0.0)).collect();
+        }
+        for (acc, (_, t)) in per_stage.iter_mut().zip(&clock.stages) {
+            acc.1 += t;
+        }
+    }
+    let wall = wall0.elapsed().as_secs_f64() / f64::from(runs);
+    let cpu = (cpu_seconds() - cpu0) / f64::from(runs);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!(
+        "decode 1280×1024 × 12 frames: wall {:.1} ms, CPU {:.1} ms (load average {})",
+        1e3 * wall,
+        1e3 * cpu,
+        load.trim()
+    );
+    for (name, t) in per_stage {
+        println!("  {name}: {:.1} ms wall", 1e3 * t / f64::from(runs));
     }
 }

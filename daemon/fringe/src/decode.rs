@@ -32,6 +32,14 @@ pub struct DecodeOptions {
     /// finer phase is noise; calibration, which keeps pixels down to a lower modulation, turns
     /// it off.
     pub smooth_coarse_levels: bool,
+    /// Phase-shift codec: mask pixels whose projector coordinate does not continue a smooth
+    /// surface in two non-collinear directions (a period picked wrong at an occlusion step or
+    /// on a dim pixel); see `phase_shift` (spatial checks).
+    pub mask_discontinuities: bool,
+    /// Phase-shift codec: replace each projector coordinate by a modulation²-weighted plane
+    /// fit over its 3×3 neighbours on the same surface (cuts noise by up to 3; exact on
+    /// ramps, so edges and slopes stay unbiased; lateral resolution ~3 camera px).
+    pub smooth_fine_level: bool,
 }
 
 impl Default for DecodeOptions {
@@ -41,6 +49,8 @@ impl Default for DecodeOptions {
             min_modulation: 0.02,
             max_unwrap_disagreement: 0.25,
             smooth_coarse_levels: true,
+            mask_discontinuities: true,
+            smooth_fine_level: true,
         }
     }
 }

@@ -16,11 +16,17 @@
 //! when the levels agree. For `[16, 1]` this is SLStudio's `P = round((φ_cue·16 − φ)/2π)`.
 //! The projector coordinate is `T_last · pitch_last`.
 //!
-//! A pixel is decoded (mask 1) when every frequency of every axis has modulation of at least
-//! [`DecodeOptions::min_modulation`], every level agrees with the one below to within
-//! [`DecodeOptions::max_unwrap_disagreement`] fine periods, and the coordinate lies on the
-//! projector. Pixels that have the modulation but fail the other two are *unwrap failures*:
-//! masked, and counted by [`unwrap_failure_count`].
+//! A pixel is decoded (mask 1) when its modulation — the smallest over all frequencies and
+//! axes; with [`DecodeOptions::smooth_fine_level`] its RMS over the plane fit's 3×3 window,
+//! the fit's precision — is at least [`DecodeOptions::min_modulation`], every level agrees
+//! with the one below to within [`DecodeOptions::max_unwrap_disagreement`] fine periods, the
+//! coordinate lies on the projector and, with [`DecodeOptions::mask_discontinuities`], it
+//! passes the spatial checks of [`spatial`]: not a weak pixel (below twice the floor) on the
+//! decoded region's edge, and continuing a smooth surface in two non-collinear directions
+//! (what a period picked wrong does not). Pixels that have the modulation but fail the other
+//! tests are *unwrap failures*: masked, and counted by [`unwrap_failure_count`]. With
+//! [`DecodeOptions::smooth_fine_level`] the coordinates are then a modulation²-weighted plane
+//! fit over each pixel's 3×3 neighbours on the same surface.
 //!
 //! [`Decoded::modulation`] is the smallest modulation over all frequencies and axes (the mask
 //! test); [`Decoded::texture`] is the white frame if the pattern has one, else the mean of all
@@ -30,9 +36,10 @@
 //! masking) and `unwrap_disagreement_<axis>` (largest |disagreement| over levels, fine
 //! periods). Modulation and mask are not repeated there.
 //!
-//! Two passes over bands of rows, run in parallel (rayon), all in `f32`: wrapped phase,
-//! modulation and texture (stage `wrapped_phase`), then temporal unwrapping and mask (stage
-//! `temporal_unwrap`); the decoder is memory-bound, so each pass writes only what is returned.
+//! Passes over bands of rows, run in parallel (rayon), all in `f32`: wrapped phase,
+//! modulation and texture, then the coarse levels' smoothing (stage `wrapped_phase`),
+//! temporal unwrapping and mask (stage `temporal_unwrap`), spatial checks and the plane fit
+//! (stage `spatial`).
 
 use crate::decode::check_frames;
 use crate::{
@@ -41,95 +48,24 @@ use crate::{
 };
 use rayon::prelude::*;
 
+mod math;
+mod smooth;
+mod spatial;
+
+use math::{atan2_turns, round_nearest, wrap_turns};
+use smooth::{SMOOTHING_RADIUS, smooth_level};
+
+/// A pixel on the edge of the decoded region (an 8-neighbour not decoded) is kept only with
+/// at least this multiple of [`DecodeOptions::min_modulation`]: there the camera PSF mixes in
+/// the light of what lies beyond (a silhouette, an occlusion step, a grazing surface) and the
+/// plane fit is one-sided. Measured on the simulated face (`tests/tests/phase_shift_accuracy.rs`,
+/// σ 2 DN): the jaw's dim silhouette pixels were off by 1.5–2.6 projector px (2–3.6 mm), all
+/// below 2× the floor; one pass (one pixel layer) removes them, 2 or 3 passes cost 0.4 / 0.8 %
+/// of the face's coverage for nothing more.
+const EDGE_MODULATION_FACTOR: f32 = 2.0;
+
 /// Rows per parallel work item.
 const BAND_ROWS: usize = 16;
-
-/// Smallest ratio of the weakest to the strongest modulation over a pixel's levels. A pixel
-/// that mixes two surfaces through the PSF (at a silhouette or occlusion step) averages
-/// phasors that differ more at fine pitches, so its fine modulation collapses while the cue's
-/// does not; such pixels decode to the wrong period and are masked. Chosen on the simulated
-/// booth's face (`tests/tests/phase_shift_accuracy.rs`): it removes most one-period errors at
-/// the nose's occlusion step; higher ratios mask dim pixels whose modulation is noisy.
-const MIN_MODULATION_RATIO: f32 = 0.55;
-
-/// Half-width (camera px) of the square window over which the phase of every level but the
-/// finest is averaged before it predicts the next finer level's period. Measured on the
-/// simulated booth (`tests/tests/phase_shift_accuracy.rs`): without it, pixels of modulation
-/// ~0.02 at σ 2 DN (3 % of a face) pick the wrong period of a ratio-10 level now and then.
-const SMOOTHING_RADIUS: usize = 2;
-
-/// The phase (rad) of a level averaged over the `(2r+1)²` window around each pixel, as
-/// `weight`-weighted phasors, after moving each neighbour's phase to the centre along the
-/// local ramp the next finer level shows: neighbour `q` of `p` contributes
-/// `φ_q − 2π Δ/ratio`, `Δ` the finer level's phase difference `q − p` in turns wrapped to
-/// `[−½, ½)`. The ramp correction keeps one-sided windows (silhouettes, where fringes
-/// compress) unbiased. Pixels without weight in their window keep their own phase.
-///
-/// Computed without trigonometry per neighbour: with `t` the finer level's phase in turns and
-/// `k_q = round(t_q − t_p) ∈ {−1, 0, 1}`, the corrected phasor of `q` is
-/// `e^{i(φ_q − step·t_q)} · e^{i·step·k_q} · e^{i·step·t_p}`; the first factor is precomputed per
-/// pixel (weighted), the second is one of three constants, and the third is common to the
-/// window, so it is added to the angle of the sum.
-fn smooth_level(
-    coarse: &[f32],
-    finer: &[f32],
-    weight: &[f32],
-    ratio: f32,
-    w: usize,
-    r: usize,
-) -> Vec<f32> {
-    const INV_TAU: f32 = 1.0 / std::f32::consts::TAU;
-    let w = w.max(1);
-    let h = coarse.len() / w;
-    let step = std::f32::consts::TAU / ratio;
-    // Weighted phasors e^{i(φ − step·t)}; zero where the weight is zero or a phase is NaN.
-    let phasors: Vec<(f32, f32)> = coarse
-        .par_iter()
-        .zip(finer.par_iter())
-        .zip(weight.par_iter())
-        .map(|((&phi, &fine), &m)| {
-            let a = phi - step * fine * INV_TAU;
-            if m > 0.0 && a.is_finite() {
-                let (sin, cos) = a.sin_cos();
-                (m * cos, m * sin)
-            } else {
-                (0.0, 0.0)
-            }
-        })
-        .collect();
-    // e^{i·step·k} for k = −1, 0, 1.
-    let (sin_step, cos_step) = step.sin_cos();
-    let mut out = coarse.to_vec();
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, o) in row.iter_mut().enumerate() {
-            let tf = finer[y * w + x] * INV_TAU;
-            if !(o.is_finite() && tf.is_finite()) {
-                continue;
-            }
-            // Sums of the phasors whose neighbours' rounding k is −1, 0 and 1.
-            let mut sums = [(0.0f32, 0.0f32); 3];
-            for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
-                for q in yy * w + x.saturating_sub(r)..yy * w + (x + r + 1).min(w) {
-                    let (re, im) = phasors[q];
-                    let d = finer[q] * INV_TAU - tf;
-                    // NaN neighbours have a zero phasor; clamp keeps the index in range.
-                    let k = round_nearest(d).clamp(-1.0, 1.0);
-                    let slot = &mut sums[(k + 1.0) as usize];
-                    slot.0 += re;
-                    slot.1 += im;
-                }
-            }
-            let (re, im) = (
-                sums[1].0 + cos_step * (sums[0].0 + sums[2].0) + sin_step * (sums[0].1 - sums[2].1),
-                sums[1].1 + cos_step * (sums[0].1 + sums[2].1) + sin_step * (sums[2].0 - sums[0].0),
-            );
-            if re != 0.0 || im != 0.0 {
-                *o = wrap_turns(atan2_turns(im, re) + tf / ratio) * std::f32::consts::TAU;
-            }
-        }
-    });
-    out
-}
 
 /// One frequency of one axis, as the decoder needs it.
 #[derive(Debug, Clone)]
@@ -243,7 +179,6 @@ pub fn decode(
     // Stage 1: wrapped phase of every level, the weakest modulation, the texture.
     let mut wrapped = vec![vec![0.0f32; n]; level_count];
     let mut min_mod = vec![0.0f32; n];
-    let mut max_mod = vec![0.0f32; n];
     let mut texture = if ps.white_frame {
         Vec::new()
     } else {
@@ -251,14 +186,14 @@ pub fn decode(
     };
     {
         let levels: Vec<&Level> = axes.iter().flat_map(|a| a.levels.iter()).collect();
-        let mut planes: Vec<&mut [f32]> = vec![min_mod.as_mut_slice(), max_mod.as_mut_slice()];
+        let mut planes: Vec<&mut [f32]> = vec![min_mod.as_mut_slice()];
         planes.extend(wrapped.iter_mut().map(|p| p.as_mut_slice()));
         if !ps.white_frame {
             planes.push(texture.as_mut_slice());
         }
         let texture_scale = 1.0 / raw.len() as f32;
         for_each_band(&mut planes, w, |first_row, band| {
-            let (min_band, rest) = band.split_at_mut(2);
+            let (min_band, rest) = band.split_at_mut(1);
             let (wrapped_band, texture_band) = rest.split_at_mut(level_count);
             let rows = min_band[0].len() / w;
             let mut s = vec![0.0f32; w];
@@ -266,11 +201,8 @@ pub fn decode(
             for row in 0..rows {
                 let local = row * w..(row + 1) * w;
                 let start = (first_row + row) * w;
-                let (min_part, max_part) = min_band.split_at_mut(1);
-                let min_row = &mut min_part[0][local.clone()];
+                let min_row = &mut min_band[0][local.clone()];
                 min_row.fill(f32::INFINITY);
-                let max_row = &mut max_part[0][local.clone()];
-                max_row.fill(0.0);
                 for (level, plane) in levels.iter().zip(wrapped_band.iter_mut()) {
                     wrapped_phase_row(
                         level,
@@ -279,7 +211,7 @@ pub fn decode(
                         &mut s,
                         &mut c,
                         &mut plane[local.clone()],
-                        (&mut *min_row, &mut *max_row),
+                        min_row,
                     );
                 }
                 if let Some(texture_plane) = texture_band.first_mut() {
@@ -330,7 +262,13 @@ pub fn decode(
     }
     observer.stage_done("wrapped_phase");
 
-    // Stage 2: temporal unwrapping, consistency, coordinates and mask.
+    // Stage 2: temporal unwrapping, consistency, coordinates and mask. With the fine-level
+    // plane fit, the floor applies to the fit window's RMS modulation (its precision).
+    let floor_modulation = if options.smooth_fine_level {
+        spatial::window_rms(&min_mod, w, spatial::FIT_RADIUS)
+    } else {
+        min_mod.clone()
+    };
     let mut mask = vec![0.0f32; n];
     let mut unwrapped: Vec<Vec<f32>> = axes.iter().map(|_| vec![0.0f32; n]).collect();
     let mut disagreement: Vec<Vec<f32>> = axes.iter().map(|_| vec![0.0f32; n]).collect();
@@ -341,7 +279,7 @@ pub fn decode(
         planes.extend(unwrapped.iter_mut().map(|p| p.as_mut_slice()));
         planes.extend(disagreement.iter_mut().map(|p| p.as_mut_slice()));
         planes.extend(coords.iter_mut().map(|p| p.as_mut_slice()));
-        let (wrapped, min_mod, max_mod, axes) = (&wrapped, &min_mod, &max_mod, &axes);
+        let (wrapped, floor_modulation, axes) = (&wrapped, &floor_modulation, &axes);
         for_each_band(&mut planes, w, |first_row, band| {
             let (mask_band, rest) = band.split_at_mut(1);
             let (unwrapped_band, rest) = rest.split_at_mut(axis_count);
@@ -355,14 +293,8 @@ pub fn decode(
                 let global = (first_row + row) * w..(first_row + row + 1) * w;
                 let mask_row = &mut mask_band[0][local.clone()];
                 // Start from the modulation test; each axis may clear a pixel.
-                for ((m, &modulation), &strongest) in mask_row
-                    .iter_mut()
-                    .zip(&min_mod[global.clone()])
-                    .zip(&max_mod[global.clone()])
-                {
-                    *m = if modulation >= min_modulation
-                        && modulation >= MIN_MODULATION_RATIO * strongest
-                    {
+                for (m, &modulation) in mask_row.iter_mut().zip(&floor_modulation[global.clone()]) {
+                    *m = if modulation >= min_modulation {
                         1.0
                     } else {
                         0.0
@@ -414,6 +346,30 @@ pub fn decode(
         })
     };
     observer.stage_done("temporal_unwrap");
+
+    // Stage 3: spatial checks and the fine-level plane fit.
+    let mut valid = valid;
+    if options.mask_discontinuities {
+        let mut planes: Vec<(&mut [f32], f32)> = coords
+            .iter_mut()
+            .zip(&axes)
+            .map(|(c, a)| (c.as_mut_slice(), finest_pitch(a)))
+            .collect();
+        valid -= spatial::spatial_mask(
+            &mut planes,
+            &mut mask,
+            &min_mod,
+            EDGE_MODULATION_FACTOR * min_modulation,
+            w,
+        );
+    }
+    if options.smooth_fine_level {
+        let weight: Vec<f32> = min_mod.par_iter().map(|&m| m * m).collect();
+        for (c, a) in coords.iter_mut().zip(&axes) {
+            *c = spatial::fit_plane(c, &weight, finest_pitch(a), w, spatial::FIT_RADIUS);
+        }
+    }
+    observer.stage_done("spatial");
 
     if valid == 0 {
         let best = min_mod
@@ -499,9 +455,16 @@ pub fn decode(
     })
 }
 
+/// The finest level's pitch of an axis (projector px).
+fn finest_pitch(axis: &AxisPlan) -> f32 {
+    axis.levels
+        .last()
+        .map_or(f32::INFINITY, |l| l.pitch_px as f32)
+}
+
 /// Number of unwrap failures of a decode made with `min_modulation`: pixels whose (weakest)
-/// modulation passes but that are masked, because their frequency levels disagree or they
-/// decode off the projector.
+/// modulation passes but that are masked, because their frequency levels disagree, they
+/// decode off the projector or fail the spatial checks.
 pub fn unwrap_failure_count(decoded: &Decoded, min_modulation: f32) -> usize {
     decoded
         .modulation
@@ -552,8 +515,7 @@ const INTERMEDIATE_NAMES: [AxisNames; 2] = [
 ];
 
 /// Wrapped phase (rad, `[0, 2π)`, offset removed) of one level over one row; lowers
-/// `min_modulation` to this level's modulation where it is weaker and raises `max_modulation` where it is
-/// stronger (NaN sticks in the minimum). `s` and `c`
+/// `min_modulation` to this level's modulation where it is weaker (NaN sticks). `s` and `c`
 /// are scratch rows.
 fn wrapped_phase_row(
     level: &Level,
@@ -562,7 +524,7 @@ fn wrapped_phase_row(
     s: &mut [f32],
     c: &mut [f32],
     wrapped: &mut [f32],
-    (min_modulation, max_modulation): (&mut [f32], &mut [f32]),
+    min_modulation: &mut [f32],
 ) {
     let w = s.len();
     s.fill(0.0);
@@ -576,10 +538,9 @@ fn wrapped_phase_row(
     }
     let scale = 2.0 / level.sin.len() as f32;
     let offset = level.offset_turns;
-    for ((((t, m), mx), &s), &c) in wrapped
+    for (((t, m), &s), &c) in wrapped
         .iter_mut()
         .zip(min_modulation.iter_mut())
-        .zip(max_modulation.iter_mut())
         .zip(&*s)
         .zip(&*c)
     {
@@ -589,7 +550,6 @@ fn wrapped_phase_row(
         } else {
             *m
         };
-        *mx = if modulation > *mx { modulation } else { *mx };
         *t = wrap_turns(atan2_turns(-s, c) - offset) * std::f32::consts::TAU;
     }
 }
@@ -630,63 +590,6 @@ fn unwrap_row(
             *t = unwrapped;
         }
     }
-}
-
-/// Rounds to the nearest integer (ties to even) for |x| < 2²²; NaN stays NaN. Unlike
-/// `f32::round` this compiles to two additions on baseline x86-64, so loops vectorise.
-#[inline]
-fn round_nearest(x: f32) -> f32 {
-    const MAGIC: f32 = 12_582_912.0; // 1.5 · 2²³
-    (x + MAGIC) - MAGIC
-}
-
-/// Wraps a phase in turns into `[0, 1)`.
-#[inline]
-fn wrap_turns(t: f32) -> f32 {
-    let nearest = round_nearest(t);
-    let floor = if nearest > t { nearest - 1.0 } else { nearest };
-    let r = t - floor;
-    // `t - floor(t)` can round up to exactly 1.0 for tiny negative t.
-    if r >= 1.0 { 0.0 } else { r }
-}
-
-/// `atan2(y, x)` in turns, in `[0, 1)`: a branch-light polynomial approximation (absolute error
-/// below 1e-8 turns ≈ 6e-8 rad in exact arithmetic; `f32` rounding dominates), so that the
-/// loop vectorises. NaN in → NaN out; `(0, 0)` gives 0.
-#[inline]
-fn atan2_turns(y: f32, x: f32) -> f32 {
-    // Minimax-style fit of atan(a)/a as a polynomial in a² on a ∈ [0, 1] (fitted for rigd).
-    const C: [f32; 8] = [
-        0.999_999_3,
-        -0.333_298_6,
-        0.199_465_57,
-        -0.139_085_73,
-        0.096_420_39,
-        -0.055_910_055,
-        0.021_861_339,
-        -0.004_054_113,
-    ];
-    let ax = x.abs();
-    let ay = y.abs();
-    let hi = ax.max(ay);
-    let lo = ax.min(ay);
-    let a = if hi > 0.0 { lo / hi } else { 0.0 };
-    let s = a * a;
-    let poly = C[0]
-        + s * (C[1] + s * (C[2] + s * (C[3] + s * (C[4] + s * (C[5] + s * (C[6] + s * C[7]))))));
-    let mut r = a * poly * (1.0 / std::f32::consts::TAU);
-    if ay > ax {
-        r = 0.25 - r;
-    }
-    if x < 0.0 {
-        r = 0.5 - r;
-    }
-    if y < 0.0 {
-        r = 1.0 - r;
-    }
-    let r = if r >= 1.0 { 0.0 } else { r };
-    // Written as a select, not an early return, so that the caller's loop vectorises.
-    if x.is_nan() | y.is_nan() { f32::NAN } else { r }
 }
 
 /// Splits each plane (all `w × h`) into bands of [`BAND_ROWS`] rows and runs `f(first_row,
@@ -772,30 +675,6 @@ mod tests {
     }
 
     #[test]
-    fn atan2_turns_matches_std_everywhere() {
-        let mut worst = 0.0f64;
-        for i in 0..20_000 {
-            let a = f64::from(i) / 20_000.0 * std::f64::consts::TAU;
-            for r in [1e-3f64, 0.3, 7.0] {
-                let (y, x) = ((a.sin() * r) as f32, (a.cos() * r) as f32);
-                let exact = f64::from(y)
-                    .atan2(f64::from(x))
-                    .rem_euclid(std::f64::consts::TAU)
-                    / std::f64::consts::TAU;
-                let got = f64::from(atan2_turns(y, x));
-                assert!((0.0..1.0).contains(&got));
-                let mut d = (got - exact).abs();
-                d = d.min(1.0 - d);
-                worst = worst.max(d);
-            }
-        }
-        // Tolerance in turns: 2e-7 turns = 1.3e-6 rad.
-        assert!(worst < 2e-7, "worst {worst} turns");
-        assert_eq!(atan2_turns(0.0, 0.0), 0.0);
-        assert!(atan2_turns(f32::NAN, 1.0).is_nan());
-    }
-
-    #[test]
     fn three_step_two_frequencies_recover_columns_exactly() {
         // SLStudio's 2x3 on its 1824-column projector (pitch 114 px), camera = projector.
         let p = pattern(
@@ -818,7 +697,10 @@ mod tests {
         assert_eq!(d.report.codec, "phase-shift");
         assert_eq!(d.report.valid_fraction, 1.0);
         assert_eq!(unwrap_failure_count(&d, 0.05), 0);
-        assert_eq!(stages.0, ["wrapped_phase", "temporal_unwrap", "outputs"]);
+        assert_eq!(
+            stages.0,
+            ["wrapped_phase", "temporal_unwrap", "spatial", "outputs"]
+        );
         let names: Vec<&str> = d.intermediates.iter().map(|i| i.name).collect();
         assert_eq!(
             names,

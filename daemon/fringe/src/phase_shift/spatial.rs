@@ -1,0 +1,367 @@
+//! Spatial checks and smoothing of the phase-shift decoder's projector coordinates, after
+//! temporal unwrapping.
+//!
+//! Temporal unwrapping decides each pixel's period alone. Where that decision is wrong — a
+//! pixel that mixes two surfaces through the camera's PSF at an occlusion step, or a dim pixel
+//! whose coarse phase is noise — the coordinate is off by whole fine (or coarse) periods and
+//! no longer continues the surface around it. [`spatial_mask`] keeps a pixel only if it
+//! continues a smooth surface in two non-collinear directions: for a direction `d`, the
+//! pixel and its neighbours `p + d`, `p + 2d` are all decoded, the first step is under half
+//! a fine period and the second difference `T(p+2d) − 2T(p+d) + T(p)` is under a quarter of
+//! one. A pixel on the right period passes from its own surface's side (edge pixels too); a
+//! pixel one period off passes at most along a line of pixels that are off the same way.
+//!
+//! [`fit_plane`] then replaces every decoded coordinate by the value at the pixel of a
+//! modulation²-weighted (inverse-variance) least-squares plane through its `3 × 3`
+//! neighbours on the same surface (within half a fine period). A plane is exact on a linear
+//! ramp whatever the weights, so one-sided windows at edges stay unbiased; on a full window
+//! of equal weights it is the mean, cutting the noise of each coordinate by 3.
+
+use rayon::prelude::*;
+
+/// The eight neighbour directions; direction `i + 4 (mod 8)` is opposite to `i`.
+const DIRECTIONS: [(isize, isize); 8] = [
+    (1, 0),
+    (1, 1),
+    (0, 1),
+    (-1, 1),
+    (-1, 0),
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+];
+
+/// Largest first difference to a neighbour on the same surface, in fine periods, and in
+/// projector px: whichever is smaller. With coarse pitches (SLStudio's 114 px) half a period
+/// would let the plane fit blend a surface with the one behind an occlusion step; a surface
+/// whose coordinate changes by 6 projector px per camera px compresses the fringes far
+/// beyond what the booth (≈ 1 projector px per camera px) decodes anyway. Measured on the
+/// real skull scan (`tests/tests/skull.rs`): without the 6 px bound 17 points were off by
+/// more than 5 mm, with it none.
+const MAX_STEP_PERIODS: f32 = 0.5;
+/// See [`MAX_STEP_PERIODS`].
+const MAX_STEP_PX: f32 = 6.0;
+
+/// Largest second difference along a direction that still continues the surface, in fine
+/// periods. Noise of a second difference at the weakest modulation kept (0.02 at σ 2 DN,
+/// 0.57 projector px per pixel on the booth's 12.8 px pitch) is ≈ 1.4 px; a quarter of the
+/// pitch is 3.2 px, while a pixel one period off is off by a whole pitch.
+const MAX_SECOND_DIFFERENCE_PERIODS: f32 = 0.25;
+/// The same bound in projector px (whichever is smaller; see [`MAX_STEP_PERIODS`]).
+const MAX_SECOND_DIFFERENCE_PX: f32 = 3.0;
+
+/// Half-width of the plane fit's window (camera px).
+pub(super) const FIT_RADIUS: usize = 1;
+
+/// Whether a set of supported directions (bit `i` = direction `i`) holds two that are not
+/// opposite, i.e. not collinear.
+const fn two_non_collinear(bits: u8) -> bool {
+    let mut i = 0;
+    while i < 8 {
+        if bits & (1 << i) != 0 {
+            let others = bits & !(1 << i) & !(1 << ((i + 4) % 8));
+            if others != 0 {
+                return true;
+            }
+        }
+        i += 1;
+    }
+    false
+}
+
+/// [`two_non_collinear`] for every bit set.
+const NON_COLLINEAR: [bool; 256] = {
+    let mut table = [false; 256];
+    let mut bits = 0;
+    while bits < 256 {
+        table[bits] = two_non_collinear(bits as u8);
+        bits += 1;
+    }
+    table
+};
+
+/// Passes of the edge test: each peels one layer of weak pixels off the decoded region's
+/// edges (see `EDGE_MODULATION_FACTOR` in the decoder for the measurement).
+const EDGE_PASSES: usize = 1;
+
+/// Most passes of the continuation test: a pass can take away the support of a pixel that
+/// the previous one kept.
+const MAX_CONTINUATION_PASSES: usize = 4;
+
+/// Clears `mask` (1 = decoded) where a pixel is weak on an edge or does not continue a smooth
+/// surface on every axis. First [`EDGE_PASSES`] times, a pixel with an undecoded 8-neighbour
+/// (or on the image border) whose `modulation` is below `edge_min_modulation` is masked;
+/// then, until nothing changes (at most [`MAX_CONTINUATION_PASSES`]), a pixel that does not
+/// continue a smooth surface in two non-collinear directions on every axis. `axes` are the
+/// coordinate planes (projector px) with their finest pitch (projector px). Masked pixels
+/// get NaN coordinates. Returns the number of pixels it masked.
+pub(super) fn spatial_mask(
+    axes: &mut [(&mut [f32], f32)],
+    mask: &mut [f32],
+    modulation: &[f32],
+    edge_min_modulation: f32,
+    w: usize,
+) -> usize {
+    let h = mask.len() / w.max(1);
+    let mut removed = 0;
+    for _ in 0..EDGE_PASSES {
+        removed += mask_pass(mask, w, |before, x, y| {
+            modulation[y * w + x] >= edge_min_modulation || !on_edge(before, w, h, x, y)
+        });
+    }
+    let planes: Vec<(&[f32], f32)> = axes.iter().map(|(c, p)| (&**c, *p)).collect();
+    for _ in 0..MAX_CONTINUATION_PASSES {
+        let pass = mask_pass(mask, w, |before, x, y| {
+            planes.iter().all(|&(coords, pitch)| {
+                NON_COLLINEAR[usize::from(support(coords, before, pitch, w, h, x, y))]
+            })
+        });
+        removed += pass;
+        if pass == 0 {
+            break;
+        }
+    }
+    for (coords, _) in axes.iter_mut() {
+        coords
+            .par_iter_mut()
+            .zip(mask.par_iter())
+            .for_each(|(c, &m)| {
+                if m == 0.0 {
+                    *c = f32::NAN;
+                }
+            });
+    }
+    removed
+}
+
+/// One pass over the decoded pixels of `mask` (rows in parallel): clears those for which
+/// `keep(mask before the pass, x, y)` is false; returns how many it cleared.
+fn mask_pass<F>(mask: &mut [f32], w: usize, keep: F) -> usize
+where
+    F: Fn(&[f32], usize, usize) -> bool + Sync,
+{
+    let before = mask.to_vec();
+    mask.par_chunks_mut(w)
+        .enumerate()
+        .map(|(y, row)| {
+            let mut removed = 0;
+            for (x, m) in row.iter_mut().enumerate() {
+                if *m != 0.0 && !keep(&before, x, y) {
+                    *m = 0.0;
+                    removed += 1;
+                }
+            }
+            removed
+        })
+        .sum()
+}
+
+/// Whether pixel `(x, y)` has an undecoded 8-neighbour or lies on the image border.
+fn on_edge(mask: &[f32], w: usize, h: usize, x: usize, y: usize) -> bool {
+    if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+        return true;
+    }
+    (y - 1..=y + 1).any(|yy| mask[yy * w + x - 1..=yy * w + x + 1].contains(&0.0))
+}
+
+/// Bit `i` set when the pixel `(x, y)` continues the surface in direction `i`.
+fn support(coords: &[f32], mask: &[f32], pitch: f32, w: usize, h: usize, x: usize, y: usize) -> u8 {
+    let max_step = (MAX_STEP_PERIODS * pitch).min(MAX_STEP_PX);
+    let max_second = (MAX_SECOND_DIFFERENCE_PERIODS * pitch).min(MAX_SECOND_DIFFERENCE_PX);
+    let centre = coords[y * w + x];
+    let mut bits = 0u8;
+    for (i, &(dx, dy)) in DIRECTIONS.iter().enumerate() {
+        let (Some(x2), Some(y2)) = (
+            x.checked_add_signed(2 * dx).filter(|&v| v < w),
+            y.checked_add_signed(2 * dy).filter(|&v| v < h),
+        ) else {
+            continue;
+        };
+        // (x2, y2) in range implies (x1, y1) in range.
+        let (x1, y1) = (x.wrapping_add_signed(dx), y.wrapping_add_signed(dy));
+        let (q1, q2) = (y1 * w + x1, y2 * w + x2);
+        if mask[q1] == 0.0 || mask[q2] == 0.0 {
+            continue;
+        }
+        let step = coords[q1] - centre;
+        let second = coords[q2] - 2.0 * coords[q1] + centre;
+        if step.abs() < max_step && second.abs() < max_second {
+            bits |= 1 << i;
+        }
+    }
+    bits
+}
+
+/// The coordinates after a `weight`-weighted least-squares plane fit over each decoded
+/// pixel's `(2r+1)²` window, restricted to decoded neighbours within half a fine period
+/// (`pitch`, projector px) of the pixel; NaN stays NaN. Pixels whose neighbours do not span
+/// a plane (fewer than three non-collinear) keep their value.
+pub(super) fn fit_plane(
+    coords: &[f32],
+    weight: &[f32],
+    pitch: f32,
+    w: usize,
+    r: usize,
+) -> Vec<f32> {
+    let h = coords.len() / w.max(1);
+    let max_step = (MAX_STEP_PERIODS * pitch).min(MAX_STEP_PX);
+    let mut out = coords.to_vec();
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, o) in row.iter_mut().enumerate() {
+            let centre = *o;
+            if !centre.is_finite() {
+                continue;
+            }
+            // Moments of the weights over offsets (dx, dy) and of the values t = T_q − T_p.
+            let (mut s, mut sx, mut sy, mut sxx, mut syy, mut sxy) =
+                (0.0f32, 0.0, 0.0, 0.0, 0.0, 0.0);
+            let (mut st, mut stx, mut sty) = (0.0f32, 0.0, 0.0);
+            for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                let dy = yy as f32 - y as f32;
+                for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                    let q = yy * w + xx;
+                    let t = coords[q] - centre;
+                    if t.is_nan() || t.abs() >= max_step {
+                        continue;
+                    }
+                    let wq = weight[q];
+                    let dx = xx as f32 - x as f32;
+                    s += wq;
+                    sx += wq * dx;
+                    sy += wq * dy;
+                    sxx += wq * dx * dx;
+                    syy += wq * dy * dy;
+                    sxy += wq * dx * dy;
+                    st += wq * t;
+                    stx += wq * t * dx;
+                    sty += wq * t * dy;
+                }
+            }
+            // Normal equations [s sx sy; sx sxx sxy; sy sxy syy] (a gx gy)ᵀ = (st stx sty)ᵀ;
+            // a by Cramer's rule.
+            let minor = sxx * syy - sxy * sxy;
+            let det = s * minor - sx * (sx * syy - sxy * sy) + sy * (sx * sxy - sxx * sy);
+            if det.is_nan() || det <= 1e-6 * s * s * s {
+                continue;
+            }
+            let det_a = st * minor - sx * (stx * syy - sxy * sty) + sy * (stx * sxy - sxx * sty);
+            *o = centre + det_a / det;
+        }
+    });
+    out
+}
+
+/// Root mean square of `values` over each pixel's `(2r+1)²` window (non-finite values and
+/// pixels outside the image are left out); NaN where the window has none.
+pub(super) fn window_rms(values: &[f32], w: usize, r: usize) -> Vec<f32> {
+    let h = values.len() / w.max(1);
+    let mut out = vec![0.0f32; values.len()];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, o) in row.iter_mut().enumerate() {
+            let (mut sum, mut count) = (0.0f32, 0u32);
+            for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                for &v in &values[yy * w + x.saturating_sub(r)..yy * w + (x + r + 1).min(w)] {
+                    if v.is_finite() {
+                        sum += v * v;
+                        count += 1;
+                    }
+                }
+            }
+            *o = if count > 0 {
+                (sum / count as f32).sqrt()
+            } else {
+                f32::NAN
+            };
+        }
+    });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn collinear_pairs_are_not_enough() {
+        assert!(!NON_COLLINEAR[0]);
+        assert!(!NON_COLLINEAR[0b0000_0001]);
+        // Directions 0 and 4 are opposite (a line), 0 and 1 are not.
+        assert!(!NON_COLLINEAR[0b0001_0001]);
+        assert!(NON_COLLINEAR[0b0000_0011]);
+        assert!(NON_COLLINEAR[0b0001_0011]);
+        assert!(NON_COLLINEAR[0xff]);
+    }
+
+    /// A ramp `T = 3 + 1.2 x + 0.4 y` (projector px) over 20 × 12 with a pitch of 12.8 px.
+    fn ramp(w: usize, h: usize) -> Vec<f32> {
+        (0..w * h)
+            .map(|i| 3.0 + 1.2 * (i % w) as f32 + 0.4 * (i / w) as f32)
+            .collect()
+    }
+
+    #[test]
+    fn a_pixel_one_period_off_is_masked_and_its_neighbours_kept() {
+        let (w, h) = (20, 12);
+        let mut coords = ramp(w, h);
+        // One pixel off by a period, and a line of four along x off by a period.
+        coords[5 * w + 6] += 12.8;
+        for x in 10..14 {
+            coords[8 * w + x] += 12.8;
+        }
+        let mut mask = vec![1.0f32; w * h];
+        let modulation = vec![0.5f32; w * h];
+        let removed = spatial_mask(&mut [(&mut coords, 12.8)], &mut mask, &modulation, 0.1, w);
+        assert_eq!(mask[5 * w + 6], 0.0);
+        assert!(coords[5 * w + 6].is_nan());
+        for x in 10..14 {
+            assert_eq!(mask[8 * w + x], 0.0, "line pixel {x}");
+        }
+        // Every right pixel keeps support from some side (image corners included).
+        assert_eq!(removed, 5);
+    }
+
+    #[test]
+    fn the_plane_fit_is_exact_on_a_ramp_and_averages_noise() {
+        let (w, h) = (20, 12);
+        let truth = ramp(w, h);
+        // Uneven weights and a masked pixel: still exact on a ramp (tolerance 1e-4 px).
+        let mut coords = truth.clone();
+        coords[3 * w + 3] = f32::NAN;
+        let weight: Vec<f32> = (0..w * h).map(|i| 0.1 + (i % 7) as f32 * 0.05).collect();
+        let fitted = fit_plane(&coords, &weight, 12.8, w, 1);
+        for i in 0..w * h {
+            if i == 3 * w + 3 {
+                assert!(fitted[i].is_nan());
+            } else {
+                assert!(
+                    (fitted[i] - truth[i]).abs() < 1e-4,
+                    "pixel {i}: {}",
+                    fitted[i]
+                );
+            }
+        }
+        // Alternating ±0.3 px noise in a chequerboard: the 3×3 mean of equal weights leaves
+        // at most a ninth of it (0.033 px) inside the image.
+        let noisy: Vec<f32> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, t)| t + if (i % w + i / w) % 2 == 0 { 0.3 } else { -0.3 })
+            .collect();
+        let fitted = fit_plane(&noisy, &vec![1.0; w * h], 12.8, w, 1);
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let i = y * w + x;
+                assert!(
+                    (fitted[i] - truth[i]).abs() < 0.035,
+                    "({x}, {y}): {}",
+                    fitted[i]
+                );
+            }
+        }
+        // A neighbour a period away (another surface) is left out of the fit.
+        let mut step = truth.clone();
+        step[5 * w + 6] += 12.8;
+        let fitted = fit_plane(&step, &vec![1.0; w * h], 12.8, w, 1);
+        assert!((fitted[5 * w + 5] - truth[5 * w + 5]).abs() < 1e-4);
+    }
+}
