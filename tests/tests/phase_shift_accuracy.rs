@@ -65,6 +65,9 @@ struct Measured {
 struct Condition {
     noise_dn: f64,
     gamma: f64,
+    /// Linearise the frames through the response path (`rig_recon::FrameLineariser` with the
+    /// camera's response sampled at 17 levels, as `rigd calibrate response` records it).
+    linearise: bool,
 }
 
 impl Default for Condition {
@@ -73,8 +76,18 @@ impl Default for Condition {
         Self {
             noise_dn: 2.0,
             gamma: 1.0,
+            linearise: false,
         }
     }
+}
+
+/// The lineariser of a camera with response `normalised = irradiance^(1/γ)`, from the
+/// response sampled at 17 levels.
+fn lineariser(gamma: f64) -> rig_recon::FrameLineariser {
+    let levels: Vec<f64> = (0..=16).map(|i| f64::from(i) / 16.0).collect();
+    let camera: Vec<f64> = levels.iter().map(|l| l.powf(1.0 / gamma)).collect();
+    let curve = rig_calibration::ResponseCurve::new(levels, camera).expect("a monotonic curve");
+    rig_recon::FrameLineariser::new(&curve)
 }
 
 /// Captures every slide of `pattern` on `geometry` under `c`, decodes, triangulates and
@@ -91,7 +104,11 @@ fn measure(
         response_gamma: c.gamma,
         ..rig.camera
     };
-    let frames = capture(rig, geometry, pattern, &camera)?;
+    let mut frames = capture(rig, geometry, pattern, &camera)?;
+    if c.linearise {
+        let l = lineariser(c.gamma);
+        frames = frames.iter().map(|f| l.frame(f)).collect();
+    }
     let options = DecodeOptions::default();
     let decoded = decode(pattern, &frames, &options, &mut ()).map_err(|e| e.to_string())?;
     let px = decoded.projector_x.as_ref().ok_or("no projector_x")?;
@@ -270,6 +287,14 @@ fn phase_shift_accuracy_table() {
                 ..Condition::default()
             },
         ),
+        (
+            "σ 2 DN, γ 2.2 linearised",
+            Condition {
+                gamma: 2.2,
+                linearise: true,
+                ..Condition::default()
+            },
+        ),
     ];
     let mut decoded = 0;
     for (name, g) in [("face", &face), ("plane", &plane), ("sphere", &sphere)] {
@@ -281,7 +306,7 @@ fn phase_shift_accuracy_table() {
     }
     println!("{}", lines.join("\n"));
     // The table is informative; every condition of the chosen pattern must at least decode.
-    assert_eq!(decoded, 12, "some conditions failed to decode");
+    assert_eq!(decoded, 15, "some conditions failed to decode");
 }
 
 /// The pattern candidates measured to choose the example, on all three scenes at σ 2 DN and

@@ -18,7 +18,8 @@
 //!
 //! A pixel is decoded (mask 1) when its modulation — the smallest over all frequencies and
 //! axes; with [`DecodeOptions::smooth_fine_level`] its RMS over the plane fit's 3×3 window,
-//! the fit's precision — is at least [`DecodeOptions::min_modulation`], every level agrees
+//! the fit's precision, against `FIT_FLOOR_FACTOR` × the floor — is at least
+//! [`DecodeOptions::min_modulation`], every level agrees
 //! with the one below to within [`DecodeOptions::max_unwrap_disagreement`] fine periods, the
 //! coordinate lies on the projector and, with [`DecodeOptions::mask_discontinuities`], it
 //! passes the spatial checks of [`spatial`]: not a weak pixel (below twice the floor) on the
@@ -63,6 +64,14 @@ use smooth::{SMOOTHING_RADIUS, smooth_level};
 /// below 2× the floor; one pass (one pixel layer) removes them, 2 or 3 passes cost 0.4 / 0.8 %
 /// of the face's coverage for nothing more.
 const EDGE_MODULATION_FACTOR: f32 = 2.0;
+
+/// With the fine-level plane fit, the modulation floor applies to the RMS modulation of the
+/// fit's 3×3 window, at this multiple of [`DecodeOptions::min_modulation`]. The fit averages
+/// nine pixels, so at window RMS `B` its precision is a single pixel's at `3B`: at 0.6 × the
+/// floor it is still 1.8× better than a lone pixel at the floor. Measured on the simulated
+/// face (σ 2 DN, both_see): factor 1 → 97.44 % coverage, 0.75 → 97.87 % (one pixel at
+/// 2.07 mm), 0.6 → 97.97 % with none beyond 2 mm; the real skull keeps ≤ 2 points beyond 5 mm.
+const FIT_FLOOR_FACTOR: f32 = 0.6;
 
 /// Rows per parallel work item.
 const BAND_ROWS: usize = 16;
@@ -263,11 +272,15 @@ pub fn decode(
     observer.stage_done("wrapped_phase");
 
     // Stage 2: temporal unwrapping, consistency, coordinates and mask. With the fine-level
-    // plane fit, the floor applies to the fit window's RMS modulation (its precision).
-    let floor_modulation = if options.smooth_fine_level {
-        spatial::window_rms(&min_mod, w, spatial::FIT_RADIUS)
+    // plane fit, the floor applies to the fit window's RMS modulation (its precision), see
+    // FIT_FLOOR_FACTOR.
+    let (floor_modulation, floor) = if options.smooth_fine_level {
+        (
+            spatial::window_rms(&min_mod, w, spatial::FIT_RADIUS),
+            FIT_FLOOR_FACTOR * min_modulation,
+        )
     } else {
-        min_mod.clone()
+        (min_mod.clone(), min_modulation)
     };
     let mut mask = vec![0.0f32; n];
     let mut unwrapped: Vec<Vec<f32>> = axes.iter().map(|_| vec![0.0f32; n]).collect();
@@ -294,11 +307,7 @@ pub fn decode(
                 let mask_row = &mut mask_band[0][local.clone()];
                 // Start from the modulation test; each axis may clear a pixel.
                 for (m, &modulation) in mask_row.iter_mut().zip(&floor_modulation[global.clone()]) {
-                    *m = if modulation >= min_modulation {
-                        1.0
-                    } else {
-                        0.0
-                    };
+                    *m = if modulation >= floor { 1.0 } else { 0.0 };
                 }
                 let mut level_index = 0;
                 for (ai, axis) in axes.iter().enumerate() {
