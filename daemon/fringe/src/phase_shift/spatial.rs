@@ -50,6 +50,23 @@ const MAX_SECOND_DIFFERENCE_PERIODS: f32 = 0.25;
 /// The same bound in projector px (whichever is smaller; see [`MAX_STEP_PERIODS`]).
 const MAX_SECOND_DIFFERENCE_PX: f32 = 3.0;
 
+/// Phase noise scales with the pitch: on a very coarse single-level pattern (the live
+/// preview's one period across 1280 projector px, noise ≈ 4 px at σ 2 DN) the px bounds above,
+/// set for pitches up to SLStudio's 114 px, would mask every pixel. The bounds in px therefore
+/// never fall below these fractions of the pitch; for pitches ≤ 150 px they change nothing.
+const NOISE_STEP_PERIODS: f32 = 0.04;
+/// See [`NOISE_STEP_PERIODS`].
+const NOISE_SECOND_DIFFERENCE_PERIODS: f32 = 0.02;
+
+/// Largest first and second differences that still continue a surface, projector px, for a
+/// fine pitch of `pitch` projector px.
+fn continuation_bounds(pitch: f32) -> (f32, f32) {
+    let max_step = (MAX_STEP_PERIODS * pitch).min(MAX_STEP_PX.max(NOISE_STEP_PERIODS * pitch));
+    let max_second = (MAX_SECOND_DIFFERENCE_PERIODS * pitch)
+        .min(MAX_SECOND_DIFFERENCE_PX.max(NOISE_SECOND_DIFFERENCE_PERIODS * pitch));
+    (max_step, max_second)
+}
+
 /// Half-width of the plane fit's window (camera px).
 pub(super) const FIT_RADIUS: usize = 1;
 
@@ -166,8 +183,7 @@ fn on_edge(mask: &[f32], w: usize, h: usize, x: usize, y: usize) -> bool {
 
 /// Bit `i` set when the pixel `(x, y)` continues the surface in direction `i`.
 fn support(coords: &[f32], mask: &[f32], pitch: f32, w: usize, h: usize, x: usize, y: usize) -> u8 {
-    let max_step = (MAX_STEP_PERIODS * pitch).min(MAX_STEP_PX);
-    let max_second = (MAX_SECOND_DIFFERENCE_PERIODS * pitch).min(MAX_SECOND_DIFFERENCE_PX);
+    let (max_step, max_second) = continuation_bounds(pitch);
     let centre = coords[y * w + x];
     let mut bits = 0u8;
     for (i, &(dx, dy)) in DIRECTIONS.iter().enumerate() {
@@ -204,7 +220,7 @@ pub(super) fn fit_plane(
     r: usize,
 ) -> Vec<f32> {
     let h = coords.len() / w.max(1);
-    let max_step = (MAX_STEP_PERIODS * pitch).min(MAX_STEP_PX);
+    let (max_step, _) = continuation_bounds(pitch);
     let mut out = coords.to_vec();
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         for (x, o) in row.iter_mut().enumerate() {
@@ -280,6 +296,16 @@ pub(super) fn window_rms(values: &[f32], w: usize, r: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn bounds_are_unchanged_up_to_150_px_and_follow_the_noise_beyond() {
+        // The booth's fine pitch and SLStudio's: the bounds measured on the face and skull.
+        assert_eq!(continuation_bounds(12.8), (6.0, 3.0));
+        assert_eq!(continuation_bounds(114.0), (6.0, 3.0));
+        // One period across 1280 px (the preview): 4 % and 2 % of the pitch.
+        let (step, second) = continuation_bounds(1280.0);
+        assert!((step - 51.2).abs() < 1e-3 && (second - 25.6).abs() < 1e-3);
+    }
 
     #[test]
     fn collinear_pairs_are_not_enough() {
