@@ -46,7 +46,13 @@ fn start(object: SimObject, latency_frames: u32) -> Rig {
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let store = Store::open(StoreConfig::new(dir.path().join("store"))).unwrap();
+    // A 1 MiB floor: the tests must not depend on how full the machine's disk is (the product
+    // default is 2 GiB); the floor test raises it explicitly.
+    let store = Store::open(StoreConfig {
+        min_free_bytes: 1 << 20,
+        ..StoreConfig::new(dir.path().join("store"))
+    })
+    .unwrap();
     let calibration = world.rig().calibration.clone();
     let now = Timestamp::from_unix_ms(clock.wall_unix_ms()).unwrap();
     let config = ServiceConfig {
