@@ -33,7 +33,12 @@ async fn start() -> Server {
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let store = Store::open(StoreConfig::new(dir.path().join("store"))).unwrap();
+    // A 1 MiB floor: the test must not depend on how full the machine's disk is.
+    let store = Store::open(StoreConfig {
+        min_free_bytes: 1 << 20,
+        ..StoreConfig::new(dir.path().join("store"))
+    })
+    .unwrap();
     let calibration = booth.world.rig().calibration.clone();
     let now = Timestamp::from_unix_ms(clock.wall_unix_ms()).unwrap();
     let config = ServiceConfig {
