@@ -3,6 +3,7 @@
 //! capturing every slide of a pattern, and depth / projector-column errors against the
 //! simulator's exact answer over a pixel mask.
 
+use crate::measure::percentile;
 use rig_calibration::triangulate::Triangulator;
 use rig_fringe::{GrayF32, PatternDescription, slides};
 use rig_sim::{CameraSettings, GeometryBuffer, GroundTruth, Scene, SimRig};
@@ -50,14 +51,6 @@ pub fn capture(
                 .map_err(|e| e.to_string())
         })
         .collect()
-}
-
-/// The `q` quantile (0..=1, nearest rank) of ascending `sorted`; NaN when empty.
-pub fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
 /// Errors of one decode over one pixel mask.
@@ -145,17 +138,4 @@ pub fn decoded_outside(depth: &[f32], gt: &GroundTruth) -> usize {
         .zip(&gt.both_see)
         .filter(|&(z, &seen)| !seen && z.is_finite())
         .count()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn percentile_is_nearest_rank() {
-        assert!(percentile(&[], 0.5).is_nan());
-        assert_eq!(percentile(&[1.0, 2.0, 3.0, 4.0, 5.0], 0.5), 3.0);
-        assert_eq!(percentile(&[1.0, 2.0, 3.0, 4.0, 5.0], 1.0), 5.0);
-        assert_eq!(percentile(&[1.0, 2.0, 3.0, 4.0], 0.0), 1.0);
-    }
 }

@@ -1,9 +1,10 @@
 //! Shared helpers for the end-to-end tests in `tests/tests/`: locating `../shared/data`, PLY
-//! reading, ground-truth accuracy statistics.
+//! reading, ground-truth accuracy statistics, measuring (percentiles, CPU time, load).
 
 use std::path::PathBuf;
 
 pub mod accuracy;
+pub mod measure;
 pub mod ply;
 
 /// The shared data folder (`../shared/data` from the repository root), if present.

@@ -22,6 +22,7 @@ use rig_fringe::{
 };
 use rig_sim::{CameraSettings, GeometryBuffer, Scene, SimRig};
 use rig_tests::accuracy::{Booth, DepthFigures, GROSS_MM, capture, decoded_outside, depth_figures};
+use rig_tests::measure::{load_average, own_cpu_seconds};
 
 /// The booth's phase-shift pattern as shipped in `examples/`.
 const EXAMPLE_JSON: &str = include_str!("../../examples/phase-shift-1280x1024.pattern.json");
@@ -349,15 +350,27 @@ fn pattern_candidates() {
     println!("{}", lines.join("\n"));
 }
 
+/// The booth, the traced face, the booth's phase-shift pattern and one capture of it at the
+/// booth camera's settings (σ 2 DN): the input of the diagnostics below.
+fn booth_face_capture() -> (
+    Booth,
+    GeometryBuffer,
+    PatternDescription,
+    Vec<rig_fringe::GrayF32>,
+) {
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
+    let p = example();
+    let frames = capture(&s.rig, &face, &p, &s.rig.camera).expect("capture");
+    (s, face, p, frames)
+}
+
 /// Where the face's unwrap errors are: modulation and disagreement of gross pixels, and what
 /// floors would keep (diagnostics: `--ignored --nocapture`).
 #[test]
 #[ignore]
 fn diagnose_face_unwrap_errors() {
-    let s = Booth::default_booth();
-    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
-    let p = example();
-    let frames = capture(&s.rig, &face, &p, &s.rig.camera).expect("capture");
+    let (s, face, p, frames) = booth_face_capture();
     let d = decode(&p, &frames, &DecodeOptions::default(), &mut ()).expect("decodes");
     let px = d.projector_x.as_ref().expect("columns");
     let depth = s.tri.depth_from_columns(px.as_raw()).expect("depth");
@@ -591,17 +604,6 @@ fn diagnose_error_sources() {
     }
 }
 
-/// Process CPU time (user + system) in seconds, from `/proc/self/stat` (10 ms ticks).
-fn cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").expect("/proc/self/stat");
-    // Fields after the command name's closing parenthesis; utime and stime are 14 and 15.
-    let rest = &stat[stat.rfind(')').expect("stat format") + 2..];
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 =
-        fields[11].parse::<f64>().expect("utime") + fields[12].parse::<f64>().expect("stime");
-    ticks / 100.0
-}
-
 /// Wall-clock time per decoder stage.
 struct StageClock {
     last: std::time::Instant,
@@ -622,15 +624,12 @@ impl rig_fringe::StageObserver for StageClock {
 #[test]
 #[ignore]
 fn decode_timing() {
-    let s = Booth::default_booth();
-    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
-    let p = example();
-    let frames = capture(&s.rig, &face, &p, &s.rig.camera).expect("capture");
+    let (_, _, p, frames) = booth_face_capture();
     let options = DecodeOptions::default();
     decode(&p, &frames, &options, &mut ()).expect("warm-up decode");
     let runs = 10;
     let mut per_stage: Vec<(&'static str, f64)> = Vec::new();
-    let (cpu0, wall0) = (cpu_seconds(), std::time::Instant::now());
+    let (cpu0, wall0) = (own_cpu_seconds(), std::time::Instant::now());
     for _ in 0..runs {
         let mut clock = StageClock {
             last: std::time::Instant::now(),
@@ -645,13 +644,13 @@ fn decode_timing() {
         }
     }
     let wall = wall0.elapsed().as_secs_f64() / f64::from(runs);
-    let cpu = (cpu_seconds() - cpu0) / f64::from(runs);
-    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let cpu = (own_cpu_seconds() - cpu0) / f64::from(runs);
+    let load = load_average();
     println!(
         "decode 1280×1024 × 12 frames: wall {:.1} ms, CPU {:.1} ms (load average {})",
         1e3 * wall,
         1e3 * cpu,
-        load.trim()
+        load
     );
     for (name, t) in per_stage {
         println!("  {name}: {:.1} ms wall", 1e3 * t / f64::from(runs));

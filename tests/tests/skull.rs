@@ -15,6 +15,7 @@ use nalgebra::{Point2, Point3};
 use rig_calibration::opencv::{ImportHint, import_xml};
 use rig_calibration::triangulate::Triangulator;
 use rig_fringe::{DecodeOptions, GrayF32, PatternDescription, StageObserver, decode};
+use rig_tests::measure::percentile;
 
 /// SLStudio masks the skull at "shading" > 55, their shading being 3× the fringe amplitude in
 /// 8-bit grey levels: an amplitude of 55 / 3 / 255 in normalised grey levels.
@@ -85,12 +86,6 @@ fn bilinear(img: &GrayF32, mask: &GrayF32, p: Point2<f64>) -> Option<f64> {
         acc += weight * v;
     }
     Some(acc)
-}
-
-/// The value at fraction `q` of sorted values (nearest rank).
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i]
 }
 
 fn percentiles(label: &str, unit: &str, values: &mut [f64]) -> f64 {

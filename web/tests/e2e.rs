@@ -9,6 +9,7 @@ use rig_capture::{CaptureService, ServiceConfig};
 use rig_hal::sim::{SimDeviceConfig, SimWorld};
 use rig_hal::{Clock, SystemClock};
 use rig_store::{SessionId, Store, StoreConfig, SubjectId, Timestamp};
+use rig_tests::measure::median;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -185,13 +186,8 @@ fn accuracy(
         max_mm: errors.iter().copied().fold(0.0, f64::max),
         gross: errors.iter().filter(|&&e| e > 2.0).count(),
         rms_mm,
-        median_mm: median(errors),
+        median_mm: median(&errors),
     }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -410,9 +406,9 @@ async fn capture_over_http_matches_ground_truth() {
         std::hint::black_box(s.world.render(&slide, k));
     }
     let render_ms = render_start.elapsed().as_secs_f64() * 1e3 / 4.0;
-    let http = median(totals.iter().map(|t| t.0).collect());
-    let service = median(totals.iter().map(|t| t.1).collect());
-    let frames = median(totals.iter().map(|t| t.2).collect());
+    let http = median(&totals.iter().map(|t| t.0).collect::<Vec<_>>());
+    let service = median(&totals.iter().map(|t| t.1).collect::<Vec<_>>());
+    let frames = median(&totals.iter().map(|t| t.2).collect::<Vec<_>>());
     eprintln!(
         "1280x1024 face, 3 captures: median trigger-to-stored {service:.0} ms (service), {http:.0} ms (HTTP client), \
          trigger-to-frames-grabbed {frames:.0} ms; {grabs_per_capture} grabs/capture at {render_ms:.0} ms render each \

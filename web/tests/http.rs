@@ -14,6 +14,7 @@ use rig_hal::{Clock, SystemClock};
 use rig_store::{
     CaptureId, SessionId, Store, StoreConfig, SubjectId, Timestamp, UserName, UserRole,
 };
+use rig_tests::measure::{own_cpu_seconds, percentile};
 use rig_web::HttpSettings;
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -914,11 +915,6 @@ async fn sessions_expire() {
 
 // ---- load (measured, not asserted) ----
 
-fn percentile(sorted_ms: &[f64], p: f64) -> f64 {
-    let i = ((sorted_ms.len() as f64 - 1.0) * p).round() as usize;
-    sorted_ms[i]
-}
-
 /// 50 clients listing and downloading on loopback while captures run back to back; prints
 /// latency percentiles, errors and capture timings. `RIGD_LOAD_SECONDS` (default 30) sets the
 /// duration. Run with `cargo test --release -p rig-web --test http -- --ignored --nocapture`.
@@ -942,7 +938,7 @@ async fn api_under_load() {
         .collect();
     let file = format!("/api/v1/captures/{}/files/depth.tiff", stored_ids[500]);
 
-    let cpu_start = cpu_seconds();
+    let cpu_start = own_cpu_seconds();
     let stop = Instant::now() + Duration::from_secs(seconds);
     let capture_api = api.clone();
     let captures = tokio::spawn(async move {
@@ -1006,7 +1002,7 @@ async fn api_under_load() {
         errors += e;
     }
     let capture_ms = captures.await.unwrap();
-    let cpu = cpu_seconds() - cpu_start;
+    let cpu = own_cpu_seconds() - cpu_start;
     list_ms.sort_by(f64::total_cmp);
     file_ms.sort_by(f64::total_cmp);
     println!(
@@ -1020,21 +1016,6 @@ async fn api_under_load() {
         percentile(&file_ms, 0.5),
         percentile(&file_ms, 0.99),
     );
-}
-
-/// User + system CPU seconds of this process so far (from `/proc/self/stat`).
-fn cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let after_name = stat.rsplit_once(')').map_or("", |(_, rest)| rest);
-    let fields: Vec<&str> = after_name.split_whitespace().collect();
-    let ticks = |i: usize| {
-        fields
-            .get(i)
-            .and_then(|v| v.parse::<f64>().ok())
-            .unwrap_or(0.0)
-    };
-    // Fields 14 and 15 (utime, stime) are at 11 and 12 after the name; 100 ticks per second.
-    (ticks(11) + ticks(12)) / 100.0
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

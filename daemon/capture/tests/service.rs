@@ -91,6 +91,14 @@ fn start(object: SimObject, latency_frames: u32) -> Rig {
     }
 }
 
+/// The next service event, within 5 s.
+async fn next_event(events: &mut broadcast::Receiver<ServiceEvent>) -> ServiceEvent {
+    tokio::time::timeout(Duration::from_secs(5), events.recv())
+        .await
+        .expect("no event within 5 s")
+        .unwrap()
+}
+
 async fn next_terminal(events: &mut broadcast::Receiver<ServiceEvent>) -> Vec<ServiceEvent> {
     let mut seen = Vec::new();
     loop {
@@ -226,10 +234,7 @@ async fn busy_trigger_wrong_slide_forever_and_device_faults() {
         Err(TriggerError::DeviceDown(rig_hal::DeviceKind::Projector))
     );
     rig.faults.set_flip_stalls(false);
-    let ev = tokio::time::timeout(Duration::from_secs(5), events.recv())
-        .await
-        .unwrap()
-        .unwrap();
+    let ev = next_event(&mut events).await;
     assert_eq!(
         ev,
         ServiceEvent::DeviceUp {
@@ -240,10 +245,7 @@ async fn busy_trigger_wrong_slide_forever_and_device_faults() {
 
     // Camera unplugged: reported down, triggers refused; back up: captures work again.
     rig.faults.set_camera_gone(true);
-    let ev = tokio::time::timeout(Duration::from_secs(5), events.recv())
-        .await
-        .unwrap()
-        .unwrap();
+    let ev = next_event(&mut events).await;
     assert_eq!(
         ev,
         ServiceEvent::DeviceDown {
@@ -256,10 +258,7 @@ async fn busy_trigger_wrong_slide_forever_and_device_faults() {
     ));
     assert!(!rig.service.status().camera_up);
     rig.faults.set_camera_gone(false);
-    let ev = tokio::time::timeout(Duration::from_secs(5), events.recv())
-        .await
-        .unwrap()
-        .unwrap();
+    let ev = next_event(&mut events).await;
     assert_eq!(
         ev,
         ServiceEvent::DeviceUp {
@@ -294,20 +293,14 @@ async fn the_disk_floor_refuses_triggers_is_published_and_recovers() {
     };
     assert_eq!(floor_bytes, u64::MAX);
     assert!(available_bytes > 0);
-    let ev = tokio::time::timeout(Duration::from_secs(5), events.recv())
-        .await
-        .unwrap()
-        .unwrap();
+    let ev = next_event(&mut events).await;
     assert!(matches!(ev, ServiceEvent::StoreFull { .. }), "{ev:?}");
     let status = rig.service.status();
     assert!(status.store.below_floor);
     assert_eq!(status.store.floor_bytes, u64::MAX);
     // Space "returns" (the floor drops back): the idle loop publishes it within a poll.
     rig.store.set_min_free_bytes(floor);
-    let ev = tokio::time::timeout(Duration::from_secs(5), events.recv())
-        .await
-        .unwrap()
-        .unwrap();
+    let ev = next_event(&mut events).await;
     assert!(matches!(ev, ServiceEvent::StoreOk { .. }), "{ev:?}");
     assert!(!rig.service.status().store.below_floor);
     let id = rig.service.trigger(None).await.unwrap();

@@ -150,6 +150,16 @@ pub struct PhaseShiftAxis {
 }
 
 impl PhaseShiftAxis {
+    /// `steps` phase steps per frequency along `axis`, with `periods_across` periods for each
+    /// frequency in capture order (see the fields).
+    pub fn new(axis: Axis, steps: u32, periods_across: &[f64]) -> Self {
+        Self {
+            axis,
+            steps,
+            periods_across: periods_across.to_vec(),
+        }
+    }
+
     /// Extent of the coded axis on the given projector, in projector pixels.
     pub fn extent_px(&self, projector: ProjectorSize) -> f64 {
         f64::from(match self.axis {

@@ -270,18 +270,10 @@ mod tests {
         PatternDescription::new(ProjectorSize { width, height }, Codec::PhaseShift(ps))
     }
 
-    fn axis(axis: Axis, steps: u32, periods_across: &[f64]) -> PhaseShiftAxis {
-        PhaseShiftAxis {
-            axis,
-            steps,
-            periods_across: periods_across.to_vec(),
-        }
-    }
-
     #[test]
     fn three_step_slides_follow_the_documented_formula() {
         let p = phase_shift(
-            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+            PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[16.0, 1.0])]),
             1824,
             8,
         );
@@ -323,7 +315,7 @@ mod tests {
             step_sign: PhaseStepSign::Positive,
             phase_offset_rad: 0.3,
             quantization: SlideQuantization::EightBit,
-            ..PhaseShiftPattern::new(vec![axis(Axis::Rows, 4, &[1.0, 10.0])])
+            ..PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Rows, 4, &[1.0, 10.0])])
         };
         let p = phase_shift(ps, 32, 200);
         let s = slides(&p);
@@ -350,7 +342,7 @@ mod tests {
             PhaseShiftPattern {
                 white_frame: true,
                 quantization: SlideQuantization::EightBit,
-                ..PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[4.0])])
+                ..PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[4.0])])
             },
             64,
             2,
@@ -392,7 +384,7 @@ mod tests {
                 height: 240,
             }),
             phase_shift(
-                PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+                PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[16.0, 1.0])]),
                 320,
                 240,
             ),
@@ -400,8 +392,8 @@ mod tests {
                 PhaseShiftPattern {
                     white_frame: true,
                     ..PhaseShiftPattern::new(vec![
-                        axis(Axis::Columns, 5, &[1.0, 8.0, 40.0]),
-                        axis(Axis::Rows, 4, &[6.0, 1.0]),
+                        PhaseShiftAxis::new(Axis::Columns, 5, &[1.0, 8.0, 40.0]),
+                        PhaseShiftAxis::new(Axis::Rows, 4, &[6.0, 1.0]),
                     ])
                 },
                 320,
@@ -423,7 +415,7 @@ mod tests {
         let p = phase_shift(
             PhaseShiftPattern {
                 white_frame: true,
-                ..PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])])
+                ..PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[16.0, 1.0])])
             },
             1824,
             1140,

@@ -197,6 +197,21 @@ impl Drop for Pedal {
     }
 }
 
+/// Once the daemon reports the pedal up, a press (Enter in `rigd pedal-sim`) starts a capture
+/// that is stored.
+fn pedal_press_is_stored(booth: &mut Booth, pedal: &mut Pedal) {
+    wait_status(booth, "the pedal up", |s| {
+        s["devices"]["pedal"]["up"] == true
+    });
+    booth.events.clear();
+    pedal.command("");
+    let press = booth.events.expect(EVENT_WAIT, "a pedal capture", |e| {
+        e.name == "capture_started"
+    });
+    let end = booth.outcome(press.data["id"].as_str().unwrap());
+    assert_eq!(end.name, "capture_stored", "{}", end.data);
+}
+
 fn wait_status(booth: &Booth, what: &str, ok: impl Fn(&serde_json::Value) -> bool) {
     let deadline = Instant::now() + EVENT_WAIT;
     loop {
@@ -333,16 +348,7 @@ fn faults_are_reported_refused_never_stored_and_recovered_from() {
 
     // 4. The pedal is unplugged: reported, the API still captures; replugged, presses capture.
     let t = Instant::now();
-    wait_status(&booth, "the pedal up", |s| {
-        s["devices"]["pedal"]["up"] == true
-    });
-    booth.events.clear();
-    pedal.command("");
-    let press = booth.events.expect(EVENT_WAIT, "a pedal capture", |e| {
-        e.name == "capture_started"
-    });
-    let end = booth.outcome(press.data["id"].as_str().unwrap());
-    assert_eq!(end.name, "capture_stored", "{}", end.data);
+    pedal_press_is_stored(&mut booth, &mut pedal);
     pedal.command("unplug");
     booth.device_event("device_down", "pedal");
     booth.still_up();
@@ -350,16 +356,7 @@ fn faults_are_reported_refused_never_stored_and_recovered_from() {
     booth.capture_is_stored();
     pedal.command("replug");
     booth.device_event("device_up", "pedal");
-    wait_status(&booth, "the pedal up", |s| {
-        s["devices"]["pedal"]["up"] == true
-    });
-    booth.events.clear();
-    pedal.command("");
-    let press = booth.events.expect(EVENT_WAIT, "a pedal capture", |e| {
-        e.name == "capture_started"
-    });
-    let end = booth.outcome(press.data["id"].as_str().unwrap());
-    assert_eq!(end.name, "capture_stored", "{}", end.data);
+    pedal_press_is_stored(&mut booth, &mut pedal);
     eprintln!("pedal unplugged: {:.1} s", t.elapsed().as_secs_f64());
 
     // 5. The disk floor is reached while a capture runs: it fails storing, is not stored, the

@@ -638,14 +638,6 @@ mod tests {
         PatternDescription::new(ProjectorSize { width, height }, Codec::PhaseShift(ps))
     }
 
-    fn axis(axis: Axis, steps: u32, periods_across: &[f64]) -> PhaseShiftAxis {
-        PhaseShiftAxis {
-            axis,
-            steps,
-            periods_across: periods_across.to_vec(),
-        }
-    }
-
     /// The camera sees the slides exactly (identity camera), scaled to `bias + gain · slide`.
     fn identity_frames(p: &PatternDescription, bias: f32, gain: f32) -> Vec<GrayF32> {
         slides(p)
@@ -689,7 +681,7 @@ mod tests {
         let p = pattern(
             1824,
             24,
-            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+            PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[16.0, 1.0])]),
         );
         let frames = identity_frames(&p, 0.1, 0.6);
         let mut stages = Stages::default();
@@ -740,7 +732,11 @@ mod tests {
         let p = pattern(
             1600,
             16,
-            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[40.0, 1.0, 5.0])]),
+            PhaseShiftPattern::new(vec![PhaseShiftAxis::new(
+                Axis::Columns,
+                3,
+                &[40.0, 1.0, 5.0],
+            )]),
         );
         let d = decode(&p, &identity_frames(&p, 0.0, 1.0), &options(), &mut ()).unwrap();
         let err = max_error(d.projector_x.as_ref().unwrap(), &d.mask, |x, _| {
@@ -754,8 +750,8 @@ mod tests {
         let ps = PhaseShiftPattern {
             white_frame: true,
             ..PhaseShiftPattern::new(vec![
-                axis(Axis::Rows, 4, &[1.0, 12.0]),
-                axis(Axis::Columns, 5, &[1.0, 8.0, 32.0]),
+                PhaseShiftAxis::new(Axis::Rows, 4, &[1.0, 12.0]),
+                PhaseShiftAxis::new(Axis::Columns, 5, &[1.0, 8.0, 32.0]),
             ])
         };
         let p = pattern(640, 480, ps);
@@ -783,7 +779,7 @@ mod tests {
             step_sign: PhaseStepSign::Positive,
             phase_offset_rad: 1.0,
             quantization: SlideQuantization::EightBit,
-            ..PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])])
+            ..PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[16.0, 1.0])])
         };
         let p = pattern(1824, 16, ps);
         let d = decode(&p, &identity_frames(&p, 0.0, 1.0), &options(), &mut ()).unwrap();
@@ -804,13 +800,13 @@ mod tests {
             16,
             PhaseShiftPattern {
                 step_sign: PhaseStepSign::Positive,
-                ..PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])])
+                ..PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[16.0, 1.0])])
             },
         );
         let assumed = pattern(
             1824,
             16,
-            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+            PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[16.0, 1.0])]),
         );
         let d = decode(
             &assumed,
@@ -829,7 +825,7 @@ mod tests {
         let p = pattern(
             1824,
             16,
-            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+            PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[16.0, 1.0])]),
         );
         let mut frames = identity_frames(&p, 0.0, 1.0);
         // Rows 0..4: the fringe amplitude is 0.02 < 0.05.
@@ -849,7 +845,7 @@ mod tests {
         let cue = slides(&pattern(
             1824,
             16,
-            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[16.0, 1.0])]),
+            PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[16.0, 1.0])]),
         ));
         for k in 0..3 {
             for y in 4..16 {
@@ -901,7 +897,7 @@ mod tests {
         let p = pattern(
             256,
             32,
-            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[8.0, 1.0])]),
+            PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[8.0, 1.0])]),
         );
         let mut frames = identity_frames(&p, 0.0, 1.0);
         frames[4].put_pixel(10, 10, image::Luma([f32::NAN]));
@@ -933,7 +929,7 @@ mod tests {
         let p = pattern(
             256,
             32,
-            PhaseShiftPattern::new(vec![axis(Axis::Columns, 3, &[8.0, 1.0])]),
+            PhaseShiftPattern::new(vec![PhaseShiftAxis::new(Axis::Columns, 3, &[8.0, 1.0])]),
         );
         let frames = identity_frames(&p, 0.0, 1.0);
         assert_eq!(
