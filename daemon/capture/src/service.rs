@@ -1011,7 +1011,15 @@ impl Worker {
         all_timings.push(stage_timing("encode", writing.since(encoding)));
         all_timings.push(stage_timing("write", written.since(writing)));
         let machine = lock(&self.shared.machine);
-        let sync = serde_json::to_value(machine.sync_report()).unwrap_or_default();
+        let (sync, timings_json) = match (
+            serde_json::to_value(machine.sync_report()),
+            serde_json::to_value(&all_timings),
+        ) {
+            (Ok(sync), Ok(timings)) => (sync, timings),
+            (Err(e), _) | (_, Err(e)) => {
+                return Input::StoreFailed(format!("capture.json metadata: {e}"));
+            }
+        };
         drop(machine);
         let mut metadata = self.config.metadata.clone();
         metadata.insert("codec".into(), rec.report.decode.codec.clone().into());
@@ -1024,10 +1032,7 @@ impl Worker {
             "depth_fraction".into(),
             serde_json::json!(rec.report.depth_fraction),
         );
-        metadata.insert(
-            "timings_ms".into(),
-            serde_json::to_value(&all_timings).unwrap_or_default(),
-        );
+        metadata.insert("timings_ms".into(), timings_json);
         match staged.commit(serde_json::Value::Object(metadata)) {
             Ok(_) => Input::Stored,
             Err(e) => Input::StoreFailed(error_chain(&e)),

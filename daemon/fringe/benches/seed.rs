@@ -109,7 +109,10 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
     let mut runs: Vec<Vec<(&'static str, Duration, Duration)>> = Vec::new();
     for _ in 0..CPU_REPORT_RUNS {
         let mut clock = StageClock::start();
-        let _ = decode_tuned(pattern, seed, frames, &options, &tuning, &mut clock);
+        if let Err(e) = decode_tuned(pattern, seed, frames, &options, &tuning, &mut clock) {
+            // Timing a decode that fails would report the cost of giving up.
+            panic!("the synthetic bench pair no longer decodes: {e}");
+        }
         let total = clock
             .stages
             .iter()
@@ -119,7 +122,8 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
         clock.stages.push(("total", total.0, total.1));
         runs.push(clock.stages);
     }
-    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let load = std::fs::read_to_string("/proc/loadavg")
+        .unwrap_or_else(|e| format!("unknown (/proc/loadavg: {e})"));
     println!(
         "seed decode stages, {label}, median of {CPU_REPORT_RUNS} (load average {})",
         load.split_whitespace()
@@ -139,6 +143,16 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
 fn bench(c: &mut Criterion) {
     let (pattern, seed, frames) = frames();
     let tuning = SeedTuning::default();
+    if let Err(e) = decode_tuned(
+        &pattern,
+        &seed,
+        &frames,
+        &DecodeOptions::default(),
+        &tuning,
+        &mut (),
+    ) {
+        panic!("the synthetic bench pair no longer decodes: {e}");
+    }
     for (name, order) in [
         (
             "seed decode 1280x1024 (quality-guided)",
