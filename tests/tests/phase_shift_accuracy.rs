@@ -604,22 +604,35 @@ fn diagnose_error_sources() {
     }
 }
 
-/// Wall-clock time per decoder stage.
+/// Wall-clock and process CPU time per decoder stage.
 struct StageClock {
-    last: std::time::Instant,
-    stages: Vec<(&'static str, f64)>,
+    last: (std::time::Instant, f64),
+    stages: Vec<(&'static str, f64, f64)>,
+}
+
+impl StageClock {
+    fn start() -> Self {
+        Self {
+            last: (std::time::Instant::now(), own_cpu_seconds()),
+            stages: Vec::new(),
+        }
+    }
 }
 
 impl rig_fringe::StageObserver for StageClock {
     fn stage_done(&mut self, stage: &'static str) {
-        let now = std::time::Instant::now();
-        self.stages.push((stage, (now - self.last).as_secs_f64()));
+        let now = (std::time::Instant::now(), own_cpu_seconds());
+        self.stages.push((
+            stage,
+            (now.0 - self.last.0).as_secs_f64(),
+            now.1 - self.last.1,
+        ));
         self.last = now;
     }
 }
 
 /// Decode time of the booth pattern on the simulated face, per stage (wall) and in total
-/// (wall and process CPU), over 10 decodes (`--ignored --nocapture`; build with
+/// (wall and process CPU), over 20 decodes (`--ignored --nocapture`; build with
 /// `--release` for representative figures, and read the load average printed with them).
 #[test]
 #[ignore]
@@ -627,32 +640,39 @@ fn decode_timing() {
     let (_, _, p, frames) = booth_face_capture();
     let options = DecodeOptions::default();
     decode(&p, &frames, &options, &mut ()).expect("warm-up decode");
-    let runs = 10;
-    let mut per_stage: Vec<(&'static str, f64)> = Vec::new();
+    let runs = 20;
+    let mut per_stage: Vec<(&'static str, f64, f64)> = Vec::new();
     let (cpu0, wall0) = (own_cpu_seconds(), std::time::Instant::now());
     for _ in 0..runs {
-        let mut clock = StageClock {
-            last: std::time::Instant::now(),
-            stages: Vec::new(),
-        };
+        let mut clock = StageClock::start();
         decode(&p, &frames, &options, &mut clock).expect("decode");
         if per_stage.is_empty() {
-            per_stage = clock.stages.iter().map(|&(n, _)| (n, 0.0)).collect();
+            per_stage = clock
+                .stages
+                .iter()
+                .map(|&(n, _, _)| (n, 0.0, 0.0))
+                .collect();
         }
-        for (acc, (_, t)) in per_stage.iter_mut().zip(&clock.stages) {
-            acc.1 += t;
+        for (acc, (_, wall, cpu)) in per_stage.iter_mut().zip(&clock.stages) {
+            acc.1 += wall;
+            acc.2 += cpu;
         }
     }
     let wall = wall0.elapsed().as_secs_f64() / f64::from(runs);
     let cpu = (own_cpu_seconds() - cpu0) / f64::from(runs);
     let load = load_average();
     println!(
-        "decode 1280×1024 × 12 frames: wall {:.1} ms, CPU {:.1} ms (load average {})",
+        "decode 1280×1024 × 12 frames, {} cores: wall {:.1} ms, CPU {:.1} ms (load average {})",
+        std::thread::available_parallelism().map_or(1, |n| n.get()),
         1e3 * wall,
         1e3 * cpu,
         load
     );
-    for (name, t) in per_stage {
-        println!("  {name}: {:.1} ms wall", 1e3 * t / f64::from(runs));
+    for (name, wall, cpu) in per_stage {
+        println!(
+            "  {name}: {:.1} ms wall, {:.1} ms CPU",
+            1e3 * wall / f64::from(runs),
+            1e3 * cpu / f64::from(runs)
+        );
     }
 }

@@ -58,9 +58,46 @@ pub(super) fn atan2_turns(y: f32, x: f32) -> f32 {
     if x.is_nan() | y.is_nan() { f32::NAN } else { r }
 }
 
+/// `(sin, cos)` of the angle `x` turns (`2π x` rad): polynomials on the half angle and the
+/// double-angle formulas (absolute error below 1e-6; `f32` rounding dominates), branch-free
+/// so that the loop vectorises. NaN in → NaN out.
+#[inline]
+pub(super) fn sin_cos_turns(x: f32) -> (f32, f32) {
+    // Half angle y = π (x − round(x)) ∈ [−π/2, π/2].
+    let y = std::f32::consts::PI * (x - round_nearest(x));
+    let y2 = y * y;
+    // Taylor series to y¹¹ and y¹² (truncation below 6e-8 on [−π/2, π/2]).
+    let sin_half = y
+        * (1.0
+            + y2 * (-1.0 / 6.0
+                + y2 * (1.0 / 120.0
+                    + y2 * (-1.0 / 5040.0 + y2 * (1.0 / 362_880.0 + y2 * (-1.0 / 39_916_800.0))))));
+    let cos_half = 1.0
+        + y2 * (-0.5
+            + y2 * (1.0 / 24.0
+                + y2 * (-1.0 / 720.0
+                    + y2 * (1.0 / 40_320.0
+                        + y2 * (-1.0 / 3_628_800.0 + y2 * (1.0 / 479_001_600.0))))));
+    (2.0 * sin_half * cos_half, 1.0 - 2.0 * sin_half * sin_half)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sin_cos_turns_matches_std() {
+        let mut worst = 0.0f32;
+        for i in -40_000..40_000 {
+            let x = i as f32 / 10_000.0;
+            let (s, c) = sin_cos_turns(x);
+            let (es, ec) = (std::f32::consts::TAU * x).sin_cos();
+            worst = worst.max((s - es).abs()).max((c - ec).abs());
+        }
+        // Tolerance 2e-6 (of a unit phasor) over ±4 turns.
+        assert!(worst < 2e-6, "worst {worst}");
+        assert!(sin_cos_turns(f32::NAN).0.is_nan());
+    }
 
     #[test]
     fn atan2_turns_matches_std_everywhere() {

@@ -211,7 +211,8 @@ fn support(coords: &[f32], mask: &[f32], pitch: f32, w: usize, h: usize, x: usiz
 /// The coordinates after a `weight`-weighted least-squares plane fit over each decoded
 /// pixel's `(2r+1)²` window, restricted to decoded neighbours within half a fine period
 /// (`pitch`, projector px) of the pixel; NaN stays NaN. Pixels whose neighbours do not span
-/// a plane (fewer than three non-collinear) keep their value.
+/// a plane (fewer than three non-collinear) keep their value. Rows in parallel; each window
+/// offset is one pass over the row, so the loops vectorise.
 pub(super) fn fit_plane(
     coords: &[f32],
     weight: &[f32],
@@ -219,72 +220,108 @@ pub(super) fn fit_plane(
     w: usize,
     r: usize,
 ) -> Vec<f32> {
-    let h = coords.len() / w.max(1);
+    let w = w.max(1);
+    let h = coords.len() / w;
     let (max_step, _) = continuation_bounds(pitch);
     let mut out = coords.to_vec();
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, o) in row.iter_mut().enumerate() {
-            let centre = *o;
-            if !centre.is_finite() {
-                continue;
-            }
-            // Moments of the weights over offsets (dx, dy) and of the values t = T_q − T_p.
-            let (mut s, mut sx, mut sy, mut sxx, mut syy, mut sxy) =
-                (0.0f32, 0.0, 0.0, 0.0, 0.0, 0.0);
-            let (mut st, mut stx, mut sty) = (0.0f32, 0.0, 0.0);
-            for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
-                let dy = yy as f32 - y as f32;
-                for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
-                    let q = yy * w + xx;
-                    let t = coords[q] - centre;
-                    if t.is_nan() || t.abs() >= max_step {
-                        continue;
-                    }
-                    let wq = weight[q];
-                    let dx = xx as f32 - x as f32;
-                    s += wq;
-                    sx += wq * dx;
-                    sy += wq * dy;
-                    sxx += wq * dx * dx;
-                    syy += wq * dy * dy;
-                    sxy += wq * dx * dy;
-                    st += wq * t;
-                    stx += wq * t * dx;
-                    sty += wq * t * dy;
+        // Moments over offsets (dx, dy) of the weights and of t = T_q − T_p, per pixel:
+        // Σw, Σw·dx, Σw·dy, Σw·dx², Σw·dy², Σw·dx·dy, Σw·t, Σw·t·dx, Σw·t·dy.
+        let mut m = [(); 9].map(|()| vec![0.0f32; w]);
+        let centre = &coords[y * w..(y + 1) * w];
+        for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+            let dy = yy as f32 - y as f32;
+            let (c_row, w_row) = (&coords[yy * w..(yy + 1) * w], &weight[yy * w..(yy + 1) * w]);
+            for d in -(r as isize)..=(r as isize) {
+                let (lo, hi) = (d.min(0).unsigned_abs(), w - d.max(0) as usize);
+                if lo >= hi {
+                    continue;
+                }
+                let src = (lo as isize + d) as usize..(hi as isize + d) as usize;
+                let dx = d as f32;
+                let [s, sx, sy, sxx, syy, sxy, st, stx, sty] = &mut m;
+                for (i, (&tq, &wq)) in (lo..hi).zip(c_row[src.clone()].iter().zip(&w_row[src])) {
+                    let t = tq - centre[i];
+                    // NaN (either side undecoded) fails the comparison.
+                    let same_surface = t.abs() < max_step;
+                    let wq = if same_surface { wq } else { 0.0 };
+                    let t = if same_surface { t } else { 0.0 };
+                    s[i] += wq;
+                    sx[i] += wq * dx;
+                    sy[i] += wq * dy;
+                    sxx[i] += wq * dx * dx;
+                    syy[i] += wq * dy * dy;
+                    sxy[i] += wq * dx * dy;
+                    st[i] += wq * t;
+                    stx[i] += wq * t * dx;
+                    sty[i] += wq * t * dy;
                 }
             }
+        }
+        let [s, sx, sy, sxx, syy, sxy, st, stx, sty] = &m;
+        for (i, o) in row.iter_mut().enumerate() {
             // Normal equations [s sx sy; sx sxx sxy; sy sxy syy] (a gx gy)ᵀ = (st stx sty)ᵀ;
-            // a by Cramer's rule.
+            // the value at the pixel, a, by Cramer's rule.
+            let (s, sx, sy, sxx, syy, sxy) = (s[i], sx[i], sy[i], sxx[i], syy[i], sxy[i]);
+            let (st, stx, sty) = (st[i], stx[i], sty[i]);
             let minor = sxx * syy - sxy * sxy;
             let det = s * minor - sx * (sx * syy - sxy * sy) + sy * (sx * sxy - sxx * sy);
-            if det.is_nan() || det <= 1e-6 * s * s * s {
-                continue;
-            }
             let det_a = st * minor - sx * (stx * syy - sxy * sty) + sy * (stx * sxy - sxx * sty);
-            *o = centre + det_a / det;
+            let solvable = det > 1e-6 * s * s * s;
+            let fitted = *o + det_a / if solvable { det } else { 1.0 };
+            *o = if solvable { fitted } else { *o };
         }
     });
     out
 }
 
 /// Root mean square of `values` over each pixel's `(2r+1)²` window (non-finite values and
-/// pixels outside the image are left out); NaN where the window has none.
+/// pixels outside the image are left out); NaN where the window has none. Separable: sums of
+/// squares and counts along rows, then down columns, each a pass over whole rows.
 pub(super) fn window_rms(values: &[f32], w: usize, r: usize) -> Vec<f32> {
-    let h = values.len() / w.max(1);
-    let mut out = vec![0.0f32; values.len()];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, o) in row.iter_mut().enumerate() {
-            let (mut sum, mut count) = (0.0f32, 0u32);
-            for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
-                for &v in &values[yy * w + x.saturating_sub(r)..yy * w + (x + r + 1).min(w)] {
-                    if v.is_finite() {
-                        sum += v * v;
-                        count += 1;
-                    }
+    let w = w.max(1);
+    let n = values.len();
+    let h = n / w;
+    // Along rows: Σv² and the count of finite samples.
+    let mut row_sum = vec![0.0f32; n];
+    let mut row_count = vec![0.0f32; n];
+    row_sum
+        .par_chunks_mut(w)
+        .zip(row_count.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (sum, count))| {
+            let row = &values[y * w..(y + 1) * w];
+            for d in -(r as isize)..=(r as isize) {
+                let (lo, hi) = (d.min(0).unsigned_abs(), w - d.max(0) as usize);
+                if lo >= hi {
+                    continue;
+                }
+                let src = &row[(lo as isize + d) as usize..(hi as isize + d) as usize];
+                for ((s, c), &v) in sum[lo..hi].iter_mut().zip(&mut count[lo..hi]).zip(src) {
+                    let finite = v.is_finite();
+                    *s += if finite { v * v } else { 0.0 };
+                    *c += if finite { 1.0 } else { 0.0 };
                 }
             }
-            *o = if count > 0 {
-                (sum / count as f32).sqrt()
+        });
+    let mut out = vec![0.0f32; n];
+    out.par_chunks_mut(w).enumerate().for_each(|(y, o_row)| {
+        let mut sum = vec![0.0f32; w];
+        let mut count = vec![0.0f32; w];
+        for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+            let src = yy * w..(yy + 1) * w;
+            for ((s, c), (&rs, &rc)) in sum
+                .iter_mut()
+                .zip(&mut count)
+                .zip(row_sum[src.clone()].iter().zip(&row_count[src]))
+            {
+                *s += rs;
+                *c += rc;
+            }
+        }
+        for ((o, &s), &c) in o_row.iter_mut().zip(&sum).zip(&count) {
+            *o = if c > 0.0 {
+                (s / c.max(1.0)).sqrt()
             } else {
                 f32::NAN
             };
