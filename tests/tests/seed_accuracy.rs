@@ -149,7 +149,7 @@ fn row(label: &str, f: &Result<Figures, String>) -> String {
 const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf | med px mod λ |";
 
 #[test]
-#[ignore = "target not met yet: face σ 2 DN median 0.074 mm (met), RMS 0.89 mm, coverage 77.9 %, gross 0.98 %"]
+#[ignore = "target not met yet: face σ 2 DN median 0.070 mm (met), RMS 0.39 mm (met), coverage 76.95 %, gross 0.68 %"]
 fn face_meets_the_issue_targets() {
     let s = Booth::default_booth();
     let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
@@ -197,14 +197,14 @@ fn check_rms_within_0_15_mm_and_no_gross_errors(name: &str, scene: Scene) {
     );
 }
 
-/// Measured: RMS 0.128 mm, 100 % coverage, no gross errors.
+/// Measured: RMS 0.113 mm, 100 % coverage, no gross errors.
 #[test]
 fn plane_rms_within_0_15_mm_and_no_gross_errors() {
     check_rms_within_0_15_mm_and_no_gross_errors("plane", Scene::default_plane());
 }
 
 #[test]
-#[ignore = "target not met yet: sphere σ 2 DN RMS 0.219 mm, gross 0.088 %, coverage 87.6 %"]
+#[ignore = "target not met yet: sphere σ 2 DN RMS 0.187 mm, gross 0.046 %, coverage 86.8 %"]
 fn sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
     check_rms_within_0_15_mm_and_no_gross_errors("sphere", Scene::default_sphere());
 }
@@ -311,6 +311,26 @@ fn seed_accuracy_table() {
                 tuning: SeedTuning {
                     fit_iterations: 0,
                     marker_subtraction_iterations: 0,
+                    ..SeedTuning::default()
+                },
+                ..d()
+            },
+        ),
+        (
+            "face, no band refit",
+            Condition {
+                tuning: SeedTuning {
+                    band_refit_iterations: 0,
+                    ..SeedTuning::default()
+                },
+                ..d()
+            },
+        ),
+        (
+            "face, fit error limit 0.6",
+            Condition {
+                tuning: SeedTuning {
+                    max_fit_error: 0.6,
                     ..SeedTuning::default()
                 },
                 ..d()
@@ -511,6 +531,19 @@ fn dump_face_intermediates() {
             save("error_px", &err, -1.0, 1.0);
             save("error_cycles", &err, -50.0, 50.0);
             save("error_5px", &err, -5.0, 5.0);
+            let big: Vec<f32> = err
+                .iter()
+                .map(|e| {
+                    if !e.is_finite() {
+                        0.0
+                    } else if e.abs() > 5.0 {
+                        1.0
+                    } else {
+                        0.3
+                    }
+                })
+                .collect();
+            save("error_over_5px", &big, 0.0, 1.0);
             let (mut low_mod, mut bad_fit, mut other_invalid, mut unreached, mut dropped, mut seen) =
                 (0, 0, 0, 0, 0, 0);
             let mut gross_by_row = std::collections::BTreeMap::<usize, usize>::new();
@@ -723,4 +756,203 @@ fn print_stage_times() {
         );
         println!("{:?}", clock.1);
     }
+}
+
+/// Where the face's gross errors and missing pixels are (diagnostics; ignored): each both-see
+/// pixel is classed by its distance to the nearest pixel outside both-see (silhouette,
+/// occlusion, shadow), by the marker band zone and by the texture level (dark albedo), and the
+/// gross errors (> 2 mm) by whether they are whole fringe periods off; the table gives counts
+/// and each class's share of the squared depth error.
+#[test]
+#[ignore]
+#[allow(clippy::needless_range_loop)] // diagnostics compare several planes pixel by pixel
+fn face_error_breakdown() {
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("face"));
+    let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
+    let Codec::Seed(seed) = pattern.codec else {
+        unreachable!()
+    };
+    let noise: f64 = std::env::var("SEED_NOISE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2.0);
+    let camera = CameraSettings {
+        noise_dn: noise,
+        ..s.rig.camera
+    };
+    let frames = capture(&s.rig, &face, &pattern, &camera).expect("capture");
+    let d = decode_tuned(
+        &pattern,
+        &seed,
+        &frames,
+        &DecodeOptions::default(),
+        &SeedTuning::default(),
+        &mut (),
+    )
+    .expect("face decodes");
+    let px = d.projector_x.as_ref().expect("columns");
+    let depth = s.tri.depth_from_columns(px.as_raw()).expect("depth");
+    let gt = face.ground_truth();
+    let (w, h) = (gt.width as usize, gt.height as usize);
+    // City-block distance to the nearest pixel outside both-see (two passes).
+    let mut dist = vec![u32::MAX / 2; w * h];
+    for i in 0..w * h {
+        if !gt.both_see[i] {
+            dist[i] = 0;
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if x > 0 {
+                dist[i] = dist[i].min(dist[i - 1] + 1);
+            }
+            if y > 0 {
+                dist[i] = dist[i].min(dist[i - w] + 1);
+            }
+        }
+    }
+    for y in (0..h).rev() {
+        for x in (0..w).rev() {
+            let i = y * w + x;
+            if x + 1 < w {
+                dist[i] = dist[i].min(dist[i + 1] + 1);
+            }
+            if y + 1 < h {
+                dist[i] = dist[i].min(dist[i + w] + 1);
+            }
+        }
+    }
+    let texture = frames[0].as_raw();
+    let class = |i: usize| -> &'static str {
+        let band = (gt.projector_x[i] - 480.0).abs();
+        if dist[i] <= 3 {
+            "edge ≤ 3 px"
+        } else if dist[i] <= 10 {
+            "edge 4–10 px"
+        } else if band < 10.0 {
+            "band"
+        } else if band < 30.0 {
+            "band ± 20"
+        } else if texture[i] < 0.035 {
+            "dark (eyebrow, lips)"
+        } else {
+            "interior"
+        }
+    };
+    let get = |n: &str| {
+        d.intermediates
+            .iter()
+            .find(|i| i.name == n)
+            .map(|i| i.image.as_raw().clone())
+            .expect("intermediate")
+    };
+    let (modulation, fit_error, wrapped, unwrapped) = (
+        get("modulation"),
+        get("fit_error"),
+        get("wrapped_phase"),
+        get("unwrapped_phase"),
+    );
+    let min_mod = DecodeOptions::default().min_modulation;
+    let max_fit = SeedTuning::default().max_fit_error;
+    // Why a both-see pixel has no depth: [low modulation, fit error, other masks, unreached].
+    let mut why = std::collections::BTreeMap::<&str, [usize; 4]>::new();
+    let mut gross_sizes = std::collections::BTreeMap::<&str, [usize; 3]>::new();
+    let mut table = std::collections::BTreeMap::<&str, [f64; 6]>::new();
+    let (mut seen, mut sum_sq, mut decoded) = (0usize, 0.0f64, 0usize);
+    for i in 0..w * h {
+        if !gt.both_see[i] {
+            continue;
+        }
+        seen += 1;
+        let e = table.entry(class(i)).or_default();
+        e[0] += 1.0;
+        let z = depth[i];
+        if !z.is_finite() {
+            e[1] += 1.0;
+            let r = why.entry(class(i)).or_default();
+            let m = modulation[i];
+            if !(m.is_finite() && m >= min_mod) {
+                r[0] += 1;
+            } else if fit_error[i].is_nan() || fit_error[i] > max_fit {
+                r[1] += 1;
+            } else if !wrapped[i].is_finite() {
+                r[2] += 1;
+            } else {
+                r[3] += 1;
+            }
+            let _ = &unwrapped;
+            continue;
+        }
+        decoded += 1;
+        let dz = f64::from(z) - gt.depth_mm[i];
+        sum_sq += dz * dz;
+        e[5] += dz * dz;
+        if dz.abs() > 2.0 {
+            let dpx = f64::from(px.as_raw()[i]) - gt.projector_x[i];
+            let k = (dpx / 20.0).round();
+            if k != 0.0 && (dpx - 20.0 * k).abs() < 3.0 {
+                e[2] += 1.0;
+            } else {
+                e[3] += 1.0;
+            }
+            e[4] += dz * dz;
+            let g = gross_sizes.entry(class(i)).or_default();
+            g[if dz.abs() < 5.0 {
+                0
+            } else if dz.abs() < 10.0 {
+                1
+            } else {
+                2
+            }] += 1;
+        }
+    }
+    println!(
+        "face σ {noise} DN: both-see {seen}, decoded {decoded}, RMS {:.3} mm",
+        (sum_sq / decoded.max(1) as f64).sqrt()
+    );
+    println!(
+        "| class | both-see px | missing | gross, whole periods | gross, other | gross share of Σdz² | class share of Σdz² |"
+    );
+    for (k, e) in &table {
+        println!(
+            "| {k} | {} | {} ({:.1} % of both-see) | {} | {} | {:.1} % | {:.1} % |",
+            e[0],
+            e[1],
+            100.0 * e[1] / seen as f64,
+            e[2],
+            e[3],
+            100.0 * e[4] / sum_sq,
+            100.0 * e[5] / sum_sq
+        );
+    }
+    let (mut n5, mut sq5) = (0usize, 0.0f64);
+    for i in 0..w * h {
+        let z = depth[i];
+        if gt.both_see[i] && z.is_finite() {
+            let dz = f64::from(z) - gt.depth_mm[i];
+            if dz.abs() <= 5.0 {
+                n5 += 1;
+                sq5 += dz * dz;
+            } else if (decoded - n5) % 10 == 0 {
+                println!(
+                    "> 5 mm at ({}, {}): dz {dz:+.1} mm, dx' {:+.1} px, modulation {:.3}, fit error {:.2}, {} px from the both-see edge",
+                    i % w,
+                    i / w,
+                    f64::from(px.as_raw()[i]) - gt.projector_x[i],
+                    modulation[i],
+                    fit_error[i],
+                    dist[i]
+                );
+            }
+        }
+    }
+    println!(
+        "without the {} pixels off by > 5 mm: RMS {:.3} mm",
+        decoded - n5,
+        (sq5 / n5.max(1) as f64).sqrt()
+    );
+    println!("missing by reason [low modulation, fit error, other masks, unreached]: {why:?}");
+    println!("gross by size [2–5, 5–10, > 10 mm]: {gross_sizes:?}");
 }

@@ -11,12 +11,17 @@
 //!    gives directly (seeds); optionally the marker grating's subtraction before a final fit;
 //! 6. [`unwrap`]: flood fill (breadth-first or quality-guided) outwards from the band seeds,
 //!    never across a cut; pixels no seed reaches are masked (their 2π offset is unknown);
-//! 7. projector column `x' = Φ λ / 2π` (`cos(2πx/λ)` has phase 0 at column 0).
+//! 7. [`band`]: with the absolute phase the added marker band's position is known; the
+//!    pixels whose fit windows reach it are refitted with the band's half amplitude and
+//!    offset modelled (instead of masked for their fit error or biased by the band's edges),
+//!    masked again, and the new valid ones unwrapped from their unwrapped neighbours;
+//! 8. projector column `x' = Φ λ / 2π` (`cos(2πx/λ)` has phase 0 at column 0).
 //!
 //! [`filter`] holds the image planes and the separable low-pass the Gabor filters are made of.
 //! Masked pixels (no fringe, too little support, a poor local fit, implausible local
 //! frequency, unreachable by unwrapping) are NaN in `projector_x` and 0 in `mask`.
 
+pub mod band;
 pub mod difference;
 pub mod filter;
 pub mod frequency;
@@ -62,7 +67,11 @@ pub struct SeedTuning {
     /// (0 = off, the default: measured on the simulated face it raised the median column error
     /// from 0.118 to 0.140 px, the model of the grating being too crude at the band edges).
     pub marker_subtraction_iterations: usize,
-    /// Mask pixels whose local fit error (residual RMS / carrier RMS) exceeds this.
+    /// Mask pixels whose local fit error (residual RMS / carrier RMS) exceeds this. Measured
+    /// on the simulated face with the band refit (σ 2 DN): 0.6 → RMS 0.89 mm, 79.7 % coverage,
+    /// 1.02 % gross; 0.55 → 0.39 mm, 77.0 %, 0.68 %; 0.5 → 0.37 mm, 74.9 %, 0.57 % (σ 5 DN at
+    /// 0.6 / 0.55: 1.51 / 0.36 mm). Most of the RMS at 0.6 is one chin-over-neck cluster two
+    /// periods off whose fit error is 0.54–0.60; plane and sphere are unaffected or better.
     pub max_fit_error: f32,
     /// Mask pixels whose local phase gradient is outside `[lo, hi]` times the global
     /// `2π/λ_cam` (and above 0.8π rad/px, where the fringe aliases).
@@ -70,6 +79,9 @@ pub struct SeedTuning {
     /// Mask both pixels of a vertical neighbour pair whose wrapped phase differs by more than
     /// this (rad): occlusion steps that leave no residue.
     pub max_phase_step_y: f32,
+    /// Iterations of the band-model refit after unwrapping ([`band`]: the added marker band's
+    /// half amplitude and offset modelled instead of masked; 0 = off).
+    pub band_refit_iterations: usize,
 }
 
 impl Default for SeedTuning {
@@ -81,9 +93,10 @@ impl Default for SeedTuning {
             albedo_normalisation: true,
             fit_iterations: 2,
             marker_subtraction_iterations: 0,
-            max_fit_error: 0.6,
+            max_fit_error: 0.55,
             local_frequency_range: (0.3, 2.5),
             max_phase_step_y: 1.0,
+            band_refit_iterations: 2,
         }
     }
 }
@@ -102,6 +115,7 @@ impl SeedTuning {
             max_fit_error: f32::INFINITY,
             local_frequency_range: (f32::NEG_INFINITY, f32::INFINITY),
             max_phase_step_y: f32::INFINITY,
+            band_refit_iterations: 0,
         }
     }
 }
@@ -217,49 +231,7 @@ pub fn decode_tuned(
     };
     observer.stage_done("local_fit");
     let omega = (TAU / period) as f32;
-    let (flo, fhi) = tuning.local_frequency_range;
-    let fmax = (fhi * omega).min(0.8 * std::f32::consts::PI);
-    let fit_ok: Vec<bool> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            signal[i]
-                && phase.data[i].is_finite()
-                && amplitude.data[i].is_finite()
-                && fit_error.data[i] <= tuning.max_fit_error
-        })
-        .collect();
-    let frequency_ok: Vec<bool> = if flo.is_finite() || fhi.is_finite() {
-        (0..n)
-            .into_par_iter()
-            .map(|i| {
-                let x = i % w;
-                if !fit_ok[i] || x == 0 || x + 1 >= w || !fit_ok[i - 1] || !fit_ok[i + 1] {
-                    return fit_ok[i];
-                }
-                let f = 0.5 * wrap(phase.data[i + 1] - phase.data[i - 1]);
-                f >= flo * omega && f <= fmax
-            })
-            .collect()
-    } else {
-        fit_ok
-    };
-    let valid: Vec<bool> = if tuning.max_phase_step_y.is_finite() {
-        // Occlusion steps (chin over neck, nose over cheek) shift the fringes between two rows
-        // without leaving a residue: mask both sides of a large vertical phase step.
-        let step = |i: usize, j: usize| {
-            frequency_ok[i]
-                && frequency_ok[j]
-                && wrap(phase.data[j] - phase.data[i]).abs() > tuning.max_phase_step_y
-        };
-        (0..n)
-            .into_par_iter()
-            .map(|i| {
-                frequency_ok[i] && !(i >= w && step(i - w, i)) && !(i + w < n && step(i, i + w))
-            })
-            .collect()
-    } else {
-        frequency_ok
-    };
+    let valid = phase_masks(&signal, &phase, &amplitude, &fit_error, omega, tuning);
     observer.stage_done("masks");
 
     // 4. Residues and branch cuts.
@@ -337,10 +309,38 @@ pub fn decode_tuned(
         },
     );
     let mut absolute = unwrapped.phase.data.clone();
-    let reached: Vec<bool> = absolute.iter().map(|p| p.is_finite()).collect();
     observer.stage_done("unwrap");
     let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
     let phase_per_px = f64::from(omega);
+    let (phase, valid) =
+        if tuning.band_refit_iterations > 0 && seed.marker.mode == MarkerMode::Added {
+            let band_phase = BandPhase {
+                centre: centre_phase,
+                half_width: half_width_phase,
+                per_px: phase_per_px,
+            };
+            let refit = refit_band(
+                &normalised,
+                &signal,
+                BandInputs {
+                    phase: &phase,
+                    amplitude: &amplitude,
+                    fit_error: &fit_error,
+                    cut: &cuts.cut,
+                    valid: &valid,
+                },
+                band_phase,
+                fit_window,
+                omega,
+                tuning,
+                &mut absolute,
+            );
+            observer.stage_done("band_refit");
+            refit
+        } else {
+            (phase, valid)
+        };
+    let reached: Vec<bool> = absolute.iter().map(|p| p.is_finite()).collect();
     let fraction: Vec<f32> = absolute
         .par_iter()
         .map(|&p| {
@@ -400,7 +400,7 @@ pub fn decode_tuned(
     }
     observer.stage_done("final");
 
-    // 7. Projector columns.
+    // 8. Projector columns.
     let to_column = (seed.period_px / TAU) as f32;
     let projector_x: Vec<f32> = absolute.par_iter().map(|&p| p * to_column).collect();
     let mask: Vec<f32> = projector_x
@@ -509,6 +509,211 @@ pub fn decode_tuned(
         intermediates,
         report,
     })
+}
+
+/// Where the marker band is in absolute phase (rad).
+#[derive(Debug, Clone, Copy)]
+struct BandPhase {
+    centre: f64,
+    half_width: f64,
+    /// Phase per camera pixel along x (the fraction ramp's width at the band edges).
+    per_px: f64,
+}
+
+/// The first fit's planes [`refit_band`] starts from.
+struct BandInputs<'a> {
+    phase: &'a Plane,
+    amplitude: &'a Plane,
+    fit_error: &'a Plane,
+    cut: &'a [bool],
+    valid: &'a [bool],
+}
+
+/// The band-model refit ([`band`]) after the first unwrapping: every pixel with fringe signal
+/// near the band gets a provisional absolute phase from its unwrapped neighbours (breadth
+/// first), hence its band fraction; the pixels whose windows reach the band are refitted with
+/// the band model and masked again with the new fit error; the refitted pixels that were
+/// unwrapped follow their new phase (or are dropped when it fails the masks), and the new
+/// valid ones are unwrapped from the unwrapped region. Returns the updated wrapped phase and
+/// valid mask; `absolute` (NaN = not unwrapped) is updated in place.
+#[allow(clippy::too_many_arguments)] // one stage's inputs, named at the single call site
+fn refit_band(
+    normalised: &Plane,
+    signal: &[bool],
+    first: BandInputs<'_>,
+    band_phase: BandPhase,
+    fit_window: LowPass,
+    omega: f32,
+    tuning: &SeedTuning,
+    absolute: &mut [f32],
+) -> (Plane, Vec<bool>) {
+    let (w, h) = (first.phase.width, first.phase.height);
+    let n = w * h;
+    // Candidates: signal pixels in the bounding box of the unwrapped pixels within one period
+    // of the band, widened by the fit's reach twice (the refit's windows and their inputs).
+    let near_band = |p: f32| {
+        p.is_finite() && (f64::from(p) - band_phase.centre).abs() < band_phase.half_width + TAU
+    };
+    let (x0, x1, y0, y1) = absolute
+        .par_chunks(w)
+        .enumerate()
+        .map(|(y, row)| {
+            match (
+                row.iter().position(|&p| near_band(p)),
+                row.iter().rposition(|&p| near_band(p)),
+            ) {
+                (Some(a), Some(b)) => (a, b, y, y),
+                _ => (w, 0, h, 0),
+            }
+        })
+        .reduce(
+            || (w, 0, h, 0),
+            |a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)),
+        );
+    if x0 > x1 || y0 > y1 {
+        return (first.phase.clone(), first.valid.to_vec());
+    }
+    let reach = |ws: [usize; 3]| ws.iter().map(|b| b / 2).sum::<usize>();
+    let (mx, my) = (2 * reach(fit_window.x), 2 * reach(fit_window.y));
+    let (x0, x1) = (x0.saturating_sub(mx), (x1 + mx).min(w - 1));
+    let (y0, y1) = (y0.saturating_sub(my), (y1 + my).min(h - 1));
+    let in_box = |i: usize| (x0..=x1).contains(&(i % w)) && (y0..=y1).contains(&(i / w));
+    let candidate: Vec<bool> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            in_box(i) && (absolute[i].is_finite() || (signal[i] && first.phase.data[i].is_finite()))
+        })
+        .collect();
+    let reached_seeds: Vec<(u32, f32)> = absolute
+        .iter()
+        .enumerate()
+        .filter(|(i, p)| p.is_finite() && in_box(*i))
+        .map(|(i, &p)| (i as u32, p))
+        .collect();
+    let no_cuts = vec![false; n];
+    let provisional =
+        unwrap::unwrap_from_seeds(first.phase, &candidate, &no_cuts, &reached_seeds, None);
+    let fraction: Vec<f32> = provisional
+        .phase
+        .data
+        .par_iter()
+        .map(|&p| {
+            if p.is_finite() {
+                marker::band_fraction(
+                    f64::from(p),
+                    band_phase.centre,
+                    band_phase.half_width,
+                    band_phase.per_px,
+                )
+            } else {
+                f32::NAN
+            }
+        })
+        .collect();
+    let weight: Vec<bool> = fraction.par_iter().map(|f| f.is_finite()).collect();
+    let refit = band::refit_with_band_model(
+        normalised,
+        &weight,
+        first.phase,
+        &fraction,
+        fit_window,
+        tuning.band_refit_iterations,
+    );
+    let touched: Vec<bool> = refit.phase.data.par_iter().map(|p| p.is_finite()).collect();
+    let pick = |new: &Plane, old: &Plane| Plane {
+        width: w,
+        height: h,
+        data: new
+            .data
+            .par_iter()
+            .zip(&old.data)
+            .map(|(&a, &b)| if a.is_finite() { a } else { b })
+            .collect(),
+    };
+    let phase = pick(&refit.phase, first.phase);
+    let fit_error = pick(&refit.fit_error, first.fit_error);
+    let valid = phase_masks(signal, &phase, first.amplitude, &fit_error, omega, tuning);
+    // Unwrapped refitted pixels follow their new phase (the refit moves it by far less than
+    // π) or drop out; then the new valid pixels are unwrapped from the unwrapped region.
+    for i in 0..n {
+        if touched[i] && absolute[i].is_finite() {
+            absolute[i] = if valid[i] {
+                absolute[i] + wrap(phase.data[i] - wrap(absolute[i]))
+            } else {
+                f32::NAN
+            };
+        }
+    }
+    let seeds: Vec<(u32, f32)> = absolute
+        .iter()
+        .enumerate()
+        .filter(|(i, p)| p.is_finite() && in_box(*i))
+        .map(|(i, &p)| (i as u32, p))
+        .collect();
+    let grown = unwrap::unwrap_from_seeds(&phase, &valid, first.cut, &seeds, None);
+    for ((a, &g), &t) in absolute.iter_mut().zip(&grown.phase.data).zip(&touched) {
+        if t && !a.is_finite() && g.is_finite() {
+            *a = g;
+        }
+    }
+    (phase, valid)
+}
+
+/// The pixels whose phase is trusted: fringe signal, a finite phase and amplitude, a local
+/// fit error within [`SeedTuning::max_fit_error`], a plausible local frequency (`omega` is the
+/// global `2π/λ_cam`) and no large vertical phase step to a neighbour.
+fn phase_masks(
+    signal: &[bool],
+    phase: &Plane,
+    amplitude: &Plane,
+    fit_error: &Plane,
+    omega: f32,
+    tuning: &SeedTuning,
+) -> Vec<bool> {
+    let (w, n) = (phase.width, phase.data.len());
+    let (flo, fhi) = tuning.local_frequency_range;
+    let fmax = (fhi * omega).min(0.8 * std::f32::consts::PI);
+    let fit_ok: Vec<bool> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            signal[i]
+                && phase.data[i].is_finite()
+                && amplitude.data[i].is_finite()
+                && fit_error.data[i] <= tuning.max_fit_error
+        })
+        .collect();
+    let frequency_ok: Vec<bool> = if flo.is_finite() || fhi.is_finite() {
+        (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let x = i % w;
+                if !fit_ok[i] || x == 0 || x + 1 >= w || !fit_ok[i - 1] || !fit_ok[i + 1] {
+                    return fit_ok[i];
+                }
+                let f = 0.5 * wrap(phase.data[i + 1] - phase.data[i - 1]);
+                f >= flo * omega && f <= fmax
+            })
+            .collect()
+    } else {
+        fit_ok
+    };
+    if tuning.max_phase_step_y.is_finite() {
+        // Occlusion steps (chin over neck, nose over cheek) shift the fringes between two rows
+        // without leaving a residue: mask both sides of a large vertical phase step.
+        let step = |i: usize, j: usize| {
+            frequency_ok[i]
+                && frequency_ok[j]
+                && wrap(phase.data[j] - phase.data[i]).abs() > tuning.max_phase_step_y
+        };
+        (0..n)
+            .into_par_iter()
+            .map(|i| {
+                frequency_ok[i] && !(i >= w && step(i - w, i)) && !(i + w < n && step(i, i + w))
+            })
+            .collect()
+    } else {
+        frequency_ok
+    }
 }
 
 #[cfg(test)]

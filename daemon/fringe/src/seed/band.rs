@@ -1,0 +1,350 @@
+//! Stage 6b: the marker band modelled instead of masked.
+//!
+//! Inside an added marker band the projector shows `½·main + ½·marker`: the main grating at
+//! half amplitude on an offset that follows the marker grating along y. The first local fit
+//! ([`super::gabor::refine_phase_by_local_fit`]) assumes one offset and one amplitude per
+//! window, so every window that straddles a band edge sees an amplitude and an offset step and
+//! its phase is biased (the band's median column error was 0.41 px against 0.05 px
+//! elsewhere), or its fit error is high and the pixel is masked. Once the absolute phase is
+//! known the band's position is known too (`|Φ − Φ_c| < π·w/λ`), so the refit here fits
+//!
+//! `s(x) ≈ c₀ + g(x)·(p cos Φ̂ + q sin Φ̂) + c_f·f(x)`
+//!
+//! in each window, with `f` the pixel's fraction inside the band and `g = 1 − f/2` the main
+//! grating's relative amplitude: four unknowns, the band's own offset `c_f` (the marker grating
+//! changes little across a window's few rows) included. Outside the band (`f = 0`) it is the
+//! first fit again. A slope of the band's offset along x (the marker's projector row changes
+//! along x on a tilted surface) is not modelled: odd about the band's centre, it is nearly
+//! collinear with `sin Φ` there, and fitting it (measured on the simulated face) made the
+//! band's phase noisier and its gross errors more numerous (949 → 1690 pixels > 2 mm). The phase correction is `ε = atan2(−q, p)` (`Φ = Φ̂ + ε`), iterated like
+//! the first fit, and the fit error (residual RMS over the carrier's RMS in the window) is
+//! recomputed with the band model, so band pixels masked only for the marker's residual come
+//! back.
+
+use super::filter::{LowPass, Plane, box_cascade_kernel, box_cascade_row, separable_filter};
+use super::gabor::MIN_SUPPORT;
+use rayon::prelude::*;
+
+/// Result of [`refit_with_band_model`]: planes of the whole image, NaN where not refitted.
+#[derive(Debug, Clone)]
+pub struct BandRefit {
+    /// Wrapped phase (rad) of the pixels whose window touches the band.
+    pub phase: Plane,
+    /// Fit error (residual RMS / carrier RMS) of those pixels under the band model.
+    pub fit_error: Plane,
+}
+
+/// Regressors: `[1, g cos Φ̂, g sin Φ̂, f]`.
+const REGRESSORS: usize = 4;
+/// Moments per pixel: the 10 products `r_i r_j` (i ≤ j), the 4 products `s r_i` and `s²`.
+const MOMENTS: usize = REGRESSORS * (REGRESSORS + 1) / 2 + REGRESSORS + 1;
+
+/// Windows whose weighted band fraction `Σ m f / Σ m` is below this are left to the first fit.
+const MIN_BAND_SHARE: f32 = 1e-3;
+
+/// Refits the phase of every pixel whose window reaches the band (`fraction > 0` somewhere in
+/// it) with the band model (module docs). `weight` marks the pixels that take part,
+/// `initial_phase` is their current wrapped phase, `fraction` their band fraction (0..1).
+/// Work is confined to the bounding box of the band's weighted pixels plus the window's reach.
+pub fn refit_with_band_model(
+    signal: &Plane,
+    weight: &[bool],
+    initial_phase: &Plane,
+    fraction: &[f32],
+    envelope: LowPass,
+    iterations: usize,
+) -> BandRefit {
+    let (w, h) = (signal.width, signal.height);
+    let mut out = BandRefit {
+        phase: Plane::filled(w, h, f32::NAN),
+        fit_error: Plane::filled(w, h, f32::NAN),
+    };
+    let usable = |i: usize| {
+        weight[i]
+            && signal.data[i].is_finite()
+            && initial_phase.data[i].is_finite()
+            && fraction[i].is_finite()
+    };
+    let (x0, x1, y0, y1) = (0..h)
+        .into_par_iter()
+        .map(|y| {
+            let band = |x: usize| usable(y * w + x) && fraction[y * w + x] > 0.0;
+            match ((0..w).find(|&x| band(x)), (0..w).rev().find(|&x| band(x))) {
+                (Some(a), Some(b)) => (a, b, y, y),
+                _ => (w, 0, h, 0),
+            }
+        })
+        .reduce(
+            || (w, 0, h, 0),
+            |a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)),
+        );
+    if x0 > x1 || y0 > y1 {
+        return out;
+    }
+    // Outputs: windows reaching the band (one reach); inputs: their windows (two reaches).
+    let reach = |ws: [usize; 3]| ws.iter().map(|b| b / 2).sum::<usize>();
+    let (mx, my) = (2 * reach(envelope.x), 2 * reach(envelope.y));
+    let (x0, x1) = (x0.saturating_sub(mx), (x1 + mx).min(w - 1));
+    let (y0, y1) = (y0.saturating_sub(my), (y1 + my).min(h - 1));
+    let (cw, ch) = (x1 - x0 + 1, y1 - y0 + 1);
+    let idx = |k: usize| (y0 + k / cw) * w + x0 + k % cw;
+    // Per crop pixel: (signal, f, g) or None when it does not take part.
+    let inputs: Vec<Option<[f32; 3]>> = (0..cw * ch)
+        .into_par_iter()
+        .map(|k| {
+            let i = idx(k);
+            usable(i).then(|| {
+                let f = fraction[i].clamp(0.0, 1.0);
+                [signal.data[i], f, 1.0 - 0.5 * f]
+            })
+        })
+        .collect();
+    let mut carrier: Vec<[f32; 2]> = (0..cw * ch)
+        .into_par_iter()
+        .map(|k| {
+            let (s, c) = initial_phase.data[idx(k)].sin_cos();
+            if c.is_finite() { [c, s] } else { [1.0, 0.0] }
+        })
+        .collect();
+    let kernel_y = box_cascade_kernel(envelope.y);
+    let mut fits = vec![None::<BandFit>; cw * ch];
+    for _ in 0..iterations.max(1) {
+        separable_filter(
+            cw,
+            ch,
+            &kernel_y,
+            &mut fits,
+            cw,
+            |y, row: &mut [[f32; MOMENTS]]| {
+                let (inputs, carrier) = (
+                    &inputs[y * cw..(y + 1) * cw],
+                    &carrier[y * cw..(y + 1) * cw],
+                );
+                for ((mo, input), u) in row.iter_mut().zip(inputs).zip(carrier) {
+                    *mo = match *input {
+                        Some([s, f, g]) => moments([1.0, g * u[0], g * u[1], f], s),
+                        None => [0.0; MOMENTS],
+                    };
+                }
+                box_cascade_row(row, &mut Vec::new(), envelope.x);
+            },
+            |y, moments, out| {
+                let inputs = &inputs[y * cw..(y + 1) * cw];
+                for ((o, mo), input) in out.iter_mut().zip(moments).zip(inputs) {
+                    *o = None;
+                    if input.is_none() || mo[0] < MIN_SUPPORT || mo[3] < MIN_BAND_SHARE * mo[0] {
+                        continue;
+                    }
+                    *o = solve_band_window(mo);
+                }
+            },
+        );
+        carrier.par_iter_mut().zip(&fits).for_each(|(u, fit)| {
+            if let Some(fit) = fit {
+                // u · e^{iε} with e^{iε} = (p − i q)/|p − i q|.
+                let (er, ei) = (fit.p / fit.amplitude, -fit.q / fit.amplitude);
+                let (vr, vi) = (u[0] * er - u[1] * ei, u[0] * ei + u[1] * er);
+                let n = (vr * vr + vi * vi).sqrt();
+                if n > 0.0 {
+                    *u = [vr / n, vi / n];
+                }
+            }
+        });
+    }
+    for (k, fit) in fits.iter().enumerate() {
+        if let Some(fit) = fit {
+            let i = idx(k);
+            let u = carrier[k];
+            out.phase.data[i] = super::filter::fast_atan2(u[1], u[0]);
+            out.fit_error.data[i] = fit.fit_error;
+        }
+    }
+    out
+}
+
+/// The window moments of one pixel with regressors `r` and signal `s`: the products
+/// `r_i r_j` (i ≤ j, row by row), then `s r_i`, then `s²`.
+#[inline]
+fn moments(r: [f32; REGRESSORS], s: f32) -> [f32; MOMENTS] {
+    let mut m = [0.0f32; MOMENTS];
+    let mut k = 0;
+    for i in 0..REGRESSORS {
+        for j in i..REGRESSORS {
+            m[k] = r[i] * r[j];
+            k += 1;
+        }
+    }
+    for (i, &ri) in r.iter().enumerate() {
+        m[k + i] = s * ri;
+    }
+    m[MOMENTS - 1] = s * s;
+    m
+}
+
+/// Index of `r_i r_j` in [`moments`].
+const fn product_index(i: usize, j: usize) -> usize {
+    let (i, j) = if i <= j { (i, j) } else { (j, i) };
+    // Rows 0..i hold REGRESSORS, REGRESSORS − 1, … products.
+    i * REGRESSORS - i * i.saturating_sub(1) / 2 + (j - i)
+}
+
+/// One window's band-model fit.
+#[derive(Debug, Clone, Copy)]
+struct BandFit {
+    /// `g cos Φ̂` and `g sin Φ̂` coefficients.
+    p: f32,
+    q: f32,
+    /// `√(p² + q²)`, > 0.
+    amplitude: f32,
+    /// Residual RMS over the window's carrier RMS `a·√(Σ m g² / 2 Σ m)`.
+    fit_error: f32,
+}
+
+/// Solves the 4×4 normal equations of a window; when the band fraction is (nearly) constant
+/// over the window, `f` is collinear with the offset and the 3×3 system without
+/// them is solved instead. `None` when even that is ill-conditioned (too little of a fringe in
+/// the window).
+fn solve_band_window(mo: &[f32; MOMENTS]) -> Option<BandFit> {
+    const R: usize = REGRESSORS;
+    let mut a = [[0.0f64; R]; R];
+    for (i, row) in a.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = f64::from(mo[product_index(i, j)]);
+        }
+    }
+    let first_rhs = R * (R + 1) / 2;
+    let mut rhs = [0.0f64; R];
+    for (i, r) in rhs.iter_mut().enumerate() {
+        *r = f64::from(mo[first_rhs + i]);
+    }
+    let m0 = a[0][0];
+    let theta = cholesky_solve(&a, &rhs, R).or_else(|| cholesky_solve(&a, &rhs, 3))?;
+    let (p, q) = (theta[1], theta[2]);
+    let amplitude = (p * p + q * q).sqrt();
+    if amplitude.is_nan() || amplitude <= 0.0 {
+        return None;
+    }
+    let explained: f64 = theta.iter().zip(&rhs).map(|(t, r)| t * r).sum();
+    let residual_ms = ((f64::from(mo[MOMENTS - 1]) - explained) / m0).max(0.0);
+    // Σ m g² = Σ m (g² cos² + g² sin²).
+    let carrier_ms = 0.5 * amplitude * amplitude * (a[1][1] + a[2][2]) / m0;
+    Some(BandFit {
+        p: p as f32,
+        q: q as f32,
+        amplitude: amplitude as f32,
+        fit_error: (residual_ms / carrier_ms).sqrt() as f32,
+    })
+}
+
+/// Solves the leading `n × n` block of `a θ = rhs` by Cholesky (f64); the other entries of
+/// `θ` are 0. `None` when a pivot is small against its diagonal entry (near collinear).
+#[allow(clippy::needless_range_loop)] // triangular index arithmetic reads clearer with indices
+fn cholesky_solve<const R: usize>(a: &[[f64; R]; R], rhs: &[f64; R], n: usize) -> Option<[f64; R]> {
+    let mut l = [[0.0f64; R]; R];
+    for j in 0..n {
+        let mut d = a[j][j];
+        for k in 0..j {
+            d -= l[j][k] * l[j][k];
+        }
+        if !(d > 1e-4 * a[j][j] && a[j][j] > 1e-6 * a[0][0]) {
+            return None;
+        }
+        l[j][j] = d.sqrt();
+        for i in j + 1..n {
+            let mut v = a[i][j];
+            for k in 0..j {
+                v -= l[i][k] * l[j][k];
+            }
+            l[i][j] = v / l[j][j];
+        }
+    }
+    let mut z = [0.0f64; R];
+    for i in 0..n {
+        let mut v = rhs[i];
+        for k in 0..i {
+            v -= l[i][k] * z[k];
+        }
+        z[i] = v / l[i][i];
+    }
+    let mut theta = [0.0f64; R];
+    for i in (0..n).rev() {
+        let mut v = z[i];
+        for k in i + 1..n {
+            v -= l[k][i] * theta[k];
+        }
+        theta[i] = v / l[i][i];
+    }
+    Some(theta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::seed::gabor::{refine_phase_by_local_fit, wrap};
+    use std::f64::consts::TAU;
+
+    /// An added band (columns 100..122 of a 12 px-period ramp) with the marker grating along
+    /// y: the band model recovers the phase at the band's edges where the plain fit is biased.
+    #[test]
+    fn band_model_removes_the_band_edge_bias() {
+        let (w, h) = (240, 64);
+        let period = 11.0;
+        let (b0, b1) = (100.0, 122.0);
+        let mut s = Plane::filled(w, h, 0.0);
+        let mut truth = Plane::filled(w, h, 0.0);
+        let mut fraction = vec![0.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let xf = x as f64;
+                let phi = TAU * xf / period + 0.4;
+                let main = 0.5 + 0.5 * phi.cos();
+                let inside = (b0..b1).contains(&xf);
+                let marker = 0.5 + 0.5 * (TAU * y as f64 / 40.0).cos();
+                let v = if inside {
+                    0.5 * main + 0.5 * marker
+                } else {
+                    main
+                };
+                let i = y * w + x;
+                s.data[i] = (0.6 * v) as f32;
+                truth.data[i] = wrap(phi as f32);
+                fraction[i] = if inside { 1.0 } else { 0.0 };
+            }
+        }
+        let env = LowPass::gaussian(0.75 * period, 1.5);
+        let weight = vec![true; w * h];
+        let plain = refine_phase_by_local_fit(&s, &weight, &truth, env, 2);
+        let band = refit_with_band_model(&s, &weight, &truth, &fraction, env, 2);
+        let worst = |p: &Plane| {
+            let mut e = 0.0f32;
+            for y in 10..h - 10 {
+                for x in 80..142 {
+                    let v = p.at(x, y);
+                    if v.is_finite() {
+                        e = e.max(wrap(v - truth.at(x, y)).abs());
+                    }
+                }
+            }
+            e
+        };
+        let (before, after) = (worst(&plain.phase), worst(&band.phase));
+        assert!(
+            after < 0.02 && after < 0.2 * before,
+            "band edge phase error {after} rad with the band model, {before} rad without \
+             (want < 0.02 rad and a fifth)"
+        );
+        let refitted = (0..w * h)
+            .filter(|&i| band.phase.data[i].is_finite())
+            .count();
+        assert!(refitted > 0 && band.phase.at(20, 30).is_nan());
+        // The marker grating's change along y inside a window (σ_y 1.5 rows, period 40
+        // rows) is the only unmodelled part: residual ≈ 0.22 carrier RMS at its steepest.
+        let fe = (0..h)
+            .map(|y| band.fit_error.at(111, y))
+            .fold(0.0f32, f32::max);
+        assert!(
+            fe < 0.3,
+            "band model fit error {fe} inside the band (limit 0.3)"
+        );
+    }
+}
