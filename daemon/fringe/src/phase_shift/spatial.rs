@@ -127,16 +127,46 @@ pub(super) fn spatial_mask(
         });
     }
     let planes: Vec<(&[f32], f32)> = axes.iter().map(|(c, p)| (&**c, *p)).collect();
-    for _ in 0..MAX_CONTINUATION_PASSES {
-        let pass = mask_pass(mask, w, |before, x, y| {
-            planes.iter().all(|&(coords, pitch)| {
-                NON_COLLINEAR[usize::from(support(coords, before, pitch, w, h, x, y))]
-            })
-        });
-        removed += pass;
-        if pass == 0 {
+    // The first continuation pass looks at every pixel, a row and a direction at a time (so
+    // it vectorises); a pixel's support depends only on pixels up to 2 px away, so later
+    // passes only look again around the pixels the previous pass removed.
+    let mut last = continuation_first_pass(&planes, mask, w);
+    removed += last.len();
+    let mut seen = vec![0u8; mask.len()];
+    for pass in 1..MAX_CONTINUATION_PASSES {
+        if last.is_empty() {
             break;
         }
+        // Marks are the pass number (MAX_CONTINUATION_PASSES < 256), so no clearing.
+        let mark = pass as u8;
+        let mut candidates = Vec::new();
+        for &i in &last {
+            let (x, y) = (i % w, i / w);
+            for yy in y.saturating_sub(2)..(y + 3).min(h) {
+                for q in yy * w + x.saturating_sub(2)..yy * w + (x + 3).min(w) {
+                    if mask[q] != 0.0 && seen[q] != mark {
+                        seen[q] = mark;
+                        candidates.push(q);
+                    }
+                }
+            }
+        }
+        // Jacobi order, as the first pass: decide every candidate on the mask before this
+        // pass, then clear.
+        let mask_before: &[f32] = mask;
+        last = candidates
+            .into_iter()
+            .filter(|&q| {
+                let (x, y) = (q % w, q / w);
+                !planes.iter().all(|&(coords, pitch)| {
+                    NON_COLLINEAR[usize::from(support(coords, mask_before, pitch, w, h, x, y))]
+                })
+            })
+            .collect();
+        for &q in &last {
+            mask[q] = 0.0;
+        }
+        removed += last.len();
     }
     for (coords, _) in axes.iter_mut() {
         coords
@@ -171,6 +201,87 @@ where
             removed
         })
         .sum()
+}
+
+/// The first continuation pass over every decoded pixel (rows in parallel): clears those
+/// that do not continue a smooth surface in two non-collinear directions on every axis, as
+/// [`support`] decides on the mask before the pass; returns their indices.
+fn continuation_first_pass(planes: &[(&[f32], f32)], mask: &mut [f32], w: usize) -> Vec<usize> {
+    let before = mask.to_vec();
+    let h = mask.len() / w.max(1);
+    let removed: Vec<Vec<usize>> = mask
+        .par_chunks_mut(w)
+        .enumerate()
+        .map(|(y, row)| {
+            let mut keep = vec![true; w];
+            let mut bits = vec![0u8; w];
+            for &(coords, pitch) in planes {
+                support_row(coords, &before, pitch, w, h, y, &mut bits);
+                for (k, &b) in keep.iter_mut().zip(&bits) {
+                    *k &= NON_COLLINEAR[usize::from(b)];
+                }
+            }
+            let mut removed = Vec::new();
+            for (x, (m, &k)) in row.iter_mut().zip(&keep).enumerate() {
+                if *m != 0.0 && !k {
+                    *m = 0.0;
+                    removed.push(y * w + x);
+                }
+            }
+            removed
+        })
+        .collect();
+    removed.concat()
+}
+
+/// [`support`] for every pixel of row `y` into `bits`, one direction at a time over the row.
+fn support_row(
+    coords: &[f32],
+    mask: &[f32],
+    pitch: f32,
+    w: usize,
+    h: usize,
+    y: usize,
+    bits: &mut [u8],
+) {
+    let (max_step, max_second) = continuation_bounds(pitch);
+    let bits = &mut bits[..w];
+    bits.fill(0);
+    let centre = &coords[y * w..(y + 1) * w];
+    for (i, &(dx, dy)) in DIRECTIONS.iter().enumerate() {
+        let (Some(y1), Some(y2)) = (
+            y.checked_add_signed(dy).filter(|&v| v < h),
+            y.checked_add_signed(2 * dy).filter(|&v| v < h),
+        ) else {
+            continue;
+        };
+        // Pixels x whose neighbours x + dx and x + 2dx are inside the row.
+        let lo = (-2 * dx).max(0) as usize;
+        let hi = w.saturating_sub((2 * dx).max(0) as usize);
+        if lo >= hi {
+            continue;
+        }
+        let shifted = |row: usize, by: isize| {
+            let start = (row * w + lo).wrapping_add_signed(by);
+            start..start + (hi - lo)
+        };
+        let (c1, m1) = (&coords[shifted(y1, dx)], &mask[shifted(y1, dx)]);
+        let (c2, m2) = (&coords[shifted(y2, 2 * dx)], &mask[shifted(y2, 2 * dx)]);
+        let bit = 1u8 << i;
+        for ((((b, &c0), (&c1, &m1)), &c2), &m2) in bits[lo..hi]
+            .iter_mut()
+            .zip(&centre[lo..hi])
+            .zip(c1.iter().zip(m1))
+            .zip(c2)
+            .zip(m2)
+        {
+            let step = c1 - c0;
+            let second = c2 - 2.0 * c1 + c0;
+            let ok =
+                (m1 != 0.0) & (m2 != 0.0) & (step.abs() < max_step) & (second.abs() < max_second);
+            *b |= if ok { bit } else { 0 };
+        }
+    }
 }
 
 /// Whether pixel `(x, y)` has an undecoded 8-neighbour or lies on the image border.
@@ -360,6 +471,65 @@ mod tests {
         (0..w * h)
             .map(|i| 3.0 + 1.2 * (i % w) as f32 + 0.4 * (i / w) as f32)
             .collect()
+    }
+
+    #[test]
+    fn incremental_passes_equal_full_passes() {
+        // A ramp with scattered pixels one period off, lines and clusters of them (which lose
+        // support over several passes), holes, and a second axis.
+        let (w, h) = (67, 41);
+        let mut columns = ramp(w, h);
+        let mut rows: Vec<f32> = (0..w * h).map(|i| 0.9 * (i / w) as f32).collect();
+        let mut mask = vec![1.0f32; w * h];
+        let mut state = 12345u32;
+        let mut next = || {
+            state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            state >> 8
+        };
+        for i in 0..w * h {
+            match next() % 23 {
+                0 => columns[i] += 12.8,
+                1 => rows[i] -= 12.8,
+                2 => mask[i] = 0.0,
+                3 => columns[i] += 2.5,
+                _ => {}
+            }
+        }
+        for i in 0..w * h {
+            if mask[i] == 0.0 {
+                columns[i] = f32::NAN;
+                rows[i] = f32::NAN;
+            }
+        }
+        let modulation: Vec<f32> = (0..w * h).map(|i| 0.05 + (i % 5) as f32 * 0.02).collect();
+        // Reference: every pass over every pixel.
+        let mut reference = mask.clone();
+        let mut reference_removed = mask_pass(&mut reference, w, |before, x, y| {
+            modulation[y * w + x] >= 0.08 || !on_edge(before, w, h, x, y)
+        });
+        let planes: [(&[f32], f32); 2] = [(&columns, 12.8), (&rows, 12.8)];
+        for _ in 0..MAX_CONTINUATION_PASSES {
+            let pass = mask_pass(&mut reference, w, |before, x, y| {
+                planes.iter().all(|&(c, pitch)| {
+                    NON_COLLINEAR[usize::from(support(c, before, pitch, w, h, x, y))]
+                })
+            });
+            reference_removed += pass;
+            if pass == 0 {
+                break;
+            }
+        }
+        let (mut c, mut r) = (columns.clone(), rows.clone());
+        let removed = spatial_mask(
+            &mut [(&mut c, 12.8), (&mut r, 12.8)],
+            &mut mask,
+            &modulation,
+            0.08,
+            w,
+        );
+        assert_eq!(mask, reference);
+        assert_eq!(removed, reference_removed);
+        assert!(removed > 100, "{removed}");
     }
 
     #[test]
