@@ -3,16 +3,20 @@
 //! preview), `mask.png`,
 //! `texture.png`, `mesh.glb`, `mesh.ply` (off by default, see [`OutputSet`]), `pattern.json`,
 //! `calibration.json`, `report.json`. OBJ/VRML and the decoder intermediates are left to
-//! `rigd reconstruct`. Frames are encoded while the later slides are grabbed
-//! ([`FrameEncodings`]), the other files in parallel once the reconstruction is done.
+//! `rigd reconstruct`. Every file is encoded straight into the store's sink (hashed and
+//! written as it is produced) and fsynced by the thread that wrote it: frames while the later
+//! slides are grabbed ([`FrameWriters`]), the depth map's files while the mesh is built, the
+//! GLB once it is ([`write_outputs`]).
 
 use image::ImageEncoder;
 use rig_fringe::{IntermediateKind, PatternDescription, StageObserver};
 use rig_hal::{Clock, Frame, MonoTime, Pixels};
-use rig_recon::Reconstruction;
 use rig_recon::export::ply::PlyContent;
 use rig_recon::output::StageTiming;
-use std::io::Cursor;
+use rig_recon::{DepthMap, Mesh, Reconstruction};
+use rig_store::{FileSink, StagedCapture, WrittenFile};
+use std::io::{Cursor, Write};
+use std::sync::Arc;
 
 /// Times the reconstruction stages with a [`Clock`].
 pub struct StageClock<'a> {
@@ -48,35 +52,38 @@ impl StageObserver for StageClock<'_> {
     }
 }
 
-/// A PNG of `data` (`width × height` pixels of `colour`), fast compression: captures are
-/// written on the trigger-to-stored path.
+/// `data` (`width × height` pixels of `colour`) as PNG into `out`, fast compression: captures
+/// are written on the trigger-to-stored path.
 fn png(
+    out: impl std::io::Write,
     width: u32,
     height: u32,
     data: &[u8],
     colour: image::ExtendedColorType,
-) -> Result<Vec<u8>, String> {
-    let mut out = Vec::new();
+) -> Result<(), String> {
     image::codecs::png::PngEncoder::new_with_quality(
-        &mut out,
+        out,
         image::codecs::png::CompressionType::Fast,
         image::codecs::png::FilterType::Sub,
     )
     .write_image(data, width, height, colour)
-    .map_err(|e| e.to_string())?;
-    Ok(out)
+    .map_err(|e| e.to_string())
 }
 
-fn png_gray8(width: u32, height: u32, data: &[u8]) -> Result<Vec<u8>, String> {
-    png(width, height, data, image::ExtendedColorType::L8)
-}
-
-fn png_frame(frame: &Frame) -> Result<Vec<u8>, String> {
+fn png_frame(frame: &Frame, out: impl std::io::Write) -> Result<(), String> {
     match &frame.pixels {
-        Pixels::Gray8(v) => png_gray8(frame.width, frame.height, v),
+        Pixels::Gray8(v) => png(
+            out,
+            frame.width,
+            frame.height,
+            v,
+            image::ExtendedColorType::L8,
+        ),
         Pixels::Gray16(v) => {
+            // PNG stores 16-bit samples big-endian; the encoder takes native-endian bytes.
             let bytes: Vec<u8> = v.iter().flat_map(|p| p.to_ne_bytes()).collect();
             png(
+                out,
                 frame.width,
                 frame.height,
                 &bytes,
@@ -149,146 +156,258 @@ impl OutputSet {
     }
 }
 
-/// The raw frames' PNGs, encoded on background threads as the frames are kept (while the
-/// next slides are shown and grabbed), collected when the capture is stored.
+/// What writing one file of a capture cost, kept in its `capture.json` (`files_ms`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FileTiming {
+    /// Name inside the capture.
+    pub file: String,
+    /// Size (bytes).
+    pub bytes: u64,
+    /// Encoding, hashing and writing to the page cache (ms).
+    pub write_ms: f64,
+    /// Its fsync (ms).
+    pub fsync_ms: f64,
+}
+
+/// A file written and fsynced, to hand back to its staged capture, with its cost.
+#[derive(Debug)]
+pub struct FinishedFile {
+    /// For [`StagedCapture::add_written`].
+    pub written: WrittenFile,
+    /// What it cost.
+    pub timing: FileTiming,
+}
+
+/// Encodes into `sink` (`encode`), then fsyncs it, timing both with `clock`.
+fn write_through(
+    sink: Result<FileSink, String>,
+    clock: &dyn Clock,
+    encode: impl FnOnce(&mut FileSink) -> Result<(), String>,
+) -> Result<FinishedFile, String> {
+    let mut sink = sink?;
+    let name = sink.name().to_string();
+    let started = clock.now();
+    encode(&mut sink).map_err(|e| format!("writing {name}: {e}"))?;
+    let encoded = clock.now();
+    let written = sink.finish().map_err(|e| e.to_string())?;
+    let synced = clock.now();
+    Ok(FinishedFile {
+        timing: FileTiming {
+            file: name,
+            bytes: written.entry().size,
+            write_ms: encoded.since(started).as_secs_f64() * 1e3,
+            fsync_ms: synced.since(encoded).as_secs_f64() * 1e3,
+        },
+        written,
+    })
+}
+
+/// Creates `name` in `staged`; the error as text (it surfaces when the capture is stored).
+fn sink(staged: &mut StagedCapture, name: &str) -> Result<FileSink, String> {
+    staged.create_file(name, None).map_err(|e| e.to_string())
+}
+
+/// The raw frames, each PNG-encoded, written and fsynced on a background thread as soon as it
+/// is kept (while the next slides are shown and grabbed); collected when the capture is
+/// stored.
 #[derive(Debug, Default)]
-pub struct FrameEncodings {
-    pending: Vec<(usize, Encoding)>,
+pub struct FrameWriters {
+    pending: Vec<(usize, Writing)>,
 }
 
 #[derive(Debug)]
-enum Encoding {
-    Running(std::thread::JoinHandle<Result<Vec<u8>, String>>),
-    Done(Result<Vec<u8>, String>),
+enum Writing {
+    Running(std::thread::JoinHandle<Result<FinishedFile, String>>),
+    Done(Result<FinishedFile, String>),
 }
 
-impl FrameEncodings {
-    /// Starts encoding slide `step`'s frame.
-    pub fn start(&mut self, step: usize, frame: Frame) {
-        let frame = std::sync::Arc::new(frame);
-        let for_thread = frame.clone();
-        let encoding = match std::thread::Builder::new()
+impl FrameWriters {
+    /// Starts writing slide `step`'s frame as `frames/NNN.png` into `staged`.
+    pub fn start(
+        &mut self,
+        staged: &mut StagedCapture,
+        step: usize,
+        frame: Frame,
+        clock: Arc<dyn Clock>,
+    ) {
+        let sink = sink(staged, &format!("frames/{step:03}.png"));
+        let writing = match std::thread::Builder::new()
             .name("rigd-frame-png".into())
-            .spawn(move || png_frame(&for_thread))
+            .spawn(move || write_through(sink, clock.as_ref(), |out| png_frame(&frame, out)))
         {
-            Ok(handle) => Encoding::Running(handle),
-            // No thread to spare: encode here, in the capture loop.
-            Err(_) => Encoding::Done(png_frame(&frame)),
+            Ok(handle) => Writing::Running(handle),
+            // The capture then fails to store (its folder goes with it).
+            Err(e) => Writing::Done(Err(format!("cannot start a frame writer: {e}"))),
         };
-        self.pending.push((step, encoding));
+        self.pending.push((step, writing));
     }
 
-    /// Drops every encoding (a failed capture); running ones finish on their own.
+    /// Drops every writer (a failed capture, whose folder goes); running ones finish on
+    /// their own.
     pub fn clear(&mut self) {
         self.pending.clear();
     }
 
-    /// Waits for every encoding: `(frames/NNN.png, bytes)` by slide.
-    pub fn finish(&mut self) -> Result<Vec<(String, Vec<u8>)>, String> {
+    /// Waits for every writer, by slide.
+    pub fn finish(&mut self) -> Vec<Result<FinishedFile, String>> {
         let mut pending = std::mem::take(&mut self.pending);
         pending.sort_by_key(|(step, _)| *step);
         pending
             .into_iter()
-            .map(|(step, encoding)| {
-                let bytes = match encoding {
-                    Encoding::Running(handle) => handle
-                        .join()
-                        .map_err(|_| format!("encoding frame {step} panicked"))??,
-                    Encoding::Done(result) => result?,
-                };
-                Ok((format!("frames/{step:03}.png"), bytes))
+            .map(|(step, writing)| match writing {
+                Writing::Running(handle) => handle
+                    .join()
+                    .unwrap_or_else(|_| Err(format!("writing frame {step} panicked"))),
+                Writing::Done(result) => result,
             })
             .collect()
     }
 }
 
-/// Encodes every file of a capture but the raw frames (see [`FrameEncodings`]): `(name,
-/// bytes)`. The encoders run in parallel (one scoped thread per file).
-pub fn encode_outputs(
-    rec: &Reconstruction,
+/// Writes the outputs of a capture's depth map into `staged` while `mesh` runs on this
+/// thread: `depth.tiff`, `depth.png`, `mask.png` and `texture.png` each on a thread of its
+/// own from the start, then `mesh.glb` (and `mesh.ply`) once the mesh is there. Each file is
+/// encoded straight into its sink (hashed and written as it is produced) and fsynced by the
+/// thread that wrote it. `pattern.json`, `calibration.json` and `report.json` are left to
+/// the caller (the report needs the finished timings). Returns the mesh and one result per
+/// file.
+pub fn write_outputs<M, E>(
+    staged: &mut StagedCapture,
+    depth: &DepthMap,
     outputs: &OutputSet,
+    clock: &dyn Clock,
+    mesh: impl FnOnce() -> Result<M, E>,
+    mesh_of: impl Fn(&M) -> &Mesh,
+) -> (Result<M, E>, Vec<Result<FinishedFile, String>>) {
+    use CaptureOutput::*;
+    let (w, h) = depth.depth_mm.dimensions();
+    let mut sinks =
+        |output: CaptureOutput, name: &str| outputs.contains(output).then(|| sink(staged, name));
+    let depth_tiff = sinks(Depth, "depth.tiff");
+    let depth_png = sinks(DepthPreview, "depth.png");
+    let mask_png = sinks(Mask, "mask.png");
+    let texture_png = sinks(Texture, "texture.png");
+    let glb = sinks(MeshGlb, "mesh.glb");
+    let ply = sinks(MeshPly, "mesh.ply");
+    let want_texture = texture_png.is_some() || glb.is_some();
+    std::thread::scope(|scope| {
+        let mut jobs = Vec::new();
+        if let Some(sink) = depth_tiff {
+            jobs.push(scope.spawn(move || {
+                write_through(sink, clock, |out| {
+                    out.write_all(&tiff_f32(w, h, depth.depth_mm.as_raw())?)
+                        .map_err(|e| e.to_string())
+                })
+            }));
+        }
+        if let Some(sink) = depth_png {
+            jobs.push(scope.spawn(move || {
+                write_through(sink, clock, |out| {
+                    // The depth as a colour-mapped preview (viridis over the robust range).
+                    let preview =
+                        rig_recon::output::colour_map(&depth.depth_mm, IntermediateKind::Scalar);
+                    png(out, w, h, preview.as_raw(), image::ExtendedColorType::Rgb8)
+                })
+            }));
+        }
+        if let Some(sink) = mask_png {
+            jobs.push(scope.spawn(move || {
+                write_through(sink, clock, |out| {
+                    let mask: Vec<u8> = (0..(w as usize * h as usize))
+                        .map(|i| if depth.measured(i) { 255 } else { 0 })
+                        .collect();
+                    png(out, w, h, &mask, image::ExtendedColorType::L8)
+                })
+            }));
+        }
+        // The texture's PNG, also embedded in the GLB.
+        let texture = want_texture.then(|| {
+            scope.spawn(move || {
+                let bytes = rig_recon::export::texture_png(&depth.decoded.texture)
+                    .map_err(|e| e.to_string())?;
+                let file = texture_png.map(|sink| {
+                    write_through(sink, clock, |out| {
+                        out.write_all(&bytes).map_err(|e| e.to_string())
+                    })
+                });
+                Ok::<_, String>((bytes, file))
+            })
+        });
+        let mesh = mesh();
+        let mut files: Vec<Result<FinishedFile, String>> = Vec::new();
+        let texture = texture.map(|t| {
+            t.join()
+                .unwrap_or_else(|_| Err("encoding the texture panicked".to_owned()))
+        });
+        let texture_bytes = match texture {
+            Some(Ok((bytes, file))) => {
+                files.extend(file);
+                Some(Ok(bytes))
+            }
+            Some(Err(e)) => Some(Err(e)),
+            None => None,
+        };
+        if let Ok(m) = &mesh {
+            let mesh = mesh_of(m);
+            // The mesh lives in this scope only: its writers get a scope of their own.
+            std::thread::scope(|mesh_scope| {
+                let ply_job = ply.map(|sink| {
+                    mesh_scope.spawn(move || {
+                        write_through(sink, clock, |out| {
+                            rig_recon::export::ply::write_ply(mesh, PlyContent::Mesh, out)
+                                .map_err(|e| e.to_string())
+                        })
+                    })
+                });
+                if let Some(sink) = glb {
+                    files.push(match &texture_bytes {
+                        Some(Ok(png)) => write_through(sink, clock, |out| {
+                            rig_recon::export::gltf::write_glb(mesh, png, out)
+                                .map_err(|e| e.to_string())
+                        }),
+                        Some(Err(e)) => Err(e.clone()),
+                        None => Err("no texture for mesh.glb".to_owned()),
+                    });
+                }
+                if let Some(job) = ply_job {
+                    files.push(
+                        job.join()
+                            .unwrap_or_else(|_| Err("writing mesh.ply panicked".to_owned())),
+                    );
+                }
+            });
+        } else if let Some(Err(e)) = &texture_bytes {
+            files.push(Err(e.clone()));
+        }
+        for job in jobs {
+            files.push(
+                job.join()
+                    .unwrap_or_else(|_| Err("an output writer panicked".to_owned())),
+            );
+        }
+        (mesh, files)
+    })
+}
+
+/// `pattern.json`, `calibration.json` and `report.json`: `(name, bytes)`.
+pub fn small_outputs(
+    rec: &Reconstruction,
     pattern: &PatternDescription,
     calibration_json: &str,
     timings: &[StageTiming],
 ) -> Result<Vec<(String, Vec<u8>)>, String> {
-    type Encoder<'s> = Box<dyn FnOnce() -> Result<Vec<(String, Vec<u8>)>, String> + Send + 's>;
-    let (w, h) = rec.depth_mm.dimensions();
-    let mut jobs: Vec<Encoder<'_>> = Vec::new();
-    if outputs.contains(CaptureOutput::Depth) {
-        jobs.push(Box::new(move || {
-            Ok(vec![(
-                "depth.tiff".into(),
-                tiff_f32(w, h, rec.depth_mm.as_raw())?,
-            )])
-        }));
-    }
-    if outputs.contains(CaptureOutput::DepthPreview) {
-        jobs.push(Box::new(move || {
-            // The depth as a colour-mapped preview (viridis over the robust depth range).
-            let preview = rig_recon::output::colour_map(&rec.depth_mm, IntermediateKind::Scalar);
-            Ok(vec![(
-                "depth.png".into(),
-                png(w, h, preview.as_raw(), image::ExtendedColorType::Rgb8)?,
-            )])
-        }));
-    }
-    if outputs.contains(CaptureOutput::Mask) {
-        jobs.push(Box::new(move || {
-            let mask: Vec<u8> = (0..(w as usize * h as usize))
-                .map(|i| if rec.measured(i) { 255 } else { 0 })
-                .collect();
-            Ok(vec![("mask.png".into(), png_gray8(w, h, &mask)?)])
-        }));
-    }
-    let glb = outputs.contains(CaptureOutput::MeshGlb);
-    let texture = outputs.contains(CaptureOutput::Texture);
-    if glb || texture {
-        jobs.push(Box::new(move || {
-            let png =
-                rig_recon::export::texture_png(&rec.decoded.texture).map_err(|e| e.to_string())?;
-            let mut files = Vec::new();
-            if glb {
-                let mut bytes = Vec::new();
-                rig_recon::export::gltf::write_glb(&rec.mesh, &png, &mut bytes)
-                    .map_err(|e| e.to_string())?;
-                files.push(("mesh.glb".into(), bytes));
-            }
-            if texture {
-                files.push(("texture.png".into(), png));
-            }
-            Ok(files)
-        }));
-    }
-    if outputs.contains(CaptureOutput::MeshPly) {
-        jobs.push(Box::new(move || {
-            let mut ply = Vec::new();
-            rig_recon::export::ply::write_ply(&rec.mesh, PlyContent::Mesh, &mut ply)
-                .map_err(|e| e.to_string())?;
-            Ok(vec![("mesh.ply".into(), ply)])
-        }));
-    }
-    let mut files: Vec<(String, Vec<u8>)> = std::thread::scope(|scope| {
-        let handles: Vec<_> = jobs.into_iter().map(|job| scope.spawn(job)).collect();
-        let mut files = Vec::new();
-        for handle in handles {
-            let encoded = handle
-                .join()
-                .map_err(|_| "an output encoder panicked".to_owned())??;
-            files.extend(encoded);
-        }
-        Ok::<_, String>(files)
-    })?;
-    files.push(("pattern.json".into(), pattern.to_json().into_bytes()));
-    files.push((
-        "calibration.json".into(),
-        calibration_json.as_bytes().to_vec(),
-    ));
     let report = rig_recon::output::report_json(rec, timings);
-    files.push((
-        "report.json".into(),
-        serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())?,
-    ));
-    Ok(files)
+    Ok(vec![
+        ("pattern.json".into(), pattern.to_json().into_bytes()),
+        (
+            "calibration.json".into(),
+            calibration_json.as_bytes().to_vec(),
+        ),
+        (
+            "report.json".into(),
+            serde_json::to_vec_pretty(&report).map_err(|e| e.to_string())?,
+        ),
+    ])
 }
 
 /// A live-preview depth map, ready for the event stream.
@@ -339,7 +458,14 @@ pub fn preview_png(depth_mm: &rig_fringe::GrayF32, shrink: u32) -> Result<Previe
     let small = rig_fringe::GrayF32::from_raw(sw, sh, small)
         .ok_or_else(|| "preview size mismatch".to_owned())?;
     let rgb = rig_recon::output::colour_map(&small, IntermediateKind::Scalar);
-    let bytes = png(sw, sh, rgb.as_raw(), image::ExtendedColorType::Rgb8)?;
+    let mut bytes = Vec::new();
+    png(
+        &mut bytes,
+        sw,
+        sh,
+        rgb.as_raw(),
+        image::ExtendedColorType::Rgb8,
+    )?;
     Ok(PreviewPng {
         width: sw,
         height: sh,

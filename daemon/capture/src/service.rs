@@ -14,11 +14,14 @@ use crate::machine::{
     Action, CaptureMachine, CaptureNumber, FailReason, Input, MachineConfig, Notice, Refusal,
     State, SyncReport,
 };
-use crate::outputs::{CaptureOutput, FrameEncodings, OutputSet, StageClock, encode_outputs};
+use crate::outputs::{
+    CaptureOutput, FileTiming, FinishedFile, FrameWriters, OutputSet, StageClock, small_outputs,
+    write_outputs,
+};
 use rig_fringe::{GrayF32, PatternDescription, StageObserver};
 use rig_hal::{Camera, Clock, DeviceError, DeviceKind, Frame, MonoTime, Projector};
-use rig_recon::Reconstructor;
 use rig_recon::output::StageTiming;
+use rig_recon::{Reconstruction, Reconstructor};
 use rig_store::{CaptureId, SessionId, StagedCapture, Store, SubjectId, Timestamp};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
@@ -420,7 +423,8 @@ impl CaptureService {
             reconstruction: None,
             capture: None,
             device_times: DeviceTimes::default(),
-            frame_encodings: FrameEncodings::default(),
+            frame_writers: FrameWriters::default(),
+            written: Vec::new(),
         };
         let handle = std::thread::Builder::new()
             .name("rigd-capture".into())
@@ -582,8 +586,11 @@ struct Worker {
     capture: Option<(CaptureNumber, CaptureId, MonoTime)>,
     /// Device time of the capture in flight (see [`DeviceTimes`]).
     device_times: DeviceTimes,
-    /// PNGs of the kept frames, encoding in the background.
-    frame_encodings: FrameEncodings,
+    /// The kept frames' PNGs, being written in the background.
+    frame_writers: FrameWriters,
+    /// The outputs written while the capture was reconstructed (handed to the staged
+    /// capture when it is stored; errors fail the store).
+    written: Vec<Result<FinishedFile, String>>,
 }
 
 /// Where a capture's time goes before the reconstruction: summed over its slides (and
@@ -748,7 +755,8 @@ impl Worker {
         self.capture = None;
         // A capture that failed on the floor has it published at once.
         self.shared.check_space();
-        self.frame_encodings.clear();
+        self.frame_writers.clear();
+        self.written.clear();
         self.frames.clear();
         self.last_frame = None;
         self.reconstruction = None;
@@ -856,11 +864,16 @@ impl Worker {
             Action::KeepFrame { step } => {
                 if let Some(slot) = self.frames.get_mut(step) {
                     *slot = self.last_frame.take();
-                    if let Some(frame) = slot
+                    if let (Some(frame), Some(staged)) = (slot, self.staged.as_mut())
                         && self.preview.is_none()
                         && self.config.outputs.contains(CaptureOutput::Frames)
                     {
-                        self.frame_encodings.start(step, frame.clone());
+                        self.frame_writers.start(
+                            staged,
+                            step,
+                            frame.clone(),
+                            self.shared.clock.clone(),
+                        );
                     }
                 }
                 None
@@ -875,7 +888,8 @@ impl Worker {
             Action::Store => Some(self.store()),
             Action::Discard => {
                 self.frames.iter_mut().for_each(|f| *f = None);
-                self.frame_encodings.clear();
+                self.frame_writers.clear();
+                self.written.clear();
                 self.reconstruction = None;
                 if let Some(staged) = self.staged.take()
                     && let Err(e) = staged.abort()
@@ -924,13 +938,30 @@ impl Worker {
                 Err(e) => Input::ReconstructFailed(error_chain(&e)),
             };
         }
-        match self
-            .config
-            .reconstructor
-            .reconstruct(&self.config.pattern, &images, &mut clock)
-        {
-            Ok(rec) => {
+        let reconstructor = &self.config.reconstructor;
+        let depth = match reconstructor.depth_map(&self.config.pattern, &images, &mut clock) {
+            Ok(depth) => depth,
+            Err(e) => return Input::ReconstructFailed(error_chain(&e)),
+        };
+        drop(images);
+        let Some(staged) = self.staged.as_mut() else {
+            return Input::ReconstructFailed("nothing staged".into());
+        };
+        // The depth map's files are written while the mesh is built, the mesh's after.
+        let (mesh, written) = write_outputs(
+            staged,
+            &depth,
+            &self.config.outputs,
+            self.shared.clock.as_ref(),
+            || reconstructor.mesh(&depth, &mut clock),
+            |(mesh, _)| mesh,
+        );
+        clock.stage_done("outputs_written");
+        match mesh {
+            Ok(mesh) => {
+                let rec = Reconstruction::assemble(depth, mesh);
                 self.reconstruction = Some((rec, clock.into_timings()));
+                self.written = written;
                 Input::Reconstructed
             }
             Err(e) => Input::ReconstructFailed(error_chain(&e)),
@@ -975,48 +1006,61 @@ impl Worker {
         else {
             return Input::StoreFailed("nothing staged".into());
         };
-        let encoding = self.shared.clock.now();
-        let encoded = encode_outputs(
+        let collecting = self.shared.clock.now();
+        // The frames' and outputs' files, written and fsynced in the background.
+        let mut finished = self.frame_writers.finish();
+        finished.append(&mut self.written);
+        let mut file_timings: Vec<FileTiming> = Vec::with_capacity(finished.len());
+        for file in finished {
+            let added = file.and_then(|f| {
+                file_timings.push(f.timing);
+                staged
+                    .add_written(f.written)
+                    .map(|_| ())
+                    .map_err(|e| error_chain(&e))
+            });
+            if let Err(e) = added {
+                let _ = staged.abort();
+                return Input::StoreFailed(e);
+            }
+        }
+        let writing = self.shared.clock.now();
+        let small = small_outputs(
             &rec,
-            &self.config.outputs,
             &self.config.pattern,
             &self.config.calibration_json,
             &timings,
-        )
-        .and_then(|others| {
-            let mut files = self.frame_encodings.finish()?;
-            files.extend(others);
-            Ok(files)
-        });
-        let files = match encoded {
+        );
+        let small = match small {
             Ok(files) => files,
             Err(e) => {
                 let _ = staged.abort();
                 return Input::StoreFailed(e);
             }
         };
-        let writing = self.shared.clock.now();
-        for (name, bytes) in &files {
+        for (name, bytes) in &small {
             if let Err(e) = staged.write_file(name, bytes) {
                 let _ = staged.abort();
                 return Input::StoreFailed(error_chain(&e));
             }
         }
         let written = self.shared.clock.now();
-        // Device steps, then the reconstruction's stages, then encoding and writing (the
-        // commit's fsyncs and rename come after `capture.json` is written: the stored event's
-        // `elapsed_ms` includes them).
+        // Device steps, then the reconstruction's stages (the outputs are written meanwhile),
+        // then collecting the written files and writing the small ones (the commit's fsyncs
+        // and rename come after `capture.json` is written: the stored event's `elapsed_ms`
+        // includes them).
         let mut all_timings = self.device_times.timings();
         all_timings.extend(timings.iter().cloned());
-        all_timings.push(stage_timing("encode", writing.since(encoding)));
+        all_timings.push(stage_timing("collect_files", writing.since(collecting)));
         all_timings.push(stage_timing("write", written.since(writing)));
         let machine = lock(&self.shared.machine);
-        let (sync, timings_json) = match (
+        let (sync, timings_json, files_json) = match (
             serde_json::to_value(machine.sync_report()),
             serde_json::to_value(&all_timings),
+            serde_json::to_value(&file_timings),
         ) {
-            (Ok(sync), Ok(timings)) => (sync, timings),
-            (Err(e), _) | (_, Err(e)) => {
+            (Ok(sync), Ok(timings), Ok(files)) => (sync, timings, files),
+            (Err(e), _, _) | (_, Err(e), _) | (_, _, Err(e)) => {
                 return Input::StoreFailed(format!("capture.json metadata: {e}"));
             }
         };
@@ -1033,6 +1077,7 @@ impl Worker {
             serde_json::json!(rec.report.depth_fraction),
         );
         metadata.insert("timings_ms".into(), timings_json);
+        metadata.insert("files_ms".into(), files_json);
         match staged.commit(serde_json::Value::Object(metadata)) {
             Ok(_) => Input::Stored,
             Err(e) => Input::StoreFailed(error_chain(&e)),

@@ -312,8 +312,23 @@ pub fn colour_map(image: &GrayF32, kind: IntermediateKind) -> image::RgbImage {
             Box::new(move |v| colormap::cyclic(v, period))
         }
         (IntermediateKind::Scalar, Some((lo, hi))) => {
-            let span = (hi - lo).max(f32::MIN_POSITIVE);
-            Box::new(move |v| colormap::viridis((v - lo) / span))
+            // A table of 4096 steps over the range: within 1 DN of the exact map (the
+            // steepest viridis segment moves < 700 DN over the whole range), a fraction of
+            // its cost (the daemon colours every capture's depth).
+            const STEPS: usize = 4096;
+            let table: Vec<[u8; 3]> = (0..STEPS)
+                .map(|i| colormap::viridis(i as f32 / (STEPS - 1) as f32))
+                .collect();
+            let scale = (STEPS - 1) as f32 / (hi - lo).max(f32::MIN_POSITIVE);
+            Box::new(move |v| {
+                let t = (v - lo) * scale;
+                if t.is_nan() {
+                    [0, 0, 0]
+                } else {
+                    // Clamped into the table; the cast of a finite value in range is exact.
+                    table[t.clamp(0.0, (STEPS - 1) as f32).round() as usize]
+                }
+            })
         }
         (IntermediateKind::Signed, Some((lo, hi))) => {
             let span = lo.abs().max(hi.abs()).max(f32::MIN_POSITIVE);
@@ -321,9 +336,13 @@ pub fn colour_map(image: &GrayF32, kind: IntermediateKind) -> image::RgbImage {
         }
         (IntermediateKind::Labels, Some(_)) => Box::new(colormap::label),
     };
-    image::RgbImage::from_fn(w, h, |x, y| {
-        image::Rgb(map(data[y as usize * w as usize + x as usize]))
-    })
+    let mut rgb = vec![0u8; data.len() * 3];
+    for (pixel, &v) in rgb.chunks_exact_mut(3).zip(data) {
+        pixel.copy_from_slice(&map(v));
+    }
+    // `data` holds w × h values, so `rgb` is exactly w × h × 3 bytes and `from_raw` succeeds;
+    // the fallback is never taken.
+    image::RgbImage::from_raw(w, h, rgb).unwrap_or_else(|| image::RgbImage::new(w, h))
 }
 
 fn save_rgb(path: &Path, img: &image::RgbImage) -> Result<(), OutputError> {
@@ -699,5 +718,29 @@ mod tests {
         let rgb = colour_map(&img, IntermediateKind::Scalar);
         assert_eq!(rgb.get_pixel(0, 0).0, [68, 1, 84]);
         assert_eq!(rgb.get_pixel(9, 0).0, [253, 231, 37]);
+    }
+
+    #[test]
+    fn the_tabulated_scalar_map_is_within_one_level_of_the_exact_one() {
+        // A depth-like ramp (500..750 mm) with holes: the robust range is its 1st..99th
+        // percentile, every pixel within 1 DN of viridis at its exact position.
+        let n = 10_000u32;
+        let img = GrayF32::from_fn(n, 1, |x, _| {
+            image::Luma([if x % 97 == 0 {
+                f32::NAN
+            } else {
+                500.0 + 0.025 * x as f32
+            }])
+        });
+        let (lo, hi) = robust_range(img.as_raw()).unwrap();
+        let rgb = colour_map(&img, IntermediateKind::Scalar);
+        for x in 0..n {
+            let v = img.get_pixel(x, 0).0[0];
+            let exact = colormap::viridis((v - lo) / (hi - lo));
+            let got = rgb.get_pixel(x, 0).0;
+            for k in 0..3 {
+                assert!(got[k].abs_diff(exact[k]) <= 1, "{v}: {got:?} vs {exact:?}");
+            }
+        }
     }
 }

@@ -202,6 +202,19 @@ struct CaptureFigures {
     cpu_after_grab_ms: f64,
     /// Stage → ms, from `capture.json`, in the order recorded (repeated stages summed).
     stages: Vec<(String, f64)>,
+    /// Per file, from `capture.json` (`files_ms`; written on background threads, overlapping
+    /// the stages).
+    files: Vec<FileFigures>,
+}
+
+/// One file's cost in one capture.
+#[derive(Debug, Clone)]
+struct FileFigures {
+    file: String,
+    bytes: f64,
+    /// Encoding, hashing and writing (ms).
+    write_ms: f64,
+    fsync_ms: f64,
 }
 
 impl CaptureFigures {
@@ -255,10 +268,27 @@ fn capture_once(
                         None => stages.push((stage.to_owned(), ms)),
                     }
                 }
+                let files = find_key(&record, "files_ms")
+                    .and_then(|f| f.as_array())
+                    .map(|files| {
+                        files
+                            .iter()
+                            .filter_map(|f| {
+                                Some(FileFigures {
+                                    file: f["file"].as_str()?.to_owned(),
+                                    bytes: f["bytes"].as_f64()?,
+                                    write_ms: f["write_ms"].as_f64()?,
+                                    fsync_ms: f["fsync_ms"].as_f64()?,
+                                })
+                            })
+                            .collect()
+                    })
+                    .unwrap_or_default();
                 return Some(CaptureFigures {
                     elapsed_ms,
                     cpu_after_grab_ms,
                     stages,
+                    files,
                 });
             }
             "capture_failed" => {
@@ -348,6 +378,35 @@ fn print_series(label: &str, figures: &[CaptureFigures], cpu_s: f64, wall_s: f64
     ));
     for (name, ms) in rows {
         println!("  {name:<52} {ms:8.1} ms");
+    }
+    let mut files: Vec<String> = Vec::new();
+    for f in figures {
+        for file in &f.files {
+            if !files.contains(&file.file) {
+                files.push(file.file.clone());
+            }
+        }
+    }
+    if !files.is_empty() {
+        println!(
+            "  files (background threads, overlapping the stages above): median bytes, encode + hash + write, fsync"
+        );
+    }
+    let file_median = |name: &str, get: &dyn Fn(&FileFigures) -> f64| {
+        median(
+            &figures
+                .iter()
+                .filter_map(|f| f.files.iter().find(|x| x.file == name).map(get))
+                .collect::<Vec<_>>(),
+        )
+    };
+    for name in files {
+        println!(
+            "    {name:<20} {:>10.0} B {:8.1} ms {:6.1} ms",
+            file_median(&name, &|f| f.bytes),
+            file_median(&name, &|f| f.write_ms),
+            file_median(&name, &|f| f.fsync_ms),
+        );
     }
 }
 

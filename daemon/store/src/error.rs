@@ -24,6 +24,13 @@ pub enum StoreError {
     /// A file of that name was already written into this staged capture.
     #[error("file {0:?} was already written into this capture")]
     DuplicateFile(String),
+    /// A file was opened with [`crate::StagedCapture::create_file`] but never finished and
+    /// added: committing would store a capture without it.
+    #[error("file {0:?} of this capture was started but never finished")]
+    UnfinishedFile(String),
+    /// A [`crate::WrittenFile`] handed to a staged capture that did not create it.
+    #[error("file {0:?} was not created by this staged capture")]
+    ForeignFile(String),
     /// A content type that is not `type/subtype` in printable ASCII.
     #[error("invalid content type {0:?}")]
     InvalidContentType(String),

@@ -57,15 +57,22 @@ pub(crate) fn lock_exclusive(path: &Path, root: &Path) -> Result<File, StoreErro
     }
 }
 
-/// Writes `bytes` to a new file at `path` (failing if it exists) and fsyncs it.
-pub(crate) fn write_new_durable(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+/// Writes `bytes` to a new file at `path` (failing if it exists), not fsynced yet: the open
+/// file is returned for that.
+pub(crate) fn write_new(path: &Path, bytes: &[u8]) -> Result<File, StoreError> {
     let mut file = OpenOptions::new()
         .write(true)
         .create_new(true)
         .open(path)
         .map_err(|e| StoreError::io(path, e))?;
-    file.write_all(bytes)
-        .and_then(|()| file.sync_all())
+    file.write_all(bytes).map_err(|e| StoreError::io(path, e))?;
+    Ok(file)
+}
+
+/// Writes `bytes` to a new file at `path` (failing if it exists) and fsyncs it.
+pub(crate) fn write_new_durable(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+    write_new(path, bytes)?
+        .sync_all()
         .map_err(|e| StoreError::io(path, e))
 }
 

@@ -49,7 +49,7 @@ pub use query::{
     CaptureFilter, CaptureSummary, MAX_PAGE_LIMIT, Page, PageCursor, PageRequest, SessionSummary,
     SubjectSummary,
 };
-pub use staging::StagedCapture;
+pub use staging::{FileSink, StagedCapture, WrittenFile};
 pub use store::{
     CAPTURES_DIR, DEFAULT_MIN_FREE_BYTES, DELETING_PREFIX, INDEX_FILE, LOCK_FILE, QUARANTINE_DIR,
     Quarantined, ReconcileReport, STAGING_PREFIX, Store, StoreConfig,

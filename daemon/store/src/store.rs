@@ -21,7 +21,8 @@ use sha2::{Digest, Sha256};
 
 use crate::error::{Defect, StoreError};
 use crate::fsutil::{
-    available_bytes, fsync_dir, lock_exclusive, remove_tree, rename_no_replace, write_new_durable,
+    available_bytes, fsync_dir, lock_exclusive, remove_tree, rename_no_replace, write_new,
+    write_new_durable,
 };
 use crate::ids::{CaptureId, SessionId, SubjectId};
 use crate::index::{Index, IndexState};
@@ -272,20 +273,30 @@ impl Store {
         staging_dir: &Path,
         record: &CaptureRecord,
         sub_dirs: &BTreeSet<String>,
+        synced: &BTreeSet<FileName>,
     ) -> Result<(), StoreError> {
         self.check_free_space()?;
-        fsync_files(staging_dir, &record.files)?;
         let manifest = crate::manifest::to_manifest_bytes(record)
             .map_err(|e| StoreError::io(&staging_dir.join(MANIFEST_NAME), io::Error::other(e)))?;
-        write_new_durable(&staging_dir.join(MANIFEST_NAME), &manifest)?;
-        // Deepest folders first, so each folder's entry in its parent is synced after its content.
-        let mut dirs: Vec<&String> = sub_dirs.iter().collect();
-        dirs.sort_by_key(|d| std::cmp::Reverse(d.matches('/').count()));
-        for d in dirs {
-            let rel: PathBuf = d.split('/').collect();
-            fsync_dir(&staging_dir.join(rel))?;
-        }
-        fsync_dir(staging_dir)?;
+        let manifest_path = staging_dir.join(MANIFEST_NAME);
+        let manifest_file = write_new(&manifest_path, &manifest)?;
+        // Every entry of the folder exists now: fsync what is not durable yet — the files not
+        // fsynced by their writers, `capture.json`, every folder — all at once (concurrent
+        // fsyncs share the filesystem's journal commits), then rename.
+        let mut syncs: Vec<(PathBuf, Option<File>)> = record
+            .files
+            .iter()
+            .filter(|f| !synced.contains(&f.name))
+            .map(|f| (staging_dir.join(f.name.to_relative_path()), None))
+            .collect();
+        syncs.push((manifest_path, Some(manifest_file)));
+        syncs.extend(
+            sub_dirs
+                .iter()
+                .map(|d| (staging_dir.join(d.split('/').collect::<PathBuf>()), None)),
+        );
+        syncs.push((staging_dir.to_owned(), None));
+        fsync_all(syncs)?;
 
         let _writer = lock(&self.inner.writer);
         let final_dir = self.capture_dir(&record.id);
@@ -521,24 +532,26 @@ impl Store {
     }
 }
 
-/// Threads used to fsync a capture's files.
-const FSYNC_THREADS: usize = 4;
+/// Threads used to fsync a capture's files and folders at its commit.
+const FSYNC_THREADS: usize = 8;
 
-/// Fsyncs every file of a staged capture, a few at a time in parallel (concurrent fsyncs share
-/// journal commits; measured about twice as fast as one after the other on ext4).
-fn fsync_files(dir: &Path, files: &[FileEntry]) -> Result<(), StoreError> {
-    let sync_one = |entry: &FileEntry| -> Result<(), StoreError> {
-        let path = dir.join(entry.name.to_relative_path());
-        File::open(&path)
-            .and_then(|f| f.sync_all())
-            .map_err(|e| StoreError::io(&path, e))
+/// Fsyncs every path (files and folders; an already open file is synced through its handle), a
+/// few at a time in parallel (concurrent fsyncs share journal commits; measured about twice
+/// as fast as one after the other on ext4).
+fn fsync_all(paths: Vec<(PathBuf, Option<File>)>) -> Result<(), StoreError> {
+    let sync_one = |(path, file): &(PathBuf, Option<File>)| -> Result<(), StoreError> {
+        match file {
+            Some(file) => file.sync_all(),
+            None => File::open(path).and_then(|f| f.sync_all()),
+        }
+        .map_err(|e| StoreError::io(path, e))
     };
-    if files.len() <= 1 {
-        return files.iter().try_for_each(sync_one);
+    if paths.len() <= 1 {
+        return paths.iter().try_for_each(sync_one);
     }
-    let chunk = files.len().div_ceil(FSYNC_THREADS);
+    let chunk = paths.len().div_ceil(FSYNC_THREADS);
     std::thread::scope(|scope| {
-        let workers: Vec<_> = files
+        let workers: Vec<_> = paths
             .chunks(chunk)
             .map(|part| scope.spawn(move || part.iter().try_for_each(sync_one)))
             .collect();
@@ -702,7 +715,7 @@ impl Inner {
 pub(crate) fn check_new_name(
     name: &str,
     content_type: &str,
-    files: &BTreeMap<FileName, FileEntry>,
+    is_file: impl Fn(&FileName) -> bool,
     dirs: &BTreeSet<String>,
 ) -> Result<FileName, StoreError> {
     let name = FileName::new(name)?;
@@ -710,12 +723,12 @@ pub(crate) fn check_new_name(
         return Err(StoreError::ReservedFileName(name.into()));
     }
     check_content_type(content_type)?;
-    let clashes = files.contains_key(&name)
+    let clashes = is_file(&name)
         || dirs.contains(name.as_str())
         || name
             .parent_dirs()
             .iter()
-            .any(|d| files.keys().any(|f| f.as_str() == *d));
+            .any(|d| FileName::new(*d).is_ok_and(|d| is_file(&d)));
     if clashes {
         return Err(StoreError::DuplicateFile(name.into()));
     }

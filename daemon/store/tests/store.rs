@@ -793,3 +793,84 @@ fn full_disk_while_writing_leaves_nothing_visible() {
     assert!(store.startup_report().quarantined.is_empty());
     assert_eq!(all_ids(&store), [again, kept]);
 }
+
+#[test]
+fn files_written_through_sinks_on_other_threads_are_stored_and_checksummed() {
+    let (dir, store) = fresh();
+    let mut staged = store.stage(subject("anna"), session("v"), ts(T0)).unwrap();
+    // Two frames filled and fsynced on their own threads (as the capture service does while
+    // later slides are grabbed), one file the ordinary way.
+    let sinks = vec![
+        staged.create_file("frames/000.png", None).unwrap(),
+        staged.create_file("frames/001.png", None).unwrap(),
+    ];
+    // A name already created is taken, even before it is finished.
+    assert!(matches!(
+        staged.create_file("frames/000.png", None),
+        Err(StoreError::DuplicateFile(_))
+    ));
+    let written: Vec<_> = sinks
+        .into_iter()
+        .enumerate()
+        .map(|(i, mut sink)| {
+            std::thread::spawn(move || {
+                use std::io::Write;
+                // More than the sink's buffer, in small and large pieces.
+                let big = vec![i as u8; 300_000];
+                sink.write_all(b"frame ").unwrap();
+                sink.write_all(&big).unwrap();
+                sink.write_all(&big[..1000]).unwrap();
+                sink.finish().unwrap()
+            })
+        })
+        .map(|h| h.join().unwrap())
+        .collect();
+    for w in written {
+        assert_eq!(w.entry().size, 6 + 300_000 + 1000);
+        staged.add_written(w).unwrap();
+    }
+    staged.write_file("depth.tiff", b"depth").unwrap();
+    let id = staged.commit(json!({"codec": "phase-shift"})).unwrap();
+    // A fresh look at the folder: every checksum and size matches what was written.
+    let record = store.verify(&id).unwrap();
+    assert_eq!(record.files.len(), 3);
+    let frame = fs::read(
+        dir.path()
+            .join("captures")
+            .join(id.as_str())
+            .join("frames")
+            .join("001.png"),
+    )
+    .unwrap();
+    assert_eq!(&frame[..6], b"frame ");
+    assert!(frame[6..].iter().all(|&b| b == 1));
+}
+
+#[test]
+fn a_created_file_never_handed_back_refuses_the_commit() {
+    let (dir, store) = fresh();
+    let mut staged = store.stage(subject("anna"), session("v"), ts(T0)).unwrap();
+    let mut other = store
+        .stage(subject("anna"), session("v"), ts(T0 + 1))
+        .unwrap();
+    let foreign = other
+        .create_file("mesh.glb", None)
+        .unwrap()
+        .finish()
+        .unwrap();
+    // A file of another staged capture is refused.
+    assert!(matches!(
+        staged.add_written(foreign),
+        Err(StoreError::ForeignFile(_))
+    ));
+    let _unfinished = staged.create_file("mesh.glb", None).unwrap();
+    staged.write_file("depth.tiff", b"depth").unwrap();
+    assert!(matches!(
+        staged.commit(json!({})),
+        Err(StoreError::UnfinishedFile(name)) if name == "mesh.glb"
+    ));
+    drop(other);
+    // Nothing was stored, and the staging folders are gone.
+    assert!(capture_dirs(dir.path()).is_empty());
+    assert!(all_ids(&store).is_empty());
+}

@@ -40,6 +40,21 @@ fn min_max(positions: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
     (lo, hi)
 }
 
+/// Writes 4-byte words gathered into 64 KiB blocks: one `write_all` per block instead of per
+/// value (the daemon writes ~20 MB of them per capture on its trigger-to-stored path).
+fn write_words(out: &mut impl Write, words: impl Iterator<Item = [u8; 4]>) -> io::Result<()> {
+    const BLOCK: usize = 64 * 1024;
+    let mut block = Vec::with_capacity(BLOCK);
+    for word in words {
+        block.extend_from_slice(&word);
+        if block.len() >= BLOCK {
+            out.write_all(&block)?;
+            block.clear();
+        }
+    }
+    out.write_all(&block)
+}
+
 /// Writes `mesh` as GLB with `texture_png` (PNG bytes, e.g. from
 /// [`crate::export::texture_png`]) embedded as its base colour texture. A mesh without
 /// triangles gives a valid file with an empty scene node.
@@ -141,15 +156,17 @@ pub fn write_glb(mesh: &Mesh, texture_png: &[u8], out: impl Write) -> io::Result
     out.write_all(&(bin_len as u32).to_le_bytes())?;
     out.write_all(&CHUNK_BIN.to_le_bytes())?;
     if has_geometry {
-        for v in mesh.positions_mm.iter().chain(&mesh.normals).flatten() {
-            out.write_all(&v.to_le_bytes())?;
-        }
-        for v in mesh.texcoords.iter().flatten() {
-            out.write_all(&v.to_le_bytes())?;
-        }
-        for v in mesh.triangles.iter().flatten() {
-            out.write_all(&v.to_le_bytes())?;
-        }
+        let floats = mesh
+            .positions_mm
+            .iter()
+            .chain(&mesh.normals)
+            .flatten()
+            .chain(mesh.texcoords.iter().flatten());
+        write_words(&mut out, floats.map(|v| v.to_le_bytes()))?;
+        write_words(
+            &mut out,
+            mesh.triangles.iter().flatten().map(|v| v.to_le_bytes()),
+        )?;
     } else {
         // Keep the buffer length consistent with what was declared.
         out.write_all(&vec![0u8; image_offset])?;
@@ -223,6 +240,25 @@ mod tests {
         let idx_off = views[3]["byteOffset"].as_u64().unwrap() as usize;
         for (k, v) in mesh.triangles.iter().flatten().enumerate() {
             assert_eq!(u32_at(&bin, idx_off + 4 * k), *v);
+        }
+        // Positions, normals and texture coordinates read back as the mesh's.
+        let f32_at = |at: usize| f32::from_bits(u32_at(&bin, at));
+        for (view, values) in [
+            (
+                0,
+                mesh.positions_mm
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .collect::<Vec<f32>>(),
+            ),
+            (1, mesh.normals.iter().flatten().copied().collect()),
+            (2, mesh.texcoords.iter().flatten().copied().collect()),
+        ] {
+            let off = views[view]["byteOffset"].as_u64().unwrap() as usize;
+            for (k, v) in values.iter().enumerate() {
+                assert_eq!(f32_at(off + 4 * k), *v);
+            }
         }
         // The embedded image is the PNG, byte for byte.
         let img = &views[doc["images"][0]["bufferView"].as_u64().unwrap() as usize];
