@@ -149,7 +149,7 @@ fn row(label: &str, f: &Result<Figures, String>) -> String {
 const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf | med px mod λ |";
 
 #[test]
-#[ignore = "target not met yet: face σ 2 DN median 0.070 mm (met), RMS 0.39 mm (met), coverage 76.95 %, gross 0.68 %"]
+#[ignore = "target not met yet: face σ 2 DN median 0.070 mm (met), RMS 0.39 mm (met), coverage 76.86 %, gross 0.66 %"]
 fn face_meets_the_issue_targets() {
     let s = Booth::default_booth();
     let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
@@ -204,7 +204,7 @@ fn plane_rms_within_0_15_mm_and_no_gross_errors() {
 }
 
 #[test]
-#[ignore = "target not met yet: sphere σ 2 DN RMS 0.187 mm, gross 0.046 %, coverage 86.8 %"]
+#[ignore = "target not met yet: sphere σ 2 DN RMS 0.190 mm, gross 0.048 %, coverage 86.7 %"]
 fn sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
     check_rms_within_0_15_mm_and_no_gross_errors("sphere", Scene::default_sphere());
 }
@@ -860,6 +860,9 @@ fn face_error_breakdown() {
     let mut why = std::collections::BTreeMap::<&str, [usize; 4]>::new();
     let mut gross_sizes = std::collections::BTreeMap::<&str, [usize; 3]>::new();
     let mut table = std::collections::BTreeMap::<&str, [f64; 6]>::new();
+    // Per class: (fit error, modulation) of the decoded pixels within 2 mm, and beyond.
+    type Samples = Vec<(f32, f32)>;
+    let mut fits = std::collections::BTreeMap::<&str, (Samples, Samples)>::new();
     let (mut seen, mut sum_sq, mut decoded) = (0usize, 0.0f64, 0usize);
     for i in 0..w * h {
         if !gt.both_see[i] {
@@ -889,6 +892,13 @@ fn face_error_breakdown() {
         let dz = f64::from(z) - gt.depth_mm[i];
         sum_sq += dz * dz;
         e[5] += dz * dz;
+        let fe = fits.entry(class(i)).or_default();
+        let entry = (fit_error[i], modulation[i]);
+        if dz.abs() > 2.0 {
+            fe.1.push(entry);
+        } else {
+            fe.0.push(entry);
+        }
         if dz.abs() > 2.0 {
             let dpx = f64::from(px.as_raw()[i]) - gt.projector_x[i];
             let k = (dpx / 20.0).round();
@@ -953,6 +963,22 @@ fn face_error_breakdown() {
         decoded - n5,
         (sq5 / n5.max(1) as f64).sqrt()
     );
+    let quartiles = |v: &mut Vec<f32>| {
+        v.sort_by(f32::total_cmp);
+        let q = |f: f64| v.get(((v.len().max(1) - 1) as f64 * f) as usize).copied();
+        format!("{:?} / {:?} / {:?}", q(0.25), q(0.5), q(0.75))
+    };
+    for (k, (good, gross)) in &fits {
+        let (mut gf, mut gm): (Vec<f32>, Vec<f32>) = good.iter().copied().unzip();
+        let (mut bf, mut bm): (Vec<f32>, Vec<f32>) = gross.iter().copied().unzip();
+        println!(
+            "{k}: fit error quartiles within 2 mm {}, gross {}; modulation within 2 mm {}, gross {}",
+            quartiles(&mut gf),
+            quartiles(&mut bf),
+            quartiles(&mut gm),
+            quartiles(&mut bm)
+        );
+    }
     println!("missing by reason [low modulation, fit error, other masks, unreached]: {why:?}");
     println!("gross by size [2–5, 5–10, > 10 mm]: {gross_sizes:?}");
 }

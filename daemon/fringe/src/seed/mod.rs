@@ -6,15 +6,15 @@
 //! 2. [`frequency`]: the camera fringe period from the mean row power spectrum;
 //! 3. [`gabor`]: sine/cosine Gabor phase and modulation, then a local fit `c + a cos Φ` that
 //!    removes the fixed-frequency Gabor's bias (chirp, albedo and mask edges);
-//! 4. [`residues`]: 2×2-loop residues and greedy Goldstein branch cuts;
-//! 5. [`marker`]: marker-band energy and the band's own pixels, whose absolute phase the band
+//! 4. [`marker`]: marker-band energy and the band's own pixels, whose absolute phase the band
 //!    gives directly (seeds); optionally the marker grating's subtraction before a final fit;
-//! 6. [`unwrap`]: flood fill (breadth-first or quality-guided) outwards from the band seeds,
+//! 5. [`band`]: from the seeds' absolute phase the added marker band's position is known
+//!    around them; the pixels whose fit windows reach it are refitted with the band's half
+//!    amplitude and offset modelled (instead of masked for their fit error or biased by the
+//!    band's edges) and masked again;
+//! 6. [`residues`]: 2×2-loop residues and greedy Goldstein branch cuts;
+//! 7. [`unwrap`]: flood fill (breadth-first or quality-guided) outwards from the band seeds,
 //!    never across a cut; pixels no seed reaches are masked (their 2π offset is unknown);
-//! 7. [`band`]: with the absolute phase the added marker band's position is known; the
-//!    pixels whose fit windows reach it are refitted with the band's half amplitude and
-//!    offset modelled (instead of masked for their fit error or biased by the band's edges),
-//!    masked again, and the new valid ones unwrapped from their unwrapped neighbours;
 //! 8. projector column `x' = Φ λ / 2π` (`cos(2πx/λ)` has phase 0 at column 0).
 //!
 //! [`filter`] holds the image planes and the separable low-pass the Gabor filters are made of.
@@ -68,10 +68,11 @@ pub struct SeedTuning {
     /// from 0.118 to 0.140 px, the model of the grating being too crude at the band edges).
     pub marker_subtraction_iterations: usize,
     /// Mask pixels whose local fit error (residual RMS / carrier RMS) exceeds this. Measured
-    /// on the simulated face with the band refit (σ 2 DN): 0.6 → RMS 0.89 mm, 79.7 % coverage,
-    /// 1.02 % gross; 0.55 → 0.39 mm, 77.0 %, 0.68 %; 0.5 → 0.37 mm, 74.9 %, 0.57 % (σ 5 DN at
-    /// 0.6 / 0.55: 1.51 / 0.36 mm). Most of the RMS at 0.6 is one chin-over-neck cluster two
-    /// periods off whose fit error is 0.54–0.60; plane and sphere are unaffected or better.
+    /// on the simulated face with the band refit (σ 2 DN, median / RMS / coverage / gross):
+    /// 0.6 → 0.073 / 1.83 mm / 79.3 % / 1.65 %; 0.55 → 0.070 / 0.39 mm / 76.9 % / 0.66 %
+    /// (0.5 → 0.37 mm, 74.9 %, 0.57 %). The RMS at 0.6 is a few clusters two periods off at
+    /// the chin-over-neck and nose occlusions, whose fit error is 0.54–0.60; plane and sphere
+    /// are unaffected or better at 0.55.
     pub max_fit_error: f32,
     /// Mask pixels whose local phase gradient is outside `[lo, hi]` times the global
     /// `2π/λ_cam` (and above 0.8π rad/px, where the fringe aliases).
@@ -137,6 +138,14 @@ pub fn decode(
         observer,
     )
 }
+
+/// Fit-error limit of the pixels the marker band is searched among when the band refit is on
+/// (the band refit then models the marker grating that raises the first fit's error there).
+/// The band search was validated at this limit; with no limit at all (measured on the
+/// simulated face) a spurious band cluster on the nose passed the seed filters and put 27,000
+/// pixels two periods off, and at 0.55 the band of the bench's synthetic pair was masked
+/// whole ("marker band not found").
+const BAND_SEARCH_MAX_FIT_ERROR: f32 = 0.6;
 
 /// Fewest pixels above the modulation threshold for a decode to be attempted.
 const MIN_SIGNAL_PIXELS: usize = 64;
@@ -234,31 +243,21 @@ pub fn decode_tuned(
     let valid = phase_masks(&signal, &phase, &amplitude, &fit_error, omega, tuning);
     observer.stage_done("masks");
 
-    // 4. Residues and branch cuts.
-    let residues = residues::find_residues(&phase, &valid);
-    let cuts = residues::branch_cuts(&residues, &valid, w, h);
-    observer.stage_done("residues");
-
-    // Unwrapping quality: modulation, discounted by the local fit's error.
-    let quality = Plane {
-        width: w,
-        height: h,
-        data: (0..n)
-            .into_par_iter()
-            .map(|i| {
-                let m = gabor.modulation.data[i];
-                let e = fit_error.data[i];
-                if m.is_finite() && e.is_finite() {
-                    m / (1.0 + 4.0 * e)
-                } else {
-                    0.0
-                }
-            })
-            .collect(),
+    // 4. Marker band seeds: the band gives the absolute phase of its own pixels directly
+    // (marker::band_seeds), so every surface that sees the band is anchored by its own band
+    // pixels. With the band refit, the band is searched for with a fit-error limit of at least
+    // BAND_SEARCH_MAX_FIT_ERROR (the marker grating itself raises the first fit's error in the
+    // band; the refit then models it and the final masks use the tuning's limit).
+    let band_refit = tuning.band_refit_iterations > 0 && seed.marker.mode == MarkerMode::Added;
+    let band_valid = if band_refit && tuning.max_fit_error < BAND_SEARCH_MAX_FIT_ERROR {
+        let loose = SeedTuning {
+            max_fit_error: BAND_SEARCH_MAX_FIT_ERROR,
+            ..tuning.clone()
+        };
+        phase_masks(&signal, &phase, &amplitude, &fit_error, omega, &loose)
+    } else {
+        valid.clone()
     };
-    // 5. and 6. Marker band seeds, then unwrapping outwards from them. The band gives the absolute
-    // phase of its own pixels directly (marker::band_seeds), so every surface that sees the
-    // band is anchored by its own band pixels; pixels no seed reaches stay masked.
     let period_ratio = seed.period_px / period; // projector px per camera px along x
     let marker_period_cam = seed.marker.period_px / period_ratio;
     // The marker grating is in the signal minus its main carrier (measured: slightly clearer
@@ -277,16 +276,16 @@ pub fn decode_tuned(
         tuning.marker_subtraction_iterations > 0 && seed.marker.mode == MarkerMode::Added;
     let energy = marker::marker_energy(
         &carrier_residual,
-        &valid,
+        &band_valid,
         &amplitude,
         marker_period_cam,
         subtract_marker,
     );
     observer.stage_done("marker_energy");
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
-    let band = marker::band_seeds(
+    let mut band = marker::band_seeds(
         &phase,
-        &valid,
+        &band_valid,
         &energy.relative_amplitude,
         centre_phase,
         marker_period_cam,
@@ -298,6 +297,58 @@ pub fn decode_tuned(
             band.rejected.len()
         )));
     }
+    let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
+    let phase_per_px = f64::from(omega);
+    // 5. The band refit, from the seeds' absolute phase.
+    let (phase, fit_error, valid) = if band_refit {
+        let band_phase = BandPhase {
+            centre: centre_phase,
+            half_width: half_width_phase,
+            per_px: phase_per_px,
+        };
+        let refit = refit_band(
+            &normalised,
+            &signal,
+            BandInputs {
+                phase: &phase,
+                amplitude: &amplitude,
+                fit_error: &fit_error,
+                valid: &valid,
+            },
+            band_phase,
+            fit_window,
+            omega,
+            tuning,
+            &mut band.seeds,
+        );
+        observer.stage_done("band_refit");
+        refit
+    } else {
+        (phase, fit_error, valid)
+    };
+
+    // 6. and 7. Residues and branch cuts, then unwrapping outwards from the seeds; pixels no seed
+    // reaches stay masked.
+    let residues = residues::find_residues(&phase, &valid);
+    let cuts = residues::branch_cuts(&residues, &valid, w, h);
+    observer.stage_done("residues");
+    // Unwrapping quality: modulation, discounted by the local fit's error.
+    let quality = Plane {
+        width: w,
+        height: h,
+        data: (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let m = gabor.modulation.data[i];
+                let e = fit_error.data[i];
+                if m.is_finite() && e.is_finite() {
+                    m / (1.0 + 4.0 * e)
+                } else {
+                    0.0
+                }
+            })
+            .collect(),
+    };
     let unwrapped = unwrap::unwrap_from_seeds(
         &phase,
         &valid,
@@ -310,36 +361,6 @@ pub fn decode_tuned(
     );
     let mut absolute = unwrapped.phase.data.clone();
     observer.stage_done("unwrap");
-    let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
-    let phase_per_px = f64::from(omega);
-    let (phase, valid) =
-        if tuning.band_refit_iterations > 0 && seed.marker.mode == MarkerMode::Added {
-            let band_phase = BandPhase {
-                centre: centre_phase,
-                half_width: half_width_phase,
-                per_px: phase_per_px,
-            };
-            let refit = refit_band(
-                &normalised,
-                &signal,
-                BandInputs {
-                    phase: &phase,
-                    amplitude: &amplitude,
-                    fit_error: &fit_error,
-                    cut: &cuts.cut,
-                    valid: &valid,
-                },
-                band_phase,
-                fit_window,
-                omega,
-                tuning,
-                &mut absolute,
-            );
-            observer.stage_done("band_refit");
-            refit
-        } else {
-            (phase, valid)
-        };
     let reached: Vec<bool> = absolute.iter().map(|p| p.is_finite()).collect();
     let fraction: Vec<f32> = absolute
         .par_iter()
@@ -525,17 +546,15 @@ struct BandInputs<'a> {
     phase: &'a Plane,
     amplitude: &'a Plane,
     fit_error: &'a Plane,
-    cut: &'a [bool],
     valid: &'a [bool],
 }
 
-/// The band-model refit ([`band`]) after the first unwrapping: every pixel with fringe signal
-/// near the band gets a provisional absolute phase from its unwrapped neighbours (breadth
-/// first), hence its band fraction; the pixels whose windows reach the band are refitted with
-/// the band model and masked again with the new fit error; the refitted pixels that were
-/// unwrapped follow their new phase (or are dropped when it fails the masks), and the new
-/// valid ones are unwrapped from the unwrapped region. Returns the updated wrapped phase and
-/// valid mask; `absolute` (NaN = not unwrapped) is updated in place.
+/// The band-model refit ([`band`]) before unwrapping: every pixel with fringe signal near the
+/// band seeds gets a provisional absolute phase from them (breadth first), hence its band
+/// fraction; the pixels whose windows reach the band are refitted with the band model and
+/// masked again with the new fit error. Returns the updated wrapped phase, fit error and
+/// valid mask; each seed's absolute phase follows its pixel's new phase (the refit moves it by
+/// far less than π).
 #[allow(clippy::too_many_arguments)] // one stage's inputs, named at the single call site
 fn refit_band(
     normalised: &Plane,
@@ -545,54 +564,35 @@ fn refit_band(
     fit_window: LowPass,
     omega: f32,
     tuning: &SeedTuning,
-    absolute: &mut [f32],
-) -> (Plane, Vec<bool>) {
+    seeds: &mut [(u32, f32)],
+) -> (Plane, Plane, Vec<bool>) {
     let (w, h) = (first.phase.width, first.phase.height);
     let n = w * h;
-    // Candidates: signal pixels in the bounding box of the unwrapped pixels within one period
-    // of the band, widened by the fit's reach twice (the refit's windows and their inputs).
-    let near_band = |p: f32| {
-        p.is_finite() && (f64::from(p) - band_phase.centre).abs() < band_phase.half_width + TAU
-    };
-    let (x0, x1, y0, y1) = absolute
-        .par_chunks(w)
-        .enumerate()
-        .map(|(y, row)| {
-            match (
-                row.iter().position(|&p| near_band(p)),
-                row.iter().rposition(|&p| near_band(p)),
-            ) {
-                (Some(a), Some(b)) => (a, b, y, y),
-                _ => (w, 0, h, 0),
-            }
-        })
-        .reduce(
-            || (w, 0, h, 0),
-            |a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)),
-        );
+    // Candidates: signal pixels in the seeds' bounding box widened by one fringe period (the
+    // band's edges) and the fit's reach twice (the refit's windows and their inputs).
+    let (x0, x1, y0, y1) = seeds.iter().fold((w, 0, h, 0), |b, &(i, _)| {
+        let (x, y) = (i as usize % w, i as usize / w);
+        (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y))
+    });
     if x0 > x1 || y0 > y1 {
-        return (first.phase.clone(), first.valid.to_vec());
+        return (
+            first.phase.clone(),
+            first.fit_error.clone(),
+            first.valid.to_vec(),
+        );
     }
     let reach = |ws: [usize; 3]| ws.iter().map(|b| b / 2).sum::<usize>();
-    let (mx, my) = (2 * reach(fit_window.x), 2 * reach(fit_window.y));
+    let period_px = (TAU / f64::from(omega)).ceil() as usize;
+    let (mx, my) = (period_px + 2 * reach(fit_window.x), 2 * reach(fit_window.y));
     let (x0, x1) = (x0.saturating_sub(mx), (x1 + mx).min(w - 1));
     let (y0, y1) = (y0.saturating_sub(my), (y1 + my).min(h - 1));
     let in_box = |i: usize| (x0..=x1).contains(&(i % w)) && (y0..=y1).contains(&(i / w));
     let candidate: Vec<bool> = (0..n)
         .into_par_iter()
-        .map(|i| {
-            in_box(i) && (absolute[i].is_finite() || (signal[i] && first.phase.data[i].is_finite()))
-        })
-        .collect();
-    let reached_seeds: Vec<(u32, f32)> = absolute
-        .iter()
-        .enumerate()
-        .filter(|(i, p)| p.is_finite() && in_box(*i))
-        .map(|(i, &p)| (i as u32, p))
+        .map(|i| in_box(i) && signal[i] && first.phase.data[i].is_finite())
         .collect();
     let no_cuts = vec![false; n];
-    let provisional =
-        unwrap::unwrap_from_seeds(first.phase, &candidate, &no_cuts, &reached_seeds, None);
+    let provisional = unwrap::unwrap_from_seeds(first.phase, &candidate, &no_cuts, seeds, None);
     let fraction: Vec<f32> = provisional
         .phase
         .data
@@ -619,7 +619,6 @@ fn refit_band(
         fit_window,
         tuning.band_refit_iterations,
     );
-    let touched: Vec<bool> = refit.phase.data.par_iter().map(|p| p.is_finite()).collect();
     let pick = |new: &Plane, old: &Plane| Plane {
         width: w,
         height: h,
@@ -633,30 +632,13 @@ fn refit_band(
     let phase = pick(&refit.phase, first.phase);
     let fit_error = pick(&refit.fit_error, first.fit_error);
     let valid = phase_masks(signal, &phase, first.amplitude, &fit_error, omega, tuning);
-    // Unwrapped refitted pixels follow their new phase (the refit moves it by far less than
-    // π) or drop out; then the new valid pixels are unwrapped from the unwrapped region.
-    for i in 0..n {
-        if touched[i] && absolute[i].is_finite() {
-            absolute[i] = if valid[i] {
-                absolute[i] + wrap(phase.data[i] - wrap(absolute[i]))
-            } else {
-                f32::NAN
-            };
+    for (i, p) in seeds.iter_mut() {
+        let new = phase.data[*i as usize];
+        if new.is_finite() {
+            *p += wrap(new - wrap(*p));
         }
     }
-    let seeds: Vec<(u32, f32)> = absolute
-        .iter()
-        .enumerate()
-        .filter(|(i, p)| p.is_finite() && in_box(*i))
-        .map(|(i, &p)| (i as u32, p))
-        .collect();
-    let grown = unwrap::unwrap_from_seeds(&phase, &valid, first.cut, &seeds, None);
-    for ((a, &g), &t) in absolute.iter_mut().zip(&grown.phase.data).zip(&touched) {
-        if t && !a.is_finite() && g.is_finite() {
-            *a = g;
-        }
-    }
-    (phase, valid)
+    (phase, fit_error, valid)
 }
 
 /// The pixels whose phase is trusted: fringe signal, a finite phase and amplitude, a local
