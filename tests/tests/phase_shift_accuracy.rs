@@ -676,3 +676,83 @@ fn decode_timing() {
         );
     }
 }
+
+/// The face's gross pixels under σ 2 / 5 DN and raw γ 2.2: error, modulation, its 3×3 RMS,
+/// decoded neighbours and the 4-step model residual (diagnostics: `--ignored --nocapture`).
+#[test]
+#[ignore]
+#[allow(clippy::needless_range_loop)] // indexes several per-pixel planes at once
+fn diagnose_gross_pixels() {
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
+    let p = example();
+    let gt = face.ground_truth();
+    let w = 1280usize;
+    for (label, noise_dn, gamma) in [("σ 2", 2.0, 1.0), ("σ 5", 5.0, 1.0), ("γ 2.2", 2.0, 2.2)] {
+        let camera = CameraSettings {
+            noise_dn,
+            response_gamma: gamma,
+            ..s.rig.camera
+        };
+        let frames = capture(&s.rig, &face, &p, &camera).expect("capture");
+        let d = decode(&p, &frames, &DecodeOptions::default(), &mut ()).expect("decodes");
+        let px = d.projector_x.as_ref().expect("columns");
+        let depth = s.tri.depth_from_columns(px.as_raw()).expect("depth");
+        let m = d.modulation.as_raw();
+        let mask = d.mask.as_raw();
+        let n = m.len();
+        // 4-step residual (I0 − I1 + I2 − I3) RMS over the 3 levels, /2 = noise σ estimate.
+        let raw: Vec<&[f32]> = frames.iter().map(|f| f.as_raw().as_slice()).collect();
+        let residual: Vec<f32> = (0..n)
+            .map(|i| {
+                let mut sum = 0.0f32;
+                for level in 0..3 {
+                    let r = raw[4 * level][i] - raw[4 * level + 1][i] + raw[4 * level + 2][i]
+                        - raw[4 * level + 3][i];
+                    sum += r * r;
+                }
+                (sum / 12.0).sqrt()
+            })
+            .collect();
+        let mut decoded_res: Vec<f32> = (0..n)
+            .filter(|&i| mask[i] > 0.0)
+            .map(|i| residual[i])
+            .collect();
+        decoded_res.sort_by(f32::total_cmp);
+        println!(
+            "{label}: residual σ over decoded: p50 {:.5} p90 {:.5} p99 {:.5} (DN/255 = {:.5})",
+            decoded_res[decoded_res.len() / 2],
+            decoded_res[decoded_res.len() * 9 / 10],
+            decoded_res[decoded_res.len() * 99 / 100],
+            noise_dn / 255.0
+        );
+        let interior = gt.both_see_interior(2);
+        for i in 0..n {
+            if !(gt.both_see[i] && depth[i].is_finite()) {
+                continue;
+            }
+            let err = f64::from(depth[i]) - gt.depth_mm[i];
+            if err.abs() <= GROSS_MM {
+                continue;
+            }
+            let (x, y) = (i % w, i / w);
+            let (mut sq, mut cnt, mut dec) = (0.0f32, 0, 0);
+            for yy in y - 1..=y + 1 {
+                for xx in x - 1..=x + 1 {
+                    let q = yy * w + xx;
+                    sq += m[q] * m[q];
+                    cnt += 1;
+                    dec += usize::from(mask[q] > 0.0 && q != i);
+                }
+            }
+            println!(
+                "  ({x}, {y}): {err:+.2} mm {:+.2} px, mod {:.4}, rms3 {:.4}, decoded nbrs {dec}, residual {:.4}, interior {}",
+                f64::from(px.as_raw()[i]) - gt.projector_x[i],
+                m[i],
+                (sq / cnt as f32).sqrt(),
+                residual[i],
+                interior[i]
+            );
+        }
+    }
+}

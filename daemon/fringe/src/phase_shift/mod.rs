@@ -27,7 +27,10 @@
 //! (what a period picked wrong does not). Pixels that have the modulation but fail the other
 //! tests are *unwrap failures*: masked, and counted by [`unwrap_failure_count`]. With
 //! [`DecodeOptions::smooth_fine_level`] the coordinates are then a modulation²-weighted plane
-//! fit over each pixel's 3×3 neighbours on the same surface.
+//! fit over each pixel's 3×3 neighbours on the same surface, and a pixel whose fitted
+//! coordinate's expected noise (its window's modulations × the capture's noise level,
+//! measured on the fit residuals) exceeds `MAX_FIT_SIGMA_PERIODS` of the fine pitch is
+//! masked too (and counted with the unwrap failures).
 //!
 //! [`Decoded::modulation`] is the smallest modulation over all frequencies and axes (the mask
 //! test); [`Decoded::texture`] is the white frame if the pattern has one, else the mean of all
@@ -72,6 +75,20 @@ const EDGE_MODULATION_FACTOR: f32 = 2.0;
 /// face (σ 2 DN, both_see): factor 1 → 97.44 % coverage, 0.75 → 97.87 % (one pixel at
 /// 2.07 mm), 0.6 → 97.97 % with none beyond 2 mm; the real skull keeps ≤ 2 points beyond 5 mm.
 const FIT_FLOOR_FACTOR: f32 = 0.6;
+
+/// With the fine-level plane fit, a pixel is kept only if the standard deviation of its
+/// fitted coordinate is at most this fraction of the fine pitch. That deviation is
+/// `κ · √variance`: the fit's variance factor from its window's modulations and geometry
+/// ([`spatial::PlaneFit`]) times the capture's own noise scale, measured on the fit
+/// residuals ([`spatial::noise_scale`]; on the simulated booth it comes out at 0.0115 /
+/// 0.0272 px at σ 2 / 5 DN against the model's `√(2/N)·σ·pitch/2π` = 0.0113 / 0.0282 px).
+/// So the floor follows the noise: a fixed modulation floor lets noise through at σ 5 DN
+/// (one-sided fit windows of modulation 0.02–0.04 at silhouettes, σ_fit ≈ 0.6–0.9 px, off by
+/// 1.7–2.2 px ≈ 2 mm) that it does not at σ 2. At 0.03 periods (0.38 px on the booth's
+/// 12.8 px pitch, ≈ 0.5 mm; a 2 mm error would be a 4σ event) the face at σ 5 DN keeps 2
+/// pixels beyond 2 mm instead of 27 (coverage 96.10 → 95.71 %), at σ 2 DN 97.97 → 97.89 %
+/// with none; 0.04 periods keeps 3 at σ 5 DN (`tests/tests/phase_shift_accuracy.rs`).
+const MAX_FIT_SIGMA_PERIODS: f32 = 0.03;
 
 /// Rows per parallel work item.
 const BAND_ROWS: usize = 16;
@@ -375,7 +392,24 @@ pub fn decode(
     if options.smooth_fine_level {
         let weight: Vec<f32> = min_mod.par_iter().map(|&m| m * m).collect();
         for (c, a) in coords.iter_mut().zip(&axes) {
-            *c = spatial::fit_plane(c, &weight, finest_pitch(a), w, spatial::FIT_RADIUS);
+            let pitch = finest_pitch(a);
+            let fit = spatial::fit_plane(c, &weight, pitch, w, spatial::FIT_RADIUS);
+            let kappa2 = spatial::noise_scale(c, &fit, &weight);
+            // The largest variance factor kept: σ_fit² = κ² · variance ≤ (bound · pitch)².
+            // Without noise (κ² = 0) nothing is masked.
+            let max_variance = (MAX_FIT_SIGMA_PERIODS * pitch).powi(2) / kappa2;
+            for (m, &v) in mask.iter_mut().zip(&fit.variance) {
+                if *m > 0.0 && v > max_variance {
+                    *m = 0.0;
+                    valid -= 1;
+                }
+            }
+            *c = fit.coords;
+        }
+        for c in &mut coords {
+            for (c, &m) in c.iter_mut().zip(&mask) {
+                *c = if m > 0.0 { *c } else { f32::NAN };
+            }
         }
     }
     observer.stage_done("spatial");

@@ -319,71 +319,127 @@ fn support(coords: &[f32], mask: &[f32], pitch: f32, w: usize, h: usize, x: usiz
     bits
 }
 
+/// A plane fit's output: the fitted coordinates and, per pixel, the fitted value's variance
+/// in units of the inverse weight (`[(XᵀWX)⁻¹]₀₀`; with weights `B²` and a coordinate noise
+/// `κ / B` per pixel, the fitted value's variance is `κ²` times this). Infinite where a
+/// pixel has neither weight nor a fit, NaN where it is not decoded.
+pub(super) struct PlaneFit {
+    pub(super) coords: Vec<f32>,
+    pub(super) variance: Vec<f32>,
+}
+
 /// The coordinates after a `weight`-weighted least-squares plane fit over each decoded
 /// pixel's `(2r+1)²` window, restricted to decoded neighbours within half a fine period
 /// (`pitch`, projector px) of the pixel; NaN stays NaN. Pixels whose neighbours do not span
-/// a plane (fewer than three non-collinear) keep their value. Rows in parallel; each window
-/// offset is one pass over the row, so the loops vectorise.
+/// a plane (fewer than three non-collinear) keep their value (variance `1 / weight`). Rows
+/// in parallel; each window offset is one pass over the row, so the loops vectorise.
 pub(super) fn fit_plane(
     coords: &[f32],
     weight: &[f32],
     pitch: f32,
     w: usize,
     r: usize,
-) -> Vec<f32> {
+) -> PlaneFit {
     let w = w.max(1);
     let h = coords.len() / w;
     let (max_step, _) = continuation_bounds(pitch);
+    let mut variance = vec![0.0f32; coords.len()];
     let mut out = coords.to_vec();
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        // Moments over offsets (dx, dy) of the weights and of t = T_q − T_p, per pixel:
-        // Σw, Σw·dx, Σw·dy, Σw·dx², Σw·dy², Σw·dx·dy, Σw·t, Σw·t·dx, Σw·t·dy.
-        let mut m = [(); 9].map(|()| vec![0.0f32; w]);
-        let centre = &coords[y * w..(y + 1) * w];
-        for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
-            let dy = yy as f32 - y as f32;
-            let (c_row, w_row) = (&coords[yy * w..(yy + 1) * w], &weight[yy * w..(yy + 1) * w]);
-            for d in -(r as isize)..=(r as isize) {
-                let (lo, hi) = (d.min(0).unsigned_abs(), w - d.max(0) as usize);
-                if lo >= hi {
-                    continue;
-                }
-                let src = (lo as isize + d) as usize..(hi as isize + d) as usize;
-                let dx = d as f32;
-                let [s, sx, sy, sxx, syy, sxy, st, stx, sty] = &mut m;
-                for (i, (&tq, &wq)) in (lo..hi).zip(c_row[src.clone()].iter().zip(&w_row[src])) {
-                    let t = tq - centre[i];
-                    // NaN (either side undecoded) fails the comparison.
-                    let same_surface = t.abs() < max_step;
-                    let wq = if same_surface { wq } else { 0.0 };
-                    let t = if same_surface { t } else { 0.0 };
-                    s[i] += wq;
-                    sx[i] += wq * dx;
-                    sy[i] += wq * dy;
-                    sxx[i] += wq * dx * dx;
-                    syy[i] += wq * dy * dy;
-                    sxy[i] += wq * dx * dy;
-                    st[i] += wq * t;
-                    stx[i] += wq * t * dx;
-                    sty[i] += wq * t * dy;
+    out.par_chunks_mut(w)
+        .zip(variance.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, (row, variance_row))| {
+            // Moments over offsets (dx, dy) of the weights and of t = T_q − T_p, per pixel:
+            // Σw, Σw·dx, Σw·dy, Σw·dx², Σw·dy², Σw·dx·dy, Σw·t, Σw·t·dx, Σw·t·dy.
+            let mut m = [(); 9].map(|()| vec![0.0f32; w]);
+            let centre = &coords[y * w..(y + 1) * w];
+            for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                let dy = yy as f32 - y as f32;
+                let (c_row, w_row) = (&coords[yy * w..(yy + 1) * w], &weight[yy * w..(yy + 1) * w]);
+                for d in -(r as isize)..=(r as isize) {
+                    let (lo, hi) = (d.min(0).unsigned_abs(), w - d.max(0) as usize);
+                    if lo >= hi {
+                        continue;
+                    }
+                    let src = (lo as isize + d) as usize..(hi as isize + d) as usize;
+                    let dx = d as f32;
+                    let [s, sx, sy, sxx, syy, sxy, st, stx, sty] = &mut m;
+                    for (i, (&tq, &wq)) in (lo..hi).zip(c_row[src.clone()].iter().zip(&w_row[src]))
+                    {
+                        let t = tq - centre[i];
+                        // NaN (either side undecoded) fails the comparison.
+                        let same_surface = t.abs() < max_step;
+                        let wq = if same_surface { wq } else { 0.0 };
+                        let t = if same_surface { t } else { 0.0 };
+                        s[i] += wq;
+                        sx[i] += wq * dx;
+                        sy[i] += wq * dy;
+                        sxx[i] += wq * dx * dx;
+                        syy[i] += wq * dy * dy;
+                        sxy[i] += wq * dx * dy;
+                        st[i] += wq * t;
+                        stx[i] += wq * t * dx;
+                        sty[i] += wq * t * dy;
+                    }
                 }
             }
-        }
-        let [s, sx, sy, sxx, syy, sxy, st, stx, sty] = &m;
-        for (i, o) in row.iter_mut().enumerate() {
-            // Normal equations [s sx sy; sx sxx sxy; sy sxy syy] (a gx gy)ᵀ = (st stx sty)ᵀ;
-            // the value at the pixel, a, by Cramer's rule.
-            let (s, sx, sy, sxx, syy, sxy) = (s[i], sx[i], sy[i], sxx[i], syy[i], sxy[i]);
-            let (st, stx, sty) = (st[i], stx[i], sty[i]);
-            let minor = sxx * syy - sxy * sxy;
-            let det = s * minor - sx * (sx * syy - sxy * sy) + sy * (sx * sxy - sxx * sy);
-            let det_a = st * minor - sx * (stx * syy - sxy * sty) + sy * (stx * sxy - sxx * sty);
-            let solvable = det > 1e-6 * s * s * s;
-            let fitted = *o + det_a / if solvable { det } else { 1.0 };
-            *o = if solvable { fitted } else { *o };
-        }
-    });
-    out
+            let [s, sx, sy, sxx, syy, sxy, st, stx, sty] = &m;
+            let own_weight = &weight[y * w..(y + 1) * w];
+            for (i, (o, v)) in row.iter_mut().zip(variance_row.iter_mut()).enumerate() {
+                // Normal equations [s sx sy; sx sxx sxy; sy sxy syy] (a gx gy)ᵀ = (st stx sty)ᵀ;
+                // the value at the pixel, a, by Cramer's rule.
+                let (s, sx, sy, sxx, syy, sxy) = (s[i], sx[i], sy[i], sxx[i], syy[i], sxy[i]);
+                let (st, stx, sty) = (st[i], stx[i], sty[i]);
+                let minor = sxx * syy - sxy * sxy;
+                let det = s * minor - sx * (sx * syy - sxy * sy) + sy * (sx * sxy - sxx * sy);
+                let det_a =
+                    st * minor - sx * (stx * syy - sxy * sty) + sy * (stx * sxy - sxx * sty);
+                let solvable = det > 1e-6 * s * s * s;
+                let fitted = *o + det_a / if solvable { det } else { 1.0 };
+                *o = if solvable { fitted } else { *o };
+                // [(XᵀWX)⁻¹]₀₀ = minor / det; without a fit the pixel's own 1 / weight.
+                let alone = 1.0 / own_weight[i];
+                *v = if solvable { minor / det } else { alone };
+                *v = if o.is_nan() { f32::NAN } else { *v };
+            }
+        });
+    PlaneFit {
+        coords: out,
+        variance,
+    }
+}
+
+/// Median of a χ² variable with one degree of freedom.
+const CHI2_1_MEDIAN: f32 = 0.454_936_4;
+
+/// Every how many decoded pixels one enters the noise estimate (it is a median).
+const NOISE_SAMPLE_STRIDE: usize = 3;
+
+/// The coordinate noise scale `κ²` (projector px² × weight) of [`PlaneFit`]: a pixel's own
+/// coordinate `T_p` has variance `κ² / w_p` and its fit residual `T_p − fit_p` variance
+/// `κ² / w_p · (1 − h_p)`, `h_p = w_p · variance_p` its leverage in its own fit; so `κ²` is
+/// the median of `(T_p − fit_p)² · w_p / (1 − h_p)` over decoded pixels, over the median of
+/// χ²₁. Robust to the few pixels off by a step. 0 when nothing is fitted.
+pub(super) fn noise_scale(coords: &[f32], fit: &PlaneFit, weight: &[f32]) -> f32 {
+    let mut samples: Vec<f32> = coords
+        .par_iter()
+        .zip(&fit.coords)
+        .zip(&fit.variance)
+        .zip(weight)
+        .filter_map(|(((&t, &f), &v), &wp)| {
+            let h = wp * v;
+            let z = (t - f) * (t - f) * wp / (1.0 - h);
+            // Leverage near 1: the residual says nothing (a pixel alone fits itself).
+            (h < 0.9 && z.is_finite()).then_some(z)
+        })
+        .collect();
+    samples = samples.into_iter().step_by(NOISE_SAMPLE_STRIDE).collect();
+    if samples.is_empty() {
+        return 0.0;
+    }
+    let mid = samples.len() / 2;
+    let (_, median, _) = samples.select_nth_unstable_by(mid, f32::total_cmp);
+    *median / CHI2_1_MEDIAN
 }
 
 /// Root mean square of `values` over each pixel's `(2r+1)²` window (non-finite values and
@@ -474,6 +530,57 @@ mod tests {
     }
 
     #[test]
+    fn noise_scale_recovers_the_coordinate_noise_of_a_noisy_ramp() {
+        // A ramp with noise of standard deviation κ / B per pixel, B varying 0.02–0.2 across
+        // the image, κ = 0.0113 px (the model's value at σ 2 DN on the booth): the estimate
+        // from the fit residuals is within 5 % of κ, and the fitted value's standard deviation
+        // κ·√variance matches the scatter of the fitted coordinates about the truth.
+        let (w, h) = (200, 150);
+        let kappa = 0.0113f32;
+        let truth = ramp(w, h);
+        let modulation: Vec<f32> = (0..w * h)
+            .map(|i| 0.02 + 0.18 * (i % w) as f32 / w as f32)
+            .collect();
+        let mut state = 7u64;
+        let mut gauss = || {
+            // Sum of 12 uniforms − 6: unit variance, near-Gaussian.
+            (0..12)
+                .map(|_| {
+                    state = state
+                        .wrapping_mul(6_364_136_223_846_793_005)
+                        .wrapping_add(1_442_695_040_888_963_407);
+                    (state >> 40) as f32 / (1u64 << 24) as f32
+                })
+                .sum::<f32>()
+                - 6.0
+        };
+        let coords: Vec<f32> = truth
+            .iter()
+            .zip(&modulation)
+            .map(|(&t, &b)| t + kappa / b * gauss())
+            .collect();
+        let weight: Vec<f32> = modulation.iter().map(|b| b * b).collect();
+        let fit = fit_plane(&coords, &weight, 12.8, w, FIT_RADIUS);
+        let estimate = noise_scale(&coords, &fit, &weight).sqrt();
+        assert!(
+            (estimate / kappa - 1.0).abs() < 0.05,
+            "κ estimate {estimate} px vs {kappa} px"
+        );
+        // Normalised fitted errors (interior pixels): unit variance within 10 %.
+        let (mut sum, mut count) = (0.0f64, 0usize);
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let i = y * w + x;
+                let z = (fit.coords[i] - truth[i]) / (kappa * fit.variance[i].sqrt());
+                sum += f64::from(z * z);
+                count += 1;
+            }
+        }
+        let unit = sum / count as f64;
+        assert!((unit - 1.0).abs() < 0.1, "normalised variance {unit}");
+    }
+
+    #[test]
     fn incremental_passes_equal_full_passes() {
         // A ramp with scattered pixels one period off, lines and clusters of them (which lose
         // support over several passes), holes, and a second axis.
@@ -561,7 +668,7 @@ mod tests {
         let mut coords = truth.clone();
         coords[3 * w + 3] = f32::NAN;
         let weight: Vec<f32> = (0..w * h).map(|i| 0.1 + (i % 7) as f32 * 0.05).collect();
-        let fitted = fit_plane(&coords, &weight, 12.8, w, 1);
+        let fitted = fit_plane(&coords, &weight, 12.8, w, 1).coords;
         for i in 0..w * h {
             if i == 3 * w + 3 {
                 assert!(fitted[i].is_nan());
@@ -580,7 +687,7 @@ mod tests {
             .enumerate()
             .map(|(i, t)| t + if (i % w + i / w) % 2 == 0 { 0.3 } else { -0.3 })
             .collect();
-        let fitted = fit_plane(&noisy, &vec![1.0; w * h], 12.8, w, 1);
+        let fitted = fit_plane(&noisy, &vec![1.0; w * h], 12.8, w, 1).coords;
         for y in 1..h - 1 {
             for x in 1..w - 1 {
                 let i = y * w + x;
@@ -594,7 +701,7 @@ mod tests {
         // A neighbour a period away (another surface) is left out of the fit.
         let mut step = truth.clone();
         step[5 * w + 6] += 12.8;
-        let fitted = fit_plane(&step, &vec![1.0; w * h], 12.8, w, 1);
+        let fitted = fit_plane(&step, &vec![1.0; w * h], 12.8, w, 1).coords;
         assert!((fitted[5 * w + 5] - truth[5 * w + 5]).abs() < 1e-4);
     }
 }
