@@ -25,13 +25,53 @@ use super::filter::{LowPass, Plane, box_cascade_kernel, box_cascade_row, separab
 use super::gabor::MIN_SUPPORT;
 use rayon::prelude::*;
 
-/// Result of [`refit_with_band_model`]: planes of the whole image, NaN where not refitted.
+/// A rectangle of image pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rect {
+    /// First column.
+    pub x0: usize,
+    /// First row.
+    pub y0: usize,
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+}
+
+impl Rect {
+    /// Image index (image `image_width` columns wide) of the rectangle's row-major sample `k`.
+    #[inline]
+    pub fn image_index(&self, k: usize, image_width: usize) -> usize {
+        (self.y0 + k / self.width) * image_width + self.x0 + k % self.width
+    }
+
+    /// The rectangle grown by `margin` on every side, clipped to a `width × height` image.
+    pub fn grown(&self, margin: usize, width: usize, height: usize) -> Self {
+        let (x0, y0) = (
+            self.x0.saturating_sub(margin),
+            self.y0.saturating_sub(margin),
+        );
+        let x1 = (self.x0 + self.width + margin).min(width);
+        let y1 = (self.y0 + self.height + margin).min(height);
+        Self {
+            x0,
+            y0,
+            width: x1.saturating_sub(x0),
+            height: y1.saturating_sub(y0),
+        }
+    }
+}
+
+/// Result of [`refit_with_band_model`], over the rectangle it worked in (row-major, NaN where
+/// not refitted).
 #[derive(Debug, Clone)]
 pub struct BandRefit {
+    /// Where the refit worked; no pixel outside it is refitted.
+    pub rect: Rect,
     /// Wrapped phase (rad) of the pixels whose window touches the band.
-    pub phase: Plane,
+    pub phase: Vec<f32>,
     /// Fit error (residual RMS / carrier RMS) of those pixels under the band model.
-    pub fit_error: Plane,
+    pub fit_error: Vec<f32>,
 }
 
 /// Regressors: `[1, g cos Φ̂, g sin Φ̂, f]`.
@@ -56,8 +96,14 @@ pub fn refit_with_band_model(
 ) -> BandRefit {
     let (w, h) = (signal.width, signal.height);
     let mut out = BandRefit {
-        phase: Plane::filled(w, h, f32::NAN),
-        fit_error: Plane::filled(w, h, f32::NAN),
+        rect: Rect {
+            x0: 0,
+            y0: 0,
+            width: 0,
+            height: 0,
+        },
+        phase: Vec::new(),
+        fit_error: Vec::new(),
     };
     let usable = |i: usize| {
         weight[i]
@@ -151,14 +197,20 @@ pub fn refit_with_band_model(
             }
         });
     }
-    for (k, fit) in fits.iter().enumerate() {
-        if let Some(fit) = fit {
-            let i = idx(k);
-            let u = carrier[k];
-            out.phase.data[i] = super::filter::fast_atan2(u[1], u[0]);
-            out.fit_error.data[i] = fit.fit_error;
-        }
-    }
+    out.rect = Rect {
+        x0,
+        y0,
+        width: cw,
+        height: ch,
+    };
+    (out.phase, out.fit_error) = fits
+        .par_iter()
+        .zip(&carrier)
+        .map(|(fit, u)| match fit {
+            Some(fit) => (super::filter::fast_atan2(u[1], u[0]), fit.fit_error),
+            None => (f32::NAN, f32::NAN),
+        })
+        .unzip();
     out
 }
 
@@ -315,6 +367,14 @@ mod tests {
         let weight = vec![true; w * h];
         let plain = refine_phase_by_local_fit(&s, &weight, &truth, env, 2);
         let band = refit_with_band_model(&s, &weight, &truth, &fraction, env, 2);
+        // The refit's crop as image planes (NaN outside it).
+        let mut band_phase = Plane::filled(w, h, f32::NAN);
+        let mut band_fit_error = Plane::filled(w, h, f32::NAN);
+        for k in 0..band.phase.len() {
+            let i = band.rect.image_index(k, w);
+            band_phase.data[i] = band.phase[k];
+            band_fit_error.data[i] = band.fit_error[k];
+        }
         let worst = |p: &Plane| {
             let mut e = 0.0f32;
             for y in 10..h - 10 {
@@ -327,20 +387,18 @@ mod tests {
             }
             e
         };
-        let (before, after) = (worst(&plain.phase), worst(&band.phase));
+        let (before, after) = (worst(&plain.phase), worst(&band_phase));
         assert!(
             after < 0.02 && after < 0.2 * before,
             "band edge phase error {after} rad with the band model, {before} rad without \
              (want < 0.02 rad and a fifth)"
         );
-        let refitted = (0..w * h)
-            .filter(|&i| band.phase.data[i].is_finite())
-            .count();
-        assert!(refitted > 0 && band.phase.at(20, 30).is_nan());
+        let refitted = band_phase.data.iter().filter(|p| p.is_finite()).count();
+        assert!(refitted > 0 && band_phase.at(20, 30).is_nan());
         // The marker grating's change along y inside a window (σ_y 1.5 rows, period 40
         // rows) is the only unmodelled part: residual ≈ 0.22 carrier RMS at its steepest.
         let fe = (0..h)
-            .map(|y| band.fit_error.at(111, y))
+            .map(|y| band_fit_error.at(111, y))
             .fold(0.0f32, f32::max);
         assert!(
             fe < 0.3,

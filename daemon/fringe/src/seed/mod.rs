@@ -310,10 +310,10 @@ pub fn decode_tuned(
             &normalised,
             &signal,
             BandInputs {
-                phase: &phase,
+                phase,
                 amplitude: &amplitude,
-                fit_error: &fit_error,
-                valid: &valid,
+                fit_error,
+                valid,
             },
             band_phase,
             fit_window,
@@ -541,12 +541,12 @@ struct BandPhase {
     per_px: f64,
 }
 
-/// The first fit's planes [`refit_band`] starts from.
+/// The first fit's planes [`refit_band`] starts from (and updates).
 struct BandInputs<'a> {
-    phase: &'a Plane,
+    phase: Plane,
     amplitude: &'a Plane,
-    fit_error: &'a Plane,
-    valid: &'a [bool],
+    fit_error: Plane,
+    valid: Vec<bool>,
 }
 
 /// The band-model refit ([`band`]) before unwrapping: every pixel with fringe signal near the
@@ -575,11 +575,7 @@ fn refit_band(
         (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y))
     });
     if x0 > x1 || y0 > y1 {
-        return (
-            first.phase.clone(),
-            first.fit_error.clone(),
-            first.valid.to_vec(),
-        );
+        return (first.phase, first.fit_error, first.valid);
     }
     let reach = |ws: [usize; 3]| ws.iter().map(|b| b / 2).sum::<usize>();
     let period_px = (TAU / f64::from(omega)).ceil() as usize;
@@ -592,7 +588,7 @@ fn refit_band(
         .map(|i| in_box(i) && signal[i] && first.phase.data[i].is_finite())
         .collect();
     let no_cuts = vec![false; n];
-    let provisional = unwrap::unwrap_from_seeds(first.phase, &candidate, &no_cuts, seeds, None);
+    let provisional = unwrap::unwrap_from_seeds(&first.phase, &candidate, &no_cuts, seeds, None);
     let fraction: Vec<f32> = provisional
         .phase
         .data
@@ -614,24 +610,37 @@ fn refit_band(
     let refit = band::refit_with_band_model(
         normalised,
         &weight,
-        first.phase,
+        &first.phase,
         &fraction,
         fit_window,
         tuning.band_refit_iterations,
     );
-    let pick = |new: &Plane, old: &Plane| Plane {
-        width: w,
-        height: h,
-        data: new
-            .data
-            .par_iter()
-            .zip(&old.data)
-            .map(|(&a, &b)| if a.is_finite() { a } else { b })
-            .collect(),
-    };
-    let phase = pick(&refit.phase, first.phase);
-    let fit_error = pick(&refit.fit_error, first.fit_error);
-    let valid = phase_masks(signal, &phase, first.amplitude, &fit_error, omega, tuning);
+    // The refitted pixels take their new phase and fit error; the masks change only within
+    // 2 px of them and are recomputed there (exactly: from a rectangle 2 px larger still).
+    let BandInputs {
+        mut phase,
+        amplitude,
+        mut fit_error,
+        mut valid,
+    } = first;
+    let r = refit.rect;
+    for (k, (&p, &e)) in refit.phase.iter().zip(&refit.fit_error).enumerate() {
+        if p.is_finite() {
+            let i = r.image_index(k, w);
+            phase.data[i] = p;
+            fit_error.data[i] = e;
+        }
+    }
+    let (changed, outer) = (r.grown(2, w, h), r.grown(4, w, h));
+    let masks = phase_masks_in(signal, &phase, amplitude, &fit_error, omega, tuning, outer);
+    for (k, &m) in masks.iter().enumerate() {
+        let (x, y) = (outer.x0 + k % outer.width, outer.y0 + k / outer.width);
+        if (changed.x0..changed.x0 + changed.width).contains(&x)
+            && (changed.y0..changed.y0 + changed.height).contains(&y)
+        {
+            valid[y * w + x] = m;
+        }
+    }
     for (i, p) in seeds.iter_mut() {
         let new = phase.data[*i as usize];
         if new.is_finite() {
@@ -652,12 +661,37 @@ fn phase_masks(
     omega: f32,
     tuning: &SeedTuning,
 ) -> Vec<bool> {
-    let (w, n) = (phase.width, phase.data.len());
+    let whole = band::Rect {
+        x0: 0,
+        y0: 0,
+        width: phase.width,
+        height: phase.height,
+    };
+    phase_masks_in(signal, phase, amplitude, fit_error, omega, tuning, whole)
+}
+
+/// [`phase_masks`] over the rectangle `r` (row-major, `r.width × r.height`). A pixel's mask
+/// depends on pixels up to 2 away (the frequency test on its row neighbours' fit test, the
+/// step test on its column neighbours' frequency test), so it is exact for pixels at least 2
+/// inside `r` or on the image's border; the outermost two rings of an interior rectangle
+/// treat `r`'s edge as the image's.
+fn phase_masks_in(
+    signal: &[bool],
+    phase: &Plane,
+    amplitude: &Plane,
+    fit_error: &Plane,
+    omega: f32,
+    tuning: &SeedTuning,
+    r: band::Rect,
+) -> Vec<bool> {
+    let (w, rw, rn) = (phase.width, r.width, r.width * r.height);
+    let image = |k: usize| r.image_index(k, w);
     let (flo, fhi) = tuning.local_frequency_range;
     let fmax = (fhi * omega).min(0.8 * std::f32::consts::PI);
-    let fit_ok: Vec<bool> = (0..n)
+    let fit_ok: Vec<bool> = (0..rn)
         .into_par_iter()
-        .map(|i| {
+        .map(|k| {
+            let i = image(k);
             signal[i]
                 && phase.data[i].is_finite()
                 && amplitude.data[i].is_finite()
@@ -665,13 +699,14 @@ fn phase_masks(
         })
         .collect();
     let frequency_ok: Vec<bool> = if flo.is_finite() || fhi.is_finite() {
-        (0..n)
+        (0..rn)
             .into_par_iter()
-            .map(|i| {
-                let x = i % w;
-                if !fit_ok[i] || x == 0 || x + 1 >= w || !fit_ok[i - 1] || !fit_ok[i + 1] {
-                    return fit_ok[i];
+            .map(|k| {
+                let x = k % rw;
+                if !fit_ok[k] || x == 0 || x + 1 >= rw || !fit_ok[k - 1] || !fit_ok[k + 1] {
+                    return fit_ok[k];
                 }
+                let i = image(k);
                 let f = 0.5 * wrap(phase.data[i + 1] - phase.data[i - 1]);
                 f >= flo * omega && f <= fmax
             })
@@ -682,15 +717,17 @@ fn phase_masks(
     if tuning.max_phase_step_y.is_finite() {
         // Occlusion steps (chin over neck, nose over cheek) shift the fringes between two rows
         // without leaving a residue: mask both sides of a large vertical phase step.
-        let step = |i: usize, j: usize| {
-            frequency_ok[i]
-                && frequency_ok[j]
-                && wrap(phase.data[j] - phase.data[i]).abs() > tuning.max_phase_step_y
+        let step = |k: usize, l: usize| {
+            frequency_ok[k]
+                && frequency_ok[l]
+                && wrap(phase.data[image(l)] - phase.data[image(k)]).abs() > tuning.max_phase_step_y
         };
-        (0..n)
+        (0..rn)
             .into_par_iter()
-            .map(|i| {
-                frequency_ok[i] && !(i >= w && step(i - w, i)) && !(i + w < n && step(i, i + w))
+            .map(|k| {
+                frequency_ok[k]
+                    && !(k >= rw && step(k - rw, k))
+                    && !(k + rw < rn && step(k, k + rw))
             })
             .collect()
     } else {
@@ -772,6 +809,60 @@ mod tests {
         );
         assert!((d.report.fringe_period_camera_px.unwrap() - 20.0 / 0.9).abs() < 0.05);
         assert_eq!(d.report.residues, Some(0));
+    }
+
+    /// The masks of a rectangle equal the whole image's 2 px inside it (and on the image's
+    /// border), so the band refit can recompute them locally.
+    #[test]
+    fn masks_of_a_rectangle_equal_the_whole_images_inside_it() {
+        let (w, h) = (60, 40);
+        // A ramp with phase steps, dropouts and a fit error that crosses the limit.
+        let hash = |i: usize| ((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) as f32;
+        let plane = |f: &dyn Fn(usize) -> f32| Plane {
+            width: w,
+            height: h,
+            data: (0..w * h).map(f).collect(),
+        };
+        let phase =
+            plane(&|i| wrap(0.3 * (i % w) as f32 + if hash(i) % 7.0 < 1.0 { 2.0 } else { 0.0 }));
+        let amplitude = plane(&|_| 0.2);
+        let fit_error = plane(&|i| (hash(i + 1) % 100.0) / 150.0);
+        let signal: Vec<bool> = (0..w * h).map(|i| hash(i + 2) % 13.0 >= 1.0).collect();
+        let tuning = SeedTuning::default();
+        let whole = phase_masks(&signal, &phase, &amplitude, &fit_error, 0.3, &tuning);
+        for r in [
+            band::Rect {
+                x0: 10,
+                y0: 5,
+                width: 30,
+                height: 20,
+            },
+            band::Rect {
+                x0: 0,
+                y0: 0,
+                width: 25,
+                height: 40,
+            },
+            band::Rect {
+                x0: 35,
+                y0: 12,
+                width: 25,
+                height: 28,
+            },
+        ] {
+            let local = phase_masks_in(&signal, &phase, &amplitude, &fit_error, 0.3, &tuning, r);
+            for (k, &m) in local.iter().enumerate() {
+                let (x, y) = (r.x0 + k % r.width, r.y0 + k / r.width);
+                let inside_x =
+                    (x >= r.x0 + 2 || r.x0 == 0) && (x + 2 < r.x0 + r.width || r.x0 + r.width == w);
+                let inside_y = (y >= r.y0 + 2 || r.y0 == 0)
+                    && (y + 2 < r.y0 + r.height || r.y0 + r.height == h);
+                if inside_x && inside_y {
+                    assert_eq!(m, whole[y * w + x], "pixel ({x}, {y}) of {r:?}");
+                }
+            }
+        }
+        assert!(whole.iter().any(|&v| v) && whole.iter().any(|&v| !v));
     }
 
     #[test]
