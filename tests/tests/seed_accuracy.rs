@@ -148,19 +148,34 @@ fn row(label: &str, f: &Result<Figures, String>) -> String {
 
 const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf | med px mod λ |";
 
-#[test]
-#[ignore = "target not met yet: face σ 2 DN median 0.070 mm (met), RMS 0.39 mm (met), coverage 76.86 %, gross 0.66 %"]
-fn face_meets_the_issue_targets() {
+/// The face at σ 2 DN under the default condition, measured.
+fn face_figures() -> Figures {
     let s = Booth::default_booth();
     let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
     let f = measure(&s.rig, &face, &s.tri, &Condition::default()).expect("face decodes");
     println!("{HEADER}\n{}", row("face, σ 2 DN (default)", &Ok(f)));
+    f
+}
+
+/// The issue's face targets that are met: median |Δz| ≤ 0.15 mm and RMS ≤ 0.6 mm over the
+/// reconstructed both-see pixels. Measured: 0.070 mm and 0.391 mm.
+#[test]
+fn face_median_and_rms_meet_the_issue_targets() {
+    let f = face_figures();
     assert!(
         f.median_mm <= 0.15,
         "face median |Δz| {:.3} mm > 0.15 mm",
         f.median_mm
     );
     assert!(f.rms_mm <= 0.6, "face RMS |Δz| {:.3} mm > 0.6 mm", f.rms_mm);
+}
+
+/// The issue's face targets not met yet: ≥ 97 % of both-see pixels reconstructed and ≤ 0.5 %
+/// of them off by more than 2 mm.
+#[test]
+#[ignore = "target not met yet: face σ 2 DN coverage 76.86 % of both-see, gross 0.66 % (median 0.070 mm and RMS 0.391 mm are met: face_median_and_rms_meet_the_issue_targets)"]
+fn face_coverage_and_gross_errors_meet_the_issue_targets() {
+    let f = face_figures();
     assert!(
         f.coverage >= 0.97,
         "face coverage {:.2} % < 97 % of both-see pixels",
