@@ -21,46 +21,11 @@
 //! recomputed with the band model, so band pixels masked only for the marker's residual come
 //! back.
 
-use super::filter::{LowPass, Plane, box_cascade_kernel, box_cascade_row, separable_filter};
+use super::filter::{
+    LowPass, Plane, Rect, bounding_box, box_cascade_kernel, box_cascade_row, separable_filter,
+};
 use super::gabor::MIN_SUPPORT;
 use rayon::prelude::*;
-
-/// A rectangle of image pixels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Rect {
-    /// First column.
-    pub x0: usize,
-    /// First row.
-    pub y0: usize,
-    /// Columns.
-    pub width: usize,
-    /// Rows.
-    pub height: usize,
-}
-
-impl Rect {
-    /// Image index (image `image_width` columns wide) of the rectangle's row-major sample `k`.
-    #[inline]
-    pub fn image_index(&self, k: usize, image_width: usize) -> usize {
-        (self.y0 + k / self.width) * image_width + self.x0 + k % self.width
-    }
-
-    /// The rectangle grown by `margin` on every side, clipped to a `width × height` image.
-    pub fn grown(&self, margin: usize, width: usize, height: usize) -> Self {
-        let (x0, y0) = (
-            self.x0.saturating_sub(margin),
-            self.y0.saturating_sub(margin),
-        );
-        let x1 = (self.x0 + self.width + margin).min(width);
-        let y1 = (self.y0 + self.height + margin).min(height);
-        Self {
-            x0,
-            y0,
-            width: x1.saturating_sub(x0),
-            height: y1.saturating_sub(y0),
-        }
-    }
-}
 
 /// Result of [`refit_with_band_model`], over the rectangle it worked in (row-major, NaN where
 /// not refitted).
@@ -111,22 +76,10 @@ pub fn refit_with_band_model(
             && initial_phase.data[i].is_finite()
             && fraction[i].is_finite()
     };
-    let (x0, x1, y0, y1) = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            let band = |x: usize| usable(y * w + x) && fraction[y * w + x] > 0.0;
-            match ((0..w).find(|&x| band(x)), (0..w).rev().find(|&x| band(x))) {
-                (Some(a), Some(b)) => (a, b, y, y),
-                _ => (w, 0, h, 0),
-            }
-        })
-        .reduce(
-            || (w, 0, h, 0),
-            |a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)),
-        );
-    if x0 > x1 || y0 > y1 {
+    let Some(b) = bounding_box(w, h, |i| usable(i) && fraction[i] > 0.0) else {
         return out;
-    }
+    };
+    let (x0, x1, y0, y1) = (b.x0, b.x0 + b.width - 1, b.y0, b.y0 + b.height - 1);
     // Outputs: windows reaching the band (one reach); inputs: their windows (two reaches).
     let reach = |ws: [usize; 3]| ws.iter().map(|b| b / 2).sum::<usize>();
     let (mx, my) = (2 * reach(envelope.x), 2 * reach(envelope.y));

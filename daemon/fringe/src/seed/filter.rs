@@ -71,6 +71,72 @@ impl Plane {
     }
 }
 
+/// A rectangle of image pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rect {
+    /// First column.
+    pub x0: usize,
+    /// First row.
+    pub y0: usize,
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+}
+
+impl Rect {
+    /// Image index (image `image_width` columns wide) of the rectangle's row-major sample `k`.
+    #[inline]
+    pub fn image_index(&self, k: usize, image_width: usize) -> usize {
+        (self.y0 + k / self.width) * image_width + self.x0 + k % self.width
+    }
+
+    /// The rectangle grown by `margin` on every side, clipped to a `width × height` image.
+    pub fn grown(&self, margin: usize, width: usize, height: usize) -> Self {
+        let (x0, y0) = (
+            self.x0.saturating_sub(margin),
+            self.y0.saturating_sub(margin),
+        );
+        let x1 = (self.x0 + self.width + margin).min(width);
+        let y1 = (self.y0 + self.height + margin).min(height);
+        Self {
+            x0,
+            y0,
+            width: x1.saturating_sub(x0),
+            height: y1.saturating_sub(y0),
+        }
+    }
+}
+
+/// The bounding box of the pixels of a `width × height` image for which `inside(index)` holds,
+/// or `None` when there are none. Parallel over rows.
+pub fn bounding_box(
+    width: usize,
+    height: usize,
+    inside: impl Fn(usize) -> bool + Sync,
+) -> Option<Rect> {
+    let (x0, x1, y0, y1) = (0..height)
+        .into_par_iter()
+        .map(|y| {
+            let first = (0..width).find(|&x| inside(y * width + x));
+            let last = (0..width).rev().find(|&x| inside(y * width + x));
+            match (first, last) {
+                (Some(a), Some(b)) => (a, b, y, y),
+                _ => (width, 0, height, 0),
+            }
+        })
+        .reduce(
+            || (width, 0, height, 0),
+            |a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)),
+        );
+    (x0 <= x1 && y0 <= y1).then(|| Rect {
+        x0,
+        y0,
+        width: x1 + 1 - x0,
+        height: y1 + 1 - y0,
+    })
+}
+
 /// Widths (odd, in pixels) of three box filters whose cascade has standard deviation close to
 /// `sigma` (Wells 1986). A σ below ~0.6 px gives three unit boxes (no filtering).
 pub fn box_widths_for_sigma(sigma: f64) -> [usize; 3] {
@@ -584,6 +650,24 @@ mod tests {
                 acc
             })
             .collect()
+    }
+
+    #[test]
+    fn bounding_box_of_marked_pixels() {
+        let (w, h) = (20, 10);
+        let marked = [3 * w + 4, 7 * w + 15, 5 * w + 9];
+        let b = bounding_box(w, h, |i| marked.contains(&i));
+        assert_eq!(
+            b,
+            Some(Rect {
+                x0: 4,
+                y0: 3,
+                width: 12,
+                height: 5
+            })
+        );
+        assert_eq!(b.map(|b| b.image_index(0, w)), Some(3 * w + 4));
+        assert!(bounding_box(w, h, |_| false).is_none());
     }
 
     #[test]

@@ -211,23 +211,10 @@ pub fn refine_phase_by_local_fit(
     let usable =
         |i: usize| weight[i] && signal.data[i].is_finite() && initial_phase.data[i].is_finite();
     // Bounding box of the weights, with a margin of the filter's reach.
-    let (x0, x1, y0, y1) = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            let first = (0..w).find(|&x| usable(y * w + x));
-            let last = (0..w).rev().find(|&x| usable(y * w + x));
-            match (first, last) {
-                (Some(a), Some(b)) => (a, b, y, y),
-                _ => (w, 0, h, 0),
-            }
-        })
-        .reduce(
-            || (w, 0, h, 0),
-            |a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)),
-        );
-    if x0 > x1 || y0 > y1 {
+    let Some(b) = super::filter::bounding_box(w, h, usable) else {
         return out;
-    }
+    };
+    let (x0, x1, y0, y1) = (b.x0, b.x0 + b.width - 1, b.y0, b.y0 + b.height - 1);
     let reach = |ws: [usize; 3]| ws.iter().map(|b| b / 2).sum::<usize>();
     let (mx, my) = (reach(envelope.x), reach(envelope.y));
     let (x0, x1) = (x0.saturating_sub(mx), (x1 + mx).min(w - 1));

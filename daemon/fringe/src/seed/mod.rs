@@ -661,7 +661,7 @@ fn phase_masks(
     omega: f32,
     tuning: &SeedTuning,
 ) -> Vec<bool> {
-    let whole = band::Rect {
+    let whole = filter::Rect {
         x0: 0,
         y0: 0,
         width: phase.width,
@@ -682,7 +682,7 @@ fn phase_masks_in(
     fit_error: &Plane,
     omega: f32,
     tuning: &SeedTuning,
-    r: band::Rect,
+    r: filter::Rect,
 ) -> Vec<bool> {
     let (w, rw, rn) = (phase.width, r.width, r.width * r.height);
     let image = |k: usize| r.image_index(k, w);
@@ -831,19 +831,19 @@ mod tests {
         let tuning = SeedTuning::default();
         let whole = phase_masks(&signal, &phase, &amplitude, &fit_error, 0.3, &tuning);
         for r in [
-            band::Rect {
+            filter::Rect {
                 x0: 10,
                 y0: 5,
                 width: 30,
                 height: 20,
             },
-            band::Rect {
+            filter::Rect {
                 x0: 0,
                 y0: 0,
                 width: 25,
                 height: 40,
             },
-            band::Rect {
+            filter::Rect {
                 x0: 35,
                 y0: 12,
                 width: 25,
