@@ -128,6 +128,31 @@ fn measure(
     })
 }
 
+/// The samples of the decoder's intermediate image `name`.
+fn intermediate(d: &rig_fringe::Decoded, name: &str) -> Vec<f32> {
+    d.intermediates
+        .iter()
+        .find(|i| i.name == name)
+        .map(|i| i.image.as_raw().clone())
+        .expect("intermediate")
+}
+
+/// Decodes a pair with the default options and tuning.
+fn decode_default(
+    pattern: &PatternDescription,
+    seed: &rig_fringe::SeedPattern,
+    frames: &[rig_fringe::GrayF32],
+) -> Result<rig_fringe::Decoded, rig_fringe::DecodeError> {
+    decode_tuned(
+        pattern,
+        seed,
+        frames,
+        &DecodeOptions::default(),
+        &SeedTuning::default(),
+        &mut (),
+    )
+}
+
 fn row(label: &str, f: &Result<Figures, String>) -> String {
     match f {
         Ok(f) => format!(
@@ -374,14 +399,7 @@ fn seed_accuracy_table() {
     let mut times = Vec::new();
     for _ in 0..7 {
         let t0 = std::time::Instant::now();
-        let decoded = decode_tuned(
-            &pattern,
-            &seed,
-            &frames,
-            &DecodeOptions::default(),
-            &SeedTuning::default(),
-            &mut (),
-        );
+        let decoded = decode_default(&pattern, &seed, &frames);
         let t1 = std::time::Instant::now();
         if let Some(px) = decoded.ok().and_then(|d| d.projector_x) {
             let _ = s.tri.depth_from_columns(px.as_raw());
@@ -481,13 +499,7 @@ fn dump_face_intermediates() {
                 println!("{}: range {lo} .. {hi}", im.name);
                 save(im.name, v, lo, hi.max(lo + 1e-6));
             }
-            let get = |n: &str| {
-                d.intermediates
-                    .iter()
-                    .find(|i| i.name == n)
-                    .map(|i| i.image.as_raw().clone())
-                    .expect("intermediate")
-            };
+            let get = |n: &str| intermediate(&d, n);
             let (u, e) = (get("unwrapped_phase"), get("marker_energy"));
             let mut cyc = std::collections::BTreeMap::<i64, (f64, usize, usize)>::new();
             let centre = std::f64::consts::TAU * 24.0;
@@ -508,7 +520,7 @@ fn dump_face_intermediates() {
                     sum / n as f64
                 );
             }
-            let px = d.projector_x.expect("columns");
+            let px = d.projector_x.clone().expect("columns");
             let err: Vec<f32> = px.as_raw().iter().zip(&gtx).map(|(a, b)| a - b).collect();
             let wr = get("wrapped_phase");
             let (mo, fe) = (get("modulation"), get("fit_error"));
@@ -797,15 +809,7 @@ fn face_error_breakdown() {
         ..s.rig.camera
     };
     let frames = capture(&s.rig, &face, &pattern, &camera).expect("capture");
-    let d = decode_tuned(
-        &pattern,
-        &seed,
-        &frames,
-        &DecodeOptions::default(),
-        &SeedTuning::default(),
-        &mut (),
-    )
-    .expect("face decodes");
+    let d = decode_default(&pattern, &seed, &frames).expect("face decodes");
     let px = d.projector_x.as_ref().expect("columns");
     let depth = s.tri.depth_from_columns(px.as_raw()).expect("depth");
     let gt = face.ground_truth();
@@ -856,13 +860,7 @@ fn face_error_breakdown() {
             "interior"
         }
     };
-    let get = |n: &str| {
-        d.intermediates
-            .iter()
-            .find(|i| i.name == n)
-            .map(|i| i.image.as_raw().clone())
-            .expect("intermediate")
-    };
+    let get = |n: &str| intermediate(&d, n);
     let (modulation, fit_error, wrapped, unwrapped) = (
         get("modulation"),
         get("fit_error"),
