@@ -5,6 +5,7 @@
 use super::BAND_ROWS;
 use super::math::{atan2_turns, round_nearest, sin_cos_turns, wrap_turns};
 use rayon::prelude::*;
+use std::ops::Range;
 
 /// Half-width (camera px) of the square window over which the phase of every level but the
 /// finest is averaged before it predicts the next finer level's period. Measured on the
@@ -171,6 +172,8 @@ struct Scratch {
     rows: Terms,
     /// The terms summed over each window of one output row.
     window: Terms,
+    /// Per input row of the band, the columns whose row sums can be other than the identity.
+    spans: Vec<Range<usize>>,
     /// Per pixel of an output row: the chosen sum (re, im) and finer phase of the centre.
     sum_re: Vec<f32>,
     sum_im: Vec<f32>,
@@ -192,16 +195,37 @@ impl Level<'_> {
         s.phasor_im.clear();
         s.phasor_im.resize(in_rows * w, 0.0);
         s.rows.reset(in_rows * w);
+        // Per input row, the span of columns whose row sums can differ from the identity:
+        // the weighted pixels widened by r (empty when the row has no weight).
+        s.spans.clear();
         for y in in_first..in_last {
             let local = (y - in_first) * w..(y - in_first + 1) * w;
-            self.row_terms(y, &mut s.turns[local.clone()], &mut s.terms);
+            let weights = &self.weight[y * w..(y + 1) * w];
+            let weighted = weights.iter().position(|&m| m > 0.0).and_then(|first| {
+                let last = weights.iter().rposition(|&m| m > 0.0)?;
+                Some(first..last + 1)
+            });
+            let weighted = weighted.unwrap_or(0..0);
+            self.row_terms(
+                y,
+                &mut s.turns[local.clone()],
+                &mut s.terms,
+                weighted.clone(),
+            );
+            let span = if weighted.is_empty() {
+                0..0
+            } else {
+                weighted.start.saturating_sub(r)..(weighted.end + r).min(w)
+            };
+            s.spans.push(span.clone());
             s.phasor_re[local.clone()].copy_from_slice(&s.terms.re_a);
             s.phasor_im[local.clone()].copy_from_slice(&s.terms.im_a);
             // Along the row: output x gathers inputs x + d, d ∈ [−r, r], inside the row.
             for ((dst, combine), src) in s.rows.planes_mut().into_iter().zip(s.terms.planes()) {
                 let dst = &mut dst[local.clone()];
                 for d in -(r as isize)..=(r as isize) {
-                    let (lo, hi) = (d.min(0).unsigned_abs(), w.saturating_sub(d.max(0) as usize));
+                    let lo = span.start.max(d.min(0).unsigned_abs());
+                    let hi = span.end.min(w.saturating_sub(d.max(0) as usize));
                     if lo >= hi {
                         continue;
                     }
@@ -211,21 +235,32 @@ impl Level<'_> {
             }
         }
         for (y, out) in (first_row..last_row).zip(band.chunks_mut(w)) {
-            s.window.reset(w);
             let window_rows = y.saturating_sub(r)..(y + r + 1).min(h);
-            for yy in window_rows.clone() {
+            // Outside the union of the window rows' spans every sum is zero: pixels keep
+            // their own phase.
+            let span = window_rows
+                .clone()
+                .map(|yy| s.spans[yy - in_first].clone())
+                .filter(|span| !span.is_empty())
+                .reduce(|a, b| a.start.min(b.start)..a.end.max(b.end));
+            let Some(span) = span else {
+                continue;
+            };
+            s.window.reset(w);
+            for yy in window_rows {
                 let local = (yy - in_first) * w..(yy - in_first + 1) * w;
                 for ((dst, combine), src) in s.window.planes_mut().into_iter().zip(s.rows.planes())
                 {
-                    combine.apply(dst, &src[local.clone()]);
+                    combine.apply(&mut dst[span.clone()], &src[local.clone()][span.clone()]);
                 }
             }
-            self.finish_row(y, in_first, out, s);
+            self.finish_row(y, in_first, out, s, span);
         }
     }
 
-    /// The finer phase in turns of row `y` into `turns` and the per-pixel terms into `terms`.
-    fn row_terms(&self, y: usize, turns: &mut [f32], terms: &mut Terms) {
+    /// The finer phase in turns of row `y` into `turns` and the per-pixel terms into `terms`
+    /// (computed over `span`, the row's weighted pixels; the identity elsewhere).
+    fn row_terms(&self, y: usize, turns: &mut [f32], terms: &mut Terms, span: Range<usize>) {
         const INV_TAU: f32 = 1.0 / std::f32::consts::TAU;
         let w = self.w;
         terms.reset(w);
@@ -259,7 +294,11 @@ impl Level<'_> {
             &mut max_b[..w],
         );
         let Rotation { sin, cos } = self.rotation;
-        for i in 0..w {
+        for (t, &fine) in turns.iter_mut().zip(finer) {
+            let ta = fine * INV_TAU;
+            *t = if ta.is_finite() { ta } else { 0.0 };
+        }
+        for i in span {
             let ta = finer[i] * INV_TAU;
             let a = coarse[i] * INV_TAU - ta * self.inv_ratio;
             let valid = (weight[i] > 0.0) & a.is_finite();
@@ -271,7 +310,6 @@ impl Level<'_> {
             // turns by +step.
             let upper = ta >= 0.5;
             let tb = if upper { ta - 1.0 } else { ta };
-            turns[i] = ta;
             re_a[i] = re;
             im_a[i] = im;
             re_b[i] = if upper { cos * re - sin * im } else { re };
@@ -283,38 +321,46 @@ impl Level<'_> {
         }
     }
 
-    /// Output row `y` from its window sums in `s.window`: each pixel takes the
-    /// representation that is exact for it, or sums its window directly.
-    fn finish_row(&self, y: usize, in_first: usize, out: &mut [f32], s: &mut Scratch) {
+    /// Output row `y` over the columns `span` from its window sums in `s.window`: each pixel
+    /// takes the representation that is exact for it, or sums its window directly.
+    fn finish_row(
+        &self,
+        y: usize,
+        in_first: usize,
+        out: &mut [f32],
+        s: &mut Scratch,
+        span: Range<usize>,
+    ) {
         let (w, h, r) = (self.w, self.h, self.r);
-        let out = &mut out[..w];
-        let finer = &self.finer[y * w..(y + 1) * w];
-        let row = (y - in_first) * w..(y - in_first + 1) * w;
-        s.sum_re.clear();
-        s.sum_re.resize(w, 0.0);
-        s.sum_im.clear();
-        s.sum_im.resize(w, 0.0);
-        s.centre.clear();
-        s.centre.resize(w, 0.0);
-        let (sum_re, sum_im, centre) = (&mut s.sum_re[..w], &mut s.sum_im[..w], &mut s.centre[..w]);
-        let turns = &s.turns[row];
+        let x0 = span.start;
+        let out = &mut out[span.clone()];
+        let finer = &self.finer[y * w..(y + 1) * w][span.clone()];
+        let row_start = (y - in_first) * w;
+        let row = row_start + span.start..row_start + span.end;
         let wnd = &s.window;
         let (re_a, im_a, re_b, im_b) = (
-            &wnd.re_a[..w],
-            &wnd.im_a[..w],
-            &wnd.re_b[..w],
-            &wnd.im_b[..w],
+            &wnd.re_a[span.clone()],
+            &wnd.im_a[span.clone()],
+            &wnd.re_b[span.clone()],
+            &wnd.im_b[span.clone()],
         );
         let (min_a, max_a, min_b, max_b) = (
-            &wnd.min_a[..w],
-            &wnd.max_a[..w],
-            &wnd.min_b[..w],
-            &wnd.max_b[..w],
+            &wnd.min_a[span.clone()],
+            &wnd.max_a[span.clone()],
+            &wnd.min_b[span.clone()],
+            &wnd.max_b[span.clone()],
         );
+        let n = span.len();
+        for plane in [&mut s.sum_re, &mut s.sum_im, &mut s.centre] {
+            plane.clear();
+            plane.resize(n, 0.0);
+        }
+        let (sum_re, sum_im, centre) = (&mut s.sum_re[..n], &mut s.sum_im[..n], &mut s.centre[..n]);
+        let turns = &s.turns[row];
         // Representation a is exact where every weighted neighbour lies within ½ turn of the
         // centre (round(t_q − t_p) = 0 for |t_q − t_p| ≤ ½, ties to even), else b; NaN
         // marks the pixels that need the direct sum.
-        for i in 0..w {
+        for i in 0..n {
             let ta = turns[i];
             let tb = if ta >= 0.5 { ta - 1.0 } else { ta };
             let exact_a = (max_a[i] - ta <= 0.5) & (ta - min_a[i] <= 0.5);
@@ -329,12 +375,12 @@ impl Level<'_> {
                 f32::NAN
             };
         }
-        for x in 0..w {
-            if !centre[x].is_nan() {
+        for i in 0..n {
+            if !centre[i].is_nan() {
                 continue;
             }
             // Direct sum over the window, in representation a (the input `t`).
-            let tp = turns[x];
+            let (x, tp) = (x0 + i, turns[i]);
             let mut sums = [(0.0f32, 0.0f32); 3];
             for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
                 let local = (yy - in_first) * w;
@@ -347,11 +393,11 @@ impl Level<'_> {
                 }
             }
             let Rotation { sin, cos } = self.rotation;
-            sum_re[x] = sums[1].0 + cos * (sums[0].0 + sums[2].0) + sin * (sums[0].1 - sums[2].1);
-            sum_im[x] = sums[1].1 + cos * (sums[0].1 + sums[2].1) + sin * (sums[2].0 - sums[0].0);
-            centre[x] = tp;
+            sum_re[i] = sums[1].0 + cos * (sums[0].0 + sums[2].0) + sin * (sums[0].1 - sums[2].1);
+            sum_im[i] = sums[1].1 + cos * (sums[0].1 + sums[2].1) + sin * (sums[2].0 - sums[0].0);
+            centre[i] = tp;
         }
-        for i in 0..w {
+        for i in 0..n {
             let (sr, si) = (sum_re[i], sum_im[i]);
             let smoothed = wrap_turns(atan2_turns(si, sr) + centre[i] * self.inv_ratio)
                 * std::f32::consts::TAU;
@@ -434,7 +480,7 @@ mod tests {
     #[test]
     fn equals_the_direct_window_sum_on_ramps_steps_noise_and_holes() {
         use std::f32::consts::TAU;
-        let (w, h, ratio) = (97usize, 61usize, 10.0f32);
+        let (w, h, ratio) = (97usize, 81usize, 10.0f32);
         // A finer phase ramp of 0.08 turns per px (the booth's ~12.8 px pitch) bent by a
         // quadratic, with a patch of pure noise (phases anywhere, as in the background) and a
         // step of 0.4 turns (an occlusion); the coarse phase follows the finer level's
@@ -449,7 +495,7 @@ mod tests {
                 if x > 60 {
                     t += 0.4;
                 }
-                let noisy = (20..35).contains(&x) && (10..30).contains(&y);
+                let noisy = (20..35).contains(&x) && (30..50).contains(&y);
                 let fine = if noisy {
                     noise(i, 1)
                 } else {
@@ -458,7 +504,10 @@ mod tests {
                 finer[i] = (fine - fine.floor()) * TAU;
                 let c = t / ratio + 0.01 * (noise(i, 3) - 0.5);
                 coarse[i] = (c - c.floor()) * TAU;
-                weight[i] = if noise(i, 4) < 0.1 {
+                // Rows 0..20 and columns 85.. have no weight (the background around a face:
+                // whole bands and row ends skipped).
+                let background = y < 20 || x >= 85;
+                weight[i] = if background || noise(i, 4) < 0.1 {
                     0.0
                 } else {
                     0.02 + noise(i, 5)

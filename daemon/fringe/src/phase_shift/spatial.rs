@@ -353,11 +353,19 @@ pub(super) fn fit_plane(
             // Σw, Σw·dx, Σw·dy, Σw·dx², Σw·dy², Σw·dx·dy, Σw·t, Σw·t·dx, Σw·t·dy.
             let mut m = [(); 9].map(|()| vec![0.0f32; w]);
             let centre = &coords[y * w..(y + 1) * w];
+            // Only decoded pixels are fitted: the span from the row's first to its last.
+            variance_row.fill(f32::NAN);
+            let Some(first) = centre.iter().position(|c| c.is_finite()) else {
+                return;
+            };
+            let last = centre.iter().rposition(|c| c.is_finite()).unwrap_or(first);
+            let span = first..last + 1;
             for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
                 let dy = yy as f32 - y as f32;
                 let (c_row, w_row) = (&coords[yy * w..(yy + 1) * w], &weight[yy * w..(yy + 1) * w]);
                 for d in -(r as isize)..=(r as isize) {
-                    let (lo, hi) = (d.min(0).unsigned_abs(), w - d.max(0) as usize);
+                    let lo = span.start.max(d.min(0).unsigned_abs());
+                    let hi = span.end.min(w - d.max(0) as usize);
                     if lo >= hi {
                         continue;
                     }
@@ -385,7 +393,8 @@ pub(super) fn fit_plane(
             }
             let [s, sx, sy, sxx, syy, sxy, st, stx, sty] = &m;
             let own_weight = &weight[y * w..(y + 1) * w];
-            for (i, (o, v)) in row.iter_mut().zip(variance_row.iter_mut()).enumerate() {
+            for i in span {
+                let (o, v) = (&mut row[i], &mut variance_row[i]);
                 // Normal equations [s sx sy; sx sxx sxy; sy sxy syy] (a gx gy)ᵀ = (st stx sty)ᵀ;
                 // the value at the pixel, a, by Cramer's rule.
                 let (s, sx, sy, sxx, syy, sxy) = (s[i], sx[i], sy[i], sxx[i], syy[i], sxy[i]);
