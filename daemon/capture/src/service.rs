@@ -71,9 +71,25 @@ pub struct ServiceConfig {
 pub struct PreviewConfig {
     /// The preview's pattern (few slides; must decode absolutely on its own).
     pub pattern: PatternDescription,
-    /// Each streamed depth map is the full one shrunk by this factor (mean of the valid depths
-    /// in each `k × k` block).
+    /// Each streamed depth map is the decoded one shrunk by this factor (mean of the valid
+    /// depths in each `k × k` block).
     pub shrink: u32,
+    /// Grab the preview binned (`None`: at full resolution, e.g. a camera without a binned
+    /// mode).
+    pub camera: Option<PreviewCamera>,
+}
+
+/// The camera mode the preview grabs in: binned by [`PreviewCamera::binning`]
+/// ([`Camera::set_binning`]), decoded at that size. A full capture switches back to full
+/// resolution first.
+#[derive(Debug, Clone)]
+pub struct PreviewCamera {
+    /// Each side of the camera divided by this.
+    pub binning: u32,
+    /// The reconstruction for the binned camera's calibration.
+    pub reconstructor: Reconstructor,
+    /// Reads the frame code from binned frames.
+    pub reader: FrameCodeReader,
 }
 
 /// What the service tells subscribers.
@@ -425,6 +441,8 @@ impl CaptureService {
             device_times: DeviceTimes::default(),
             frame_writers: FrameWriters::default(),
             written: Vec::new(),
+            camera_binning: 1,
+            preview_binned: true,
         };
         let handle = std::thread::Builder::new()
             .name("rigd-capture".into())
@@ -591,6 +609,10 @@ struct Worker {
     /// The outputs written while the capture was reconstructed (handed to the staged
     /// capture when it is stored; errors fail the store).
     written: Vec<Result<FinishedFile, String>>,
+    /// The camera's binning now ([`Camera::set_binning`]).
+    camera_binning: u32,
+    /// The preview grabs binned (cleared if the camera refuses its binned mode).
+    preview_binned: bool,
 }
 
 /// Where a capture's time goes before the reconstruction: summed over its slides (and
@@ -630,6 +652,27 @@ fn stage_timing(stage: &str, d: Duration) -> StageTiming {
 }
 
 impl Worker {
+    /// The binned preview camera, while a preview frame runs in it.
+    fn preview_camera(&self) -> Option<&PreviewCamera> {
+        let camera = self.config.preview.as_ref()?.camera.as_ref()?;
+        (self.preview.is_some() && self.camera_binning == camera.binning).then_some(camera)
+    }
+
+    /// The frame-code reader for the frames grabbed now.
+    fn reader(&self) -> &FrameCodeReader {
+        self.preview_camera()
+            .map_or(&self.config.reader, |camera| &camera.reader)
+    }
+
+    /// Switches the camera to `binning` unless it is there already.
+    fn use_binning(&mut self, binning: u32) -> Result<(), DeviceError> {
+        if self.camera_binning != binning {
+            self.camera.set_binning(binning)?;
+            self.camera_binning = binning;
+        }
+        Ok(())
+    }
+
     fn run(self, commands: mpsc::Receiver<Command>) {
         let shared = self.shared.clone();
         self.run_loop(commands);
@@ -678,6 +721,23 @@ impl Worker {
             return;
         }
         let slide_count = preview.pattern.frame_count();
+        let binning = match &preview.camera {
+            Some(camera) if self.preview_binned => camera.binning,
+            _ => 1,
+        };
+        match self.use_binning(binning) {
+            Ok(()) => {}
+            Err(e @ DeviceError::Unsupported { .. }) => {
+                tracing::warn!("preview at full resolution: {e}");
+                self.preview_binned = false;
+                return;
+            }
+            // Down: the device poll notices and probes it.
+            Err(_) => {
+                std::thread::sleep(self.config.poll_interval);
+                return;
+            }
+        }
         let now = self.shared.clock.now();
         let mut machine = lock(&self.shared.machine);
         // Set before the machine leaves idle, so a trigger seeing it busy knows to wait.
@@ -742,7 +802,11 @@ impl Worker {
         self.capture = Some((capture, id.clone(), started));
         self.device_times = DeviceTimes::default();
         let _ = reply.send(Ok(id));
-        self.execute(actions.into());
+        // Full resolution (the preview may have left the camera binned).
+        match self.use_binning(1) {
+            Ok(()) => self.execute(actions.into()),
+            Err(e) => self.feed(VecDeque::new(), device_failed(&e)),
+        }
         let state = lock(&self.shared.machine).state().clone();
         // A new trigger may already have started the next capture: only this one counts.
         if lock(&self.shared.machine).capture_in_flight() == Some(capture) {
@@ -853,7 +917,7 @@ impl Worker {
             Action::Grab => Some(match self.timed_grab() {
                 Ok(frame) => {
                     let started = self.shared.clock.now();
-                    let code = self.config.reader.read(&frame).ok();
+                    let code = self.reader().read(&frame).ok();
                     self.device_times.frame_code += self.shared.clock.now().since(started);
                     let frame_time = frame.timestamp;
                     self.last_frame = Some(frame);
@@ -918,19 +982,20 @@ impl Worker {
         for (i, frame) in self.frames.iter().enumerate() {
             match frame.as_ref().and_then(Frame::to_gray_f32) {
                 Some(mut image) => {
-                    self.config.reader.mask_band(&mut image);
+                    self.reader().mask_band(&mut image);
                     images.push(image);
                 }
                 None => return Input::ReconstructFailed(format!("frame {i} missing or malformed")),
             }
         }
         clock.stage_done("frames_to_float");
+        let binned = self.preview_camera().is_some();
         if let (Some((_, depth)), Some(preview)) = (&mut self.preview, &self.config.preview) {
-            return match self
-                .config
-                .reconstructor
-                .depth_map(&preview.pattern, &images, &mut clock)
-            {
+            let reconstructor = match &preview.camera {
+                Some(camera) if binned => &camera.reconstructor,
+                _ => &self.config.reconstructor,
+            };
+            return match reconstructor.depth_map(&preview.pattern, &images, &mut clock) {
                 Ok(map) => {
                     *depth = Some(map);
                     Input::Reconstructed

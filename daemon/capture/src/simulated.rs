@@ -150,15 +150,16 @@ fn bin_camera(camera: &mut rig_calibration::Intrinsics, k: u32) {
     camera.skew /= f;
 }
 
-/// Builds the booth: traces the object and the backdrop (a second or so), learns where the code
-/// band's cells land in the camera and configures the machine for the pattern.
-pub fn build_sim_booth(
-    options: SimOptions,
-    clock: Arc<dyn Clock>,
-) -> Result<SimBooth, SimBoothError> {
+/// The world of `options` traced with the booth's camera binned by `binning` (on top of
+/// [`SimOptions::camera_binning`]), and the frame-code reader learned from it.
+fn trace_world(
+    options: &SimOptions,
+    binning: u32,
+) -> Result<(SimWorld, FrameCodeReader), SimBoothError> {
     let mut rig = SimRig::default_booth();
-    if options.camera_binning > 1 {
-        bin_camera(&mut rig.calibration.camera, options.camera_binning);
+    let k = options.camera_binning.max(1) * binning.max(1);
+    if k > 1 {
+        bin_camera(&mut rig.calibration.camera, k);
     }
     let object = match options.object {
         SimObject::Face => lowered(Scene::default_face()?),
@@ -166,22 +167,34 @@ pub fn build_sim_booth(
         SimObject::Plane => Scene::default_plane(),
     };
     let projector = &rig.calibration.projector;
-    let size = ProjectorSize {
-        width: projector.width,
-        height: projector.height,
-    };
     let band = FrameCodeBand::booth_default();
-    band.validate(size.width, size.height)?;
+    band.validate(projector.width, projector.height)?;
     // A white card strip on the wall behind the head, a little larger than the code band.
     let rows = band.rows();
     let backdrop = Backdrop {
         scene: Scene::plane_at(BACKDROP_DISTANCE_MM, nalgebra::Rotation3::identity()),
         projector_rows: Some((f64::from(rows.start) - 10.0, f64::from(rows.end) + 10.0)),
     };
-    let world = Arc::new(SimWorld::trace(rig, &object, Some(&backdrop))?);
+    let world = SimWorld::trace(rig, &object, Some(&backdrop))?;
     let (width, height) = world.camera_size();
     let (px, py) = world.projector_map();
     let reader = FrameCodeReader::from_projector_map(band, width, height, &px, &py)?;
+    Ok((world, reader))
+}
+
+/// Builds the booth: traces the object and the backdrop (a second or so), learns where the code
+/// band's cells land in the camera and configures the machine for the pattern.
+pub fn build_sim_booth(
+    options: SimOptions,
+    clock: Arc<dyn Clock>,
+) -> Result<SimBooth, SimBoothError> {
+    let (world, reader) = trace_world(&options, 1)?;
+    let world = Arc::new(world);
+    let projector = &world.rig().calibration.projector;
+    let size = ProjectorSize {
+        width: projector.width,
+        height: projector.height,
+    };
     let pattern = match options.pattern {
         Some(pattern) => {
             pattern.validate()?;
@@ -202,7 +215,7 @@ pub fn build_sim_booth(
         latency_frames: options.devices.latency_frames,
         settle: Duration::ZERO,
         max_sync_retries: 4,
-        band,
+        band: *reader.band(),
     };
     let devices = sim_devices(world.clone(), options.devices, clock, options.seed);
     Ok(SimBooth {
@@ -212,6 +225,38 @@ pub fn build_sim_booth(
         machine,
         pattern,
     })
+}
+
+/// A binned camera mode of a booth (what the live preview captures with): the binning, the
+/// calibration of the binned camera and its frame-code reader.
+#[derive(Debug, Clone)]
+pub struct BinnedMode {
+    /// Each side of the camera divided by this.
+    pub binning: u32,
+    /// The booth's calibration with the binned camera (same projector and pose).
+    pub calibration: rig_calibration::Calibration,
+    /// Reads the frame code from binned frames.
+    pub reader: FrameCodeReader,
+}
+
+impl SimBooth {
+    /// Gives the simulated camera a mode binned by `k` ([`rig_hal::Camera::set_binning`]):
+    /// traces the scene of `options` again with the binned camera (1/k² of the first trace's
+    /// cost). `options` must be the ones the booth was built with.
+    pub fn add_binned_mode(
+        &mut self,
+        options: &SimOptions,
+        k: u32,
+    ) -> Result<BinnedMode, SimBoothError> {
+        let (world, reader) = trace_world(options, k)?;
+        let calibration = world.rig().calibration.clone();
+        self.devices.camera.add_binned_mode(k, Arc::new(world));
+        Ok(BinnedMode {
+            binning: k,
+            calibration,
+            reader,
+        })
+    }
 }
 
 #[cfg(test)]
@@ -292,5 +337,52 @@ mod tests {
             "{corner} vs {full_corner}"
         );
         assert!(booth.reader.sampled_pixels().count() >= 12 * 20);
+    }
+
+    #[test]
+    fn a_binned_mode_grabs_smaller_frames_of_the_same_scene_with_a_readable_code() {
+        use rig_hal::{Camera, Projector};
+        let options = SimOptions {
+            object: SimObject::Sphere,
+            devices: SimDeviceConfig {
+                latency_frames: 0,
+                ..SimDeviceConfig::default()
+            },
+            seed: 3,
+            camera_binning: 2,
+            pattern: None,
+        };
+        let mut booth = build_sim_booth(options.clone(), Arc::new(SystemClock::new())).unwrap();
+        let mode = booth.add_binned_mode(&options, 2).unwrap();
+        let camera = &mode.calibration.camera;
+        assert_eq!((camera.width, camera.height), (320, 256));
+        let timeout = Duration::from_secs(1);
+        let slide = rig_fringe::GrayF32::from_pixel(1280, 1024, image::Luma([0.5]));
+        let code = crate::FrameCode(5);
+        let shown = Arc::new(booth.machine.band.stamp(&slide, code));
+        booth.devices.projector.show(shown, timeout).unwrap();
+        // Unsupported binnings are refused and change nothing.
+        assert!(booth.devices.camera.set_binning(3).is_err());
+        let full = booth.devices.camera.grab(timeout).unwrap();
+        assert_eq!((full.width, full.height), (640, 512));
+        assert_eq!(booth.reader.read(&full).ok(), Some(code));
+        booth.devices.camera.set_binning(2).unwrap();
+        let binned = booth.devices.camera.grab(timeout).unwrap();
+        assert_eq!((binned.width, binned.height), (320, 256));
+        assert_eq!(mode.reader.read(&binned).ok(), Some(code));
+        // Binned pixels see what the 2×2 full pixels around the same direction see: the mean
+        // of the two frames over the image agrees within 1 %.
+        let mean = |f: &rig_hal::Frame| {
+            let v = f.to_gray_f32().unwrap();
+            v.as_raw().iter().map(|&x| f64::from(x)).sum::<f64>() / v.as_raw().len() as f64
+        };
+        let (m_full, m_binned) = (mean(&full), mean(&binned));
+        assert!(
+            (m_full - m_binned).abs() < 0.01 * m_full,
+            "{m_full} vs {m_binned}"
+        );
+        booth.devices.camera.set_binning(1).unwrap();
+        let again = booth.devices.camera.grab(timeout).unwrap();
+        assert_eq!((again.width, again.height), (640, 512));
     }
 }

@@ -84,6 +84,20 @@ pub trait Camera: Send {
     fn probe(&mut self, timeout: Duration) -> Result<(), DeviceError> {
         self.grab(timeout).map(|_| ())
     }
+    /// Switches the sensor's binning: `1` is full resolution, `k` divides each side by `k`
+    /// with the same field of view (what cameras offer for a live preview). Frames grabbed
+    /// after the call have the new size. By default a camera has no binned mode: `1` is
+    /// accepted, anything else is [`DeviceError::Unsupported`].
+    fn set_binning(&mut self, binning: u32) -> Result<(), DeviceError> {
+        if binning == 1 {
+            Ok(())
+        } else {
+            Err(DeviceError::Unsupported {
+                device: DeviceKind::Camera,
+                what: format!("binning by {binning}"),
+            })
+        }
+    }
 }
 
 /// What the projector reports after a slide change.

@@ -10,7 +10,7 @@ use crate::config::{
 use anyhow::{Context, Result, bail};
 use nalgebra::{Point2, Point3};
 use rig_calibration::{Calibration, ImportHint};
-use rig_capture::simulated::{SimObject, SimOptions, booth_pattern, build_sim_booth};
+use rig_capture::simulated::{BinnedMode, SimObject, SimOptions, booth_pattern, build_sim_booth};
 use rig_capture::{FrameCodeBand, FrameCodeReader, MachineConfig};
 use rig_devices::camera::{FrameInterval, V4l2Camera};
 use rig_devices::hal::{HalCamera, HalProjector, KernelClock};
@@ -42,7 +42,15 @@ pub struct Booth {
     /// The simulated devices' fault switches (served on `/api/v1/sim/faults`); `None` on a
     /// real booth.
     pub sim_faults: Option<SimFaults>,
+    /// The camera's binned mode the live preview grabs in (only with `[capture] preview`;
+    /// `None`: the preview grabs at full resolution).
+    pub preview_mode: Option<BinnedMode>,
 }
+
+/// Live-preview depth maps are the camera's size divided by this (320×256 at 1280×1024): the
+/// preview grabs binned by as much of it as the camera allows and shrinks the decoded map by
+/// the rest.
+pub const PREVIEW_REDUCTION: u32 = 4;
 
 /// Builds the booth of `settings` (blocking: traces the simulated scene, opens devices).
 pub fn build(settings: &Settings) -> Result<Booth> {
@@ -74,8 +82,20 @@ pub fn build(settings: &Settings) -> Result<Booth> {
                 camera_binning: *camera_binning,
                 pattern,
             };
-            let booth = build_sim_booth(options, clock.clone())
+            let mut booth = build_sim_booth(options.clone(), clock.clone())
                 .context("cannot build the simulated booth")?;
+            // The preview grabs binned to a quarter of the booth camera's size (a camera
+            // already binned that far has no further mode).
+            let preview_binning = (PREVIEW_REDUCTION / (*camera_binning).max(1)).max(1);
+            let preview_mode = if settings.capture.preview && preview_binning > 1 {
+                Some(
+                    booth
+                        .add_binned_mode(&options, preview_binning)
+                        .context("cannot trace the preview's binned camera")?,
+                )
+            } else {
+                None
+            };
             // The simulator's calibration is exact: it is the booth's calibration state.
             let file =
                 rig_calibration::CalibrationFile::from(booth.world.rig().calibration.clone());
@@ -99,6 +119,7 @@ pub fn build(settings: &Settings) -> Result<Booth> {
                 calibration,
                 metadata,
                 sim_faults: Some(booth.devices.faults),
+                preview_mode,
             })
         }
         DeviceSettings::Real { camera, projector } => {
@@ -227,6 +248,8 @@ fn build_real(
         calibration,
         metadata,
         sim_faults: None,
+        // The V4L2 backend has no binned mode yet: the preview grabs at full resolution.
+        preview_mode: None,
     })
 }
 

@@ -143,8 +143,22 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
         tracing::info!("linearising camera frames with the calibration's response curve");
     }
     let calibration = booth.calibration.file.calibration.clone();
-    let reconstructor = tokio::task::spawn_blocking(move || {
-        rig_recon::Reconstructor::new(&calibration, recon_options)
+    let preview_mode = booth.preview_mode.clone();
+    let (reconstructor, preview_camera) = tokio::task::spawn_blocking(move || {
+        let full = rig_recon::Reconstructor::new(&calibration, recon_options.clone())?;
+        // The preview's binned camera has its own calibration (same field of view).
+        let preview = preview_mode
+            .map(|mode| {
+                rig_recon::Reconstructor::new(&mode.calibration, recon_options).map(
+                    |reconstructor| rig_capture::PreviewCamera {
+                        binning: mode.binning,
+                        reconstructor,
+                        reader: mode.reader,
+                    },
+                )
+            })
+            .transpose()?;
+        Ok::<_, rig_recon::ReconError>((full, preview))
     })
     .await?
     .context("the calibration cannot be used for reconstruction")?;
@@ -168,12 +182,15 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
         poll_interval: Duration::from_millis(500),
         event_capacity: 256,
         // Preview mode: the 3-slide preview pattern back to back, depth maps (320×256 at the
-        // booth's 1280×1024) on the event stream, nothing stored; triggers pre-empt it.
+        // booth's 1280×1024: grabbed binned where the camera can, shrunk by the rest) on the
+        // event stream, nothing stored; triggers pre-empt it.
         preview: if settings.capture.preview {
             Some(rig_capture::PreviewConfig {
                 pattern: rig_capture::simulated::preview_pattern()
                     .context("the preview pattern")?,
-                shrink: 4,
+                shrink: crate::booth::PREVIEW_REDUCTION
+                    / preview_camera.as_ref().map_or(1, |c| c.binning),
+                camera: preview_camera,
             })
         } else {
             None

@@ -614,8 +614,30 @@ fn api_under_load() {
 /// capture.
 #[test]
 fn preview_streams_depth_maps_and_a_trigger_preempts_it() {
+    // 320×256 has no binned mode left: previews decoded at 320×256, shrunk by 4.
+    preview_then_capture(FAST_BOOTH, (80, 64), (320, 256));
+}
+
+/// Not a figure: on a 640×512 camera the preview grabs binned by 2 (decoded at 320×256,
+/// shrunk by 2 to the same quarter of the camera), and the capture a trigger makes meanwhile
+/// is grabbed at full resolution again.
+#[test]
+fn the_preview_grabs_binned_and_a_capture_at_full_resolution() {
+    let booth = FAST_BOOTH.replace("camera_binning = 4", "camera_binning = 2");
+    preview_then_capture(&booth, (160, 128), (640, 512));
+}
+
+/// Width and height of a PNG file (its IHDR chunk).
+fn png_size(path: &Path) -> (u32, u32) {
+    let bytes = std::fs::read(path).unwrap();
+    let word = |at: usize| u32::from_be_bytes(bytes[at..at + 4].try_into().unwrap());
+    assert_eq!(&bytes[12..16], b"IHDR", "{}", path.display());
+    (word(16), word(20))
+}
+
+fn preview_then_capture(booth: &str, preview_size: (u64, u64), frame_size: (u32, u32)) {
     let dir = tempfile::tempdir().unwrap();
-    let daemon = Daemon::start(dir.path(), FAST_BOOTH, &["--preview"]);
+    let daemon = Daemon::start(dir.path(), booth, &["--preview"]);
     let events = follow_events(daemon.addr);
     let mut previews = 0;
     while previews < 3 {
@@ -625,10 +647,9 @@ fn preview_streams_depth_maps_and_a_trigger_preempts_it() {
         if event.name == "preview_depth" {
             previews += 1;
             let d = &event.data;
-            // 320×256 shrunk by 4.
             assert_eq!(
                 (d["width"].as_u64(), d["height"].as_u64()),
-                (Some(80), Some(64))
+                (Some(preview_size.0), Some(preview_size.1))
             );
             // The sphere's front is 520 mm away, its silhouette 600 mm, the backdrop strip
             // (where the code band is seen) 750 mm: the colour scale starts on the sphere
@@ -654,4 +675,11 @@ fn preview_streams_depth_maps_and_a_trigger_preempts_it() {
     assert!(figures.stage("triangulate") > 0.0);
     let (_, list) = client.json("GET", "/api/v1/captures", "");
     assert_eq!(list["items"].as_array().map(Vec::len), Some(1), "{list}");
+    let id = list["items"][0]["id"].as_str().unwrap();
+    let capture = daemon.data.join("captures").join(id);
+    assert_eq!(
+        png_size(&capture.join("frames").join("000.png")),
+        frame_size
+    );
+    assert_eq!(png_size(&capture.join("depth.png")), frame_size);
 }

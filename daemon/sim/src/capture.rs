@@ -26,6 +26,27 @@ pub(crate) struct LitSample {
     pub weight: f32,
 }
 
+/// The light leaving each projector pixel under one slide (`black + (1 − black) · v^γ`):
+/// computed once per slide and reused for every frame rendered under it (a slide is
+/// projector-sized, so this costs as much as a camera frame's irradiance).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmittedLight {
+    width: usize,
+    height: usize,
+    values: Vec<f32>,
+}
+
+impl EmittedLight {
+    /// The light `projector` emits for `slide`.
+    pub fn new(slide: &GrayF32, projector: &ProjectorSettings) -> Self {
+        Self {
+            width: slide.width() as usize,
+            height: slide.height() as usize,
+            values: emitted_light(slide, projector),
+        }
+    }
+}
+
 /// Output bit depth of the simulated camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BitDepth {
@@ -78,7 +99,13 @@ impl GeometryBuffer {
     /// [`capture`](Self::capture)'s integer frame only (the same pixels, without the
     /// normalised and clean copies): what a simulated camera delivers, at less cost.
     pub fn capture_raw(&self, slide: &GrayF32, noise_seed: u64) -> RawFrame {
-        let signal = camera_signal(self, slide, &self.camera, &self.projector);
+        self.capture_raw_lit(&EmittedLight::new(slide, &self.projector), noise_seed)
+    }
+
+    /// [`capture_raw`](Self::capture_raw) under light already computed for a slide with
+    /// this buffer's projector settings ([`EmittedLight::new`]): the same pixels.
+    pub fn capture_raw_lit(&self, light: &EmittedLight, noise_seed: u64) -> RawFrame {
+        let signal = camera_signal(self, light, &self.camera, self.projector.gain);
         quantise(self, &signal, noise_seed, &self.camera, None)
     }
 
@@ -103,9 +130,12 @@ impl GeometryBuffer {
         camera: &CameraSettings,
         projector: &ProjectorSettings,
     ) -> Vec<f32> {
-        let emitted = emitted_light(slide, projector);
-        let (sw, sh) = (slide.width() as usize, slide.height() as usize);
-        let gain = projector.gain as f32;
+        self.irradiance_lit(&EmittedLight::new(slide, projector), camera, projector.gain)
+    }
+
+    fn irradiance_lit(&self, light: &EmittedLight, camera: &CameraSettings, gain: f64) -> Vec<f32> {
+        let (emitted, sw, sh) = (&light.values, light.width, light.height);
+        let gain = gain as f32;
         let ambient = camera.ambient as f32;
         let w = self.width as usize;
         let mut out = vec![0.0f32; self.ambient_albedo.len()];
@@ -120,7 +150,7 @@ impl GeometryBuffer {
                     );
                     let mut sum = 0.0f32;
                     for s in &self.lit[a..b] {
-                        sum += s.weight * bilinear(&emitted, sw, sh, s.projector_px);
+                        sum += s.weight * bilinear(emitted, sw, sh, s.projector_px);
                     }
                     *e = ambient * self.ambient_albedo[i] + gain * sum;
                 }
@@ -137,7 +167,8 @@ fn render(
     projector: &ProjectorSettings,
 ) -> SimFrame {
     let (w, h) = (buffer.width, buffer.height);
-    let signal = camera_signal(buffer, slide, camera, projector);
+    let light = EmittedLight::new(slide, projector);
+    let signal = camera_signal(buffer, &light, camera, projector.gain);
     let pixels = signal.len();
     let mut normalized = vec![0.0f32; pixels];
     let mut clean = vec![0.0f32; pixels];
@@ -161,14 +192,15 @@ fn render(
     }
 }
 
-/// The camera signal (fraction of full scale) under `slide`: irradiance, PSF, response.
+/// The camera signal (fraction of full scale) under `light` with projector gain `gain`:
+/// irradiance, PSF, response.
 fn camera_signal(
     buffer: &GeometryBuffer,
-    slide: &GrayF32,
+    light: &EmittedLight,
     camera: &CameraSettings,
-    projector: &ProjectorSettings,
+    gain: f64,
 ) -> Vec<f32> {
-    let mut signal = buffer.irradiance(slide, camera, projector);
+    let mut signal = buffer.irradiance_lit(light, camera, gain);
     gaussian_blur(&mut signal, buffer.width as usize, camera.psf_sigma_px);
     let inv_gamma = (1.0 / camera.response_gamma) as f32;
     let linear = camera.response_gamma == 1.0;

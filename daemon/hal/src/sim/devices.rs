@@ -6,6 +6,7 @@ use crate::clock::Clock;
 use crate::device::{Camera, DeviceError, DeviceKind, Projector, ShownSlide};
 use crate::frame::{Frame, FrameFormat};
 use rig_fringe::GrayF32;
+use rig_sim::EmittedLight;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -288,6 +289,13 @@ fn lock(screen: &Mutex<Screen>) -> MutexGuard<'_, Screen> {
 /// The simulated camera.
 pub struct SimCamera {
     world: Arc<SimWorld>,
+    /// Binned modes: `(k, the same scene traced with the camera binned by k)`.
+    binned: Vec<(u32, Arc<SimWorld>)>,
+    /// The binning in use (1: `world`).
+    binning: u32,
+    /// The projector light of the slides seen last (the current and the previous one), so
+    /// that it is computed once per slide rather than once per grab.
+    lights: Vec<(Arc<GrayF32>, Arc<EmittedLight>)>,
     screen: Arc<Mutex<Screen>>,
     faults: SimFaults,
     clock: Arc<dyn Clock>,
@@ -334,6 +342,9 @@ pub fn sim_devices(
     SimDevices {
         camera: SimCamera {
             world,
+            binned: Vec::new(),
+            binning: 1,
+            lights: Vec::new(),
             screen: screen.clone(),
             faults: faults.clone(),
             clock: clock.clone(),
@@ -352,12 +363,43 @@ pub fn sim_devices(
 }
 
 impl SimCamera {
+    /// Adds a binned mode ([`Camera::set_binning`]`(k)`): `world` must be the same scene and
+    /// rig traced with the camera binned by `k` (a real sensor bins in hardware; the simulator
+    /// renders the binned geometry, at 1/k² of the cost).
+    pub fn add_binned_mode(&mut self, k: u32, world: Arc<SimWorld>) {
+        self.binned.retain(|(b, _)| *b != k);
+        self.binned.push((k, world));
+    }
+
+    /// The projector's light for `slide` (the same slide object as a recent grab's: reused).
+    fn light(&mut self, slide: &Arc<GrayF32>) -> Arc<EmittedLight> {
+        if let Some((_, light)) = self.lights.iter().find(|(s, _)| Arc::ptr_eq(s, slide)) {
+            return light.clone();
+        }
+        // Every world of this camera shares the rig's projector settings.
+        let light = Arc::new(self.world.light(slide));
+        if self.lights.len() >= 2 {
+            self.lights.remove(0);
+        }
+        self.lights.push((slide.clone(), light.clone()));
+        light
+    }
+
+    /// The world rendered in the current mode.
+    fn active_world(&self) -> &SimWorld {
+        self.binned
+            .iter()
+            .find(|(k, _)| *k == self.binning)
+            .map_or(&self.world, |(_, world)| world)
+    }
+
     fn format(&self) -> FrameFormat {
-        let (width, height) = self.world.camera_size();
+        let world = self.active_world();
+        let (width, height) = world.camera_size();
         FrameFormat {
             width,
             height,
-            pixel_format: self.world.pixel_format(),
+            pixel_format: world.pixel_format(),
         }
     }
 }
@@ -376,7 +418,8 @@ impl Camera for SimCamera {
             return Err(DeviceError::Disconnected(DeviceKind::Camera));
         }
         // A fault armed for "after n grabs" applies once this grab is delivered.
-        let _count = CountOnDrop(&self.faults);
+        let faults = self.faults.clone();
+        let _count = CountOnDrop(&faults);
         let slide = {
             let mut screen = lock(&self.screen);
             let lagging = screen.grabs_since_change < self.config.latency_frames;
@@ -391,9 +434,10 @@ impl Camera for SimCamera {
             std::thread::sleep(self.config.exposure);
         }
         self.sequence += 1;
+        let light = self.light(&slide);
         let pixels = self
-            .world
-            .render(&slide, self.seed.wrapping_mul(1_000_003) ^ self.sequence);
+            .active_world()
+            .render_lit(&light, self.seed.wrapping_mul(1_000_003) ^ self.sequence);
         let format = self.format();
         Ok(Frame {
             pixels,
@@ -414,6 +458,20 @@ impl Camera for SimCamera {
 
     fn is_connected(&self) -> bool {
         !self.faults.camera_gone()
+    }
+
+    fn set_binning(&mut self, binning: u32) -> Result<(), DeviceError> {
+        if self.faults.camera_gone() {
+            return Err(DeviceError::Disconnected(DeviceKind::Camera));
+        }
+        if binning != 1 && !self.binned.iter().any(|(k, _)| *k == binning) {
+            return Err(DeviceError::Unsupported {
+                device: DeviceKind::Camera,
+                what: format!("binning by {binning} (no binned mode traced)"),
+            });
+        }
+        self.binning = binning;
+        Ok(())
     }
 }
 

@@ -11,7 +11,7 @@
 use crate::frame::{PixelFormat, Pixels};
 use rig_fringe::GrayF32;
 use rig_sim::capture::RawFrame;
-use rig_sim::{BitDepth, GeometryBuffer, GroundTruth, Scene, SimError, SimRig};
+use rig_sim::{BitDepth, EmittedLight, GeometryBuffer, GroundTruth, Scene, SimError, SimRig};
 
 /// A backdrop behind the object.
 #[derive(Debug, Clone, PartialEq)]
@@ -124,13 +124,24 @@ impl SimWorld {
         (xs, ys)
     }
 
+    /// The light the projector emits for `slide` (the object and the backdrop share it).
+    pub fn light(&self, slide: &GrayF32) -> EmittedLight {
+        EmittedLight::new(slide, &self.rig.projector)
+    }
+
     /// Renders one frame under `slide` with noise seed `seed`.
     pub fn render(&self, slide: &GrayF32, seed: u64) -> Pixels {
-        let object = self.object.capture_raw(slide, seed);
+        self.render_lit(&self.light(slide), seed)
+    }
+
+    /// [`render`](Self::render) under a slide's light computed once ([`SimWorld::light`]),
+    /// for the many frames grabbed under one slide.
+    pub fn render_lit(&self, light: &EmittedLight, seed: u64) -> Pixels {
+        let object = self.object.capture_raw_lit(light, seed);
         let Some(backdrop) = &self.backdrop else {
             return raw_pixels(object);
         };
-        let back = backdrop.capture_raw(slide, seed ^ 0x9e37_79b9_7f4a_7c15);
+        let back = backdrop.capture_raw_lit(light, seed ^ 0x9e37_79b9_7f4a_7c15);
         let shows = &self.shows_backdrop;
         match (raw_pixels(object), raw_pixels(back)) {
             (Pixels::Gray8(mut o), Pixels::Gray8(b)) => {
