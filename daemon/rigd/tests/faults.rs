@@ -24,9 +24,13 @@ use std::time::{Duration, Instant};
 
 const EVENT_WAIT: Duration = Duration::from_secs(30);
 const MIB: u64 = 1024 * 1024;
-/// How far above the free space the test sets the floor's distance (each side): other
-/// processes writing or deleting less than this while the test runs cannot flip the outcome.
-const SPACE_MARGIN: u64 = 1024 * MIB;
+/// How far below the free space at start the test sets the floor, and how far below the floor
+/// the filler file then takes it: other processes writing or deleting less than this while
+/// the test runs cannot flip the outcome. A quarter of the free space, at most 1 GiB, so the
+/// test needs no particular amount of free disk (half of whatever is free at most).
+fn space_margin(free_bytes: u64) -> u64 {
+    (free_bytes / 4).min(1024 * MIB)
+}
 
 struct Booth {
     daemon: Daemon,
@@ -235,8 +239,10 @@ fn faults_are_reported_refused_never_stored_and_recovered_from() {
     std::fs::create_dir_all(&data).unwrap();
     let pattern = dir.path().join("six.pattern.json");
     std::fs::write(&pattern, SIX_SLIDES).unwrap();
-    // The floor sits SPACE_MARGIN below today's free space: reachable by a file of twice that.
-    let floor_mb = free_bytes(&data).saturating_sub(SPACE_MARGIN) / MIB;
+    // The floor sits a margin below today's free space: reachable by a file of twice that.
+    let free_at_start = free_bytes(&data);
+    let margin = space_margin(free_at_start);
+    let floor_mb = (free_at_start - margin) / MIB;
     let config = harness::write_config(
         dir.path(),
         &format!(
@@ -365,10 +371,7 @@ fn faults_are_reported_refused_never_stored_and_recovered_from() {
     let filler: PathBuf = dir.path().join("filler");
     let id = booth.started();
     let floor = floor_mb * MIB;
-    fill(
-        &filler,
-        free_bytes(&data).saturating_sub(floor) + SPACE_MARGIN,
-    );
+    fill(&filler, free_bytes(&data).saturating_sub(floor) + margin);
     let end = booth.outcome(&id);
     assert_eq!(end.name, "capture_failed", "{}", end.data);
     assert_eq!(end.data["code"], "store", "{}", end.data);
