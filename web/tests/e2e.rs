@@ -295,9 +295,9 @@ async fn capture_over_http_matches_ground_truth() {
     eprintln!("face over both_see: {both}\nface over both_see_interior(2): {inner}");
     // The foundation issue's face targets are RMS ≤ 0.15 mm, ≥ 97 % of both_see reconstructed
     // and no pixel off by more than 2 mm. Measured through the daemon (phase-shift codec, 12
-    // slides, this noise seed): both_see RMS 0.062 mm, 97.61 %, 3 px > 2 mm (max 2.22 mm, dim
-    // silhouette pixels); interior RMS 0.051 mm, 98.85 %, 1 px. The RMS and coverage targets
-    // are asserted; the 3 near-2 mm pixels are the stated gap (docs/NOTES.md, daemon section).
+    // slides, this noise seed): both_see RMS 0.060 mm, 97.51 %, 2 px > 2 mm (max 2.22 mm, dim
+    // silhouette pixels); interior RMS 0.048 mm, 98.77 %, 0 px. The RMS and coverage targets
+    // are asserted; the 2 near-2 mm pixels are the stated gap (docs/NOTES.md, daemon section).
     assert!(both.rms_mm <= 0.15, "both_see RMS {both}");
     assert!(inner.rms_mm <= 0.15, "interior RMS {inner}");
     assert!(inner.coverage >= 0.97, "interior coverage {inner}");
