@@ -644,6 +644,14 @@ impl DeviceTimes {
     }
 }
 
+/// Removes a capture that will not be stored. A folder that cannot be removed now is only
+/// logged: it was never visible, and the store's startup reconciliation removes it.
+fn abort_staged(staged: StagedCapture) {
+    if let Err(e) = staged.abort() {
+        tracing::warn!("cannot remove a failed capture's staging folder: {e}");
+    }
+}
+
 fn stage_timing(stage: &str, d: Duration) -> StageTiming {
     StageTiming {
         stage: stage.to_owned(),
@@ -826,7 +834,7 @@ impl Worker {
         self.reconstruction = None;
         if let Some(staged) = self.staged.take() {
             // Left over only if the machine never reached Stored or Discard.
-            let _ = staged.abort();
+            abort_staged(staged);
         }
     }
 
@@ -955,10 +963,8 @@ impl Worker {
                 self.frame_writers.clear();
                 self.written.clear();
                 self.reconstruction = None;
-                if let Some(staged) = self.staged.take()
-                    && let Err(e) = staged.abort()
-                {
-                    tracing::warn!("cannot remove a failed capture's staging folder: {e}");
+                if let Some(staged) = self.staged.take() {
+                    abort_staged(staged);
                 }
                 None
             }
@@ -1085,7 +1091,7 @@ impl Worker {
                     .map_err(|e| error_chain(&e))
             });
             if let Err(e) = added {
-                let _ = staged.abort();
+                abort_staged(staged);
                 return Input::StoreFailed(e);
             }
         }
@@ -1099,13 +1105,13 @@ impl Worker {
         let small = match small {
             Ok(files) => files,
             Err(e) => {
-                let _ = staged.abort();
+                abort_staged(staged);
                 return Input::StoreFailed(e);
             }
         };
         for (name, bytes) in &small {
             if let Err(e) = staged.write_file(name, bytes) {
-                let _ = staged.abort();
+                abort_staged(staged);
                 return Input::StoreFailed(error_chain(&e));
             }
         }

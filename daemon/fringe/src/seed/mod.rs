@@ -249,15 +249,14 @@ pub fn decode_tuned(
     // BAND_SEARCH_MAX_FIT_ERROR (the marker grating itself raises the first fit's error in the
     // band; the refit then models it and the final masks use the tuning's limit).
     let band_refit = tuning.band_refit_iterations > 0 && seed.marker.mode == MarkerMode::Added;
-    let band_valid = if band_refit && tuning.max_fit_error < BAND_SEARCH_MAX_FIT_ERROR {
+    let loose_valid = (band_refit && tuning.max_fit_error < BAND_SEARCH_MAX_FIT_ERROR).then(|| {
         let loose = SeedTuning {
             max_fit_error: BAND_SEARCH_MAX_FIT_ERROR,
             ..tuning.clone()
         };
         phase_masks(&signal, &phase, &amplitude, &fit_error, omega, &loose)
-    } else {
-        valid.clone()
-    };
+    });
+    let band_valid: &[bool] = loose_valid.as_deref().unwrap_or(&valid);
     let period_ratio = seed.period_px / period; // projector px per camera px along x
     let marker_period_cam = seed.marker.period_px / period_ratio;
     // The marker grating is in the signal minus its main carrier (measured: slightly clearer
@@ -276,7 +275,7 @@ pub fn decode_tuned(
         tuning.marker_subtraction_iterations > 0 && seed.marker.mode == MarkerMode::Added;
     let energy = marker::marker_energy(
         &carrier_residual,
-        &band_valid,
+        band_valid,
         &amplitude,
         marker_period_cam,
         subtract_marker,
@@ -285,7 +284,7 @@ pub fn decode_tuned(
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
     let mut band = marker::band_seeds(
         &phase,
-        &band_valid,
+        band_valid,
         &energy.relative_amplitude,
         centre_phase,
         marker_period_cam,
