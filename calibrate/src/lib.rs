@@ -12,11 +12,14 @@
 //! - [`calibrate_rig`]: per view the frames of a phase-shift pattern coding both projector
 //!   axes → [`RigCalibration`] (a [`rig_calibration::Calibration`], [`RigReport`], coverage
 //!   maps of camera and projector); [`calibrate_rig_decoded`] for views decoded elsewhere.
+//! - [`check_rig_calibration`]: reprojection errors of a given calibration (a file, another
+//!   tool's result) over board views, only the board poses fitted.
 //! - [`measure_response`] / [`fit_response`]: grey-ramp capture → monotone
 //!   [`rig_calibration::ResponseCurve`] with a [`ResponseReport`].
 
 pub mod board;
 pub mod camera;
+mod check;
 mod coverage;
 pub mod detect;
 mod device;
@@ -34,6 +37,7 @@ pub use camera::{
     CameraCalibration, CameraOptions, CameraReport, calibrate_camera, calibrate_camera_f32,
     calibrate_camera_from_corners,
 };
+pub use check::{CalibrationCheck, check_rig_calibration};
 pub use detect::{BoardDetection, DetectFailure, DetectOptions, detect_board, detect_board_u8};
 pub use lens::{LensConstraints, PrincipalPoint};
 pub use report::{

@@ -101,6 +101,57 @@ fn twelve_simulated_views_recover_camera_projector_and_transform() {
     assert!(json.contains("stereo_rms_px"));
     assert!(cal.camera_coverage.width() > 0 && cal.projector_coverage.width() > 0);
     assert!(r.projector_from_camera.iter().all(|p| p.std_dev.is_some()));
+
+    // Checking calibrations against the same corners: the truth explains them to the corner
+    // noise; a transform moved by 2 mm along z does not, and refitting it with the (true)
+    // lenses fixed brings it back.
+    let truth = rig_calibration::Calibration {
+        camera: cam,
+        projector: proj,
+        projector_from_camera: pfc,
+    };
+    let check = |c: &rig_calibration::Calibration| {
+        check_rig_calibration(c, &board, &cal.corners_px, &cal.corners_in_projector, 100).unwrap()
+    };
+    let at_truth = check(&truth);
+    let mut moved = truth.clone();
+    moved.projector_from_camera.translation_mm.z += 2.0;
+    let at_moved = check(&moved);
+    println!("check, truth: {at_truth:?}\ncheck, t_z + 2 mm: {at_moved:?}");
+    assert_eq!((at_truth.camera_views, at_truth.projector_views), (12, 12));
+    assert!(at_truth.stereo_rms_px <= 0.1, "{at_truth:?}");
+    assert!(at_truth.refit_translation_change_mm < 0.3, "{at_truth:?}");
+    assert!(
+        at_moved.stereo_rms_px > 3.0 * at_truth.stereo_rms_px,
+        "{at_moved:?}"
+    );
+    let refitted = at_moved.refitted_projector_from_camera.unwrap();
+    let back = (refitted.translation_mm - pfc.translation_mm).norm();
+    assert!(back < 0.3, "refitted translation {back} mm from the truth");
+    assert!((at_moved.refit_translation_change_mm - 2.0).abs() < 0.3);
+
+    // The staged procedure (lenses from the separate fits, then only the transform) on the
+    // same views, for the record: the default refines everything jointly.
+    let staged = calibrate_rig(
+        &pattern(true),
+        &views,
+        &board,
+        &RigOptions {
+            joint_refinement: JointRefinement::TransformOnly,
+            ..RigOptions::default()
+        },
+    )
+    .unwrap();
+    let s = &staged.calibration;
+    println!(
+        "staged: camera fx {:.4} %, projector fx {:.4} %, t {:.4} mm, R {:.4}°",
+        pct(s.camera.fx, cam.fx),
+        pct(s.projector.fx, proj.fx),
+        (s.projector_from_camera.translation_mm - pfc.translation_mm).norm(),
+        (s.projector_from_camera.rotation.inverse() * pfc.rotation)
+            .angle()
+            .to_degrees()
+    );
 }
 
 #[test]
