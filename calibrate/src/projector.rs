@@ -5,11 +5,13 @@
 //! `(dx, dy)` from the corner — `a0 + a1 dx + a2 dy + a3 dx² + a4 dx dy + a5 dy²` — over a
 //! disc of about 0.4 squares, by iteratively re-weighted least squares with Huber weights
 //! (scale from the MAD of the residuals). Only pixels the decoder trusts (mask, finite
-//! coordinates) and that are well modulated (at least half the window's 90th-percentile
-//! modulation, which leaves out the black squares) take part. The corner's projector
+//! coordinates) take part, and by default only the well modulated ones (at least half the
+//! window's 90th-percentile modulation, which leaves out the black squares;
+//! [`CornerFitPixels`]). The corner's projector
 //! coordinate is the fitted value at `(0, 0)`. When the quadratic is ill-conditioned the fit
 //! falls back to an affine polynomial. (No local homography is fitted.)
 
+use crate::rig::CornerFitPixels;
 use nalgebra::{DMatrix, DVector, Point2};
 
 /// Decoded maps of one view, camera-sized, row-major.
@@ -35,6 +37,7 @@ pub(crate) fn fit_corner(
     maps: &ProjectorMaps<'_>,
     corner_px: Point2<f64>,
     radius_px: f64,
+    pixels: CornerFitPixels,
 ) -> Option<CornerFit> {
     let r = radius_px.max(2.0);
     let x0 = (corner_px.x - r).floor().max(0.0) as usize;
@@ -62,12 +65,14 @@ pub(crate) fn fit_corner(
     if pix.len() < 12 {
         return None;
     }
-    let mut mods: Vec<f64> = pix.iter().map(|p| p.4).collect();
-    mods.sort_by(f64::total_cmp);
-    let m90 = mods[(mods.len() - 1) * 9 / 10];
-    pix.retain(|p| p.4 >= 0.5 * m90);
-    if pix.len() < 12 {
-        return None;
+    if pixels == CornerFitPixels::WellModulated {
+        let mut mods: Vec<f64> = pix.iter().map(|p| p.4).collect();
+        mods.sort_by(f64::total_cmp);
+        let m90 = mods[(mods.len() - 1) * 9 / 10];
+        pix.retain(|p| p.4 >= 0.5 * m90);
+        if pix.len() < 12 {
+            return None;
+        }
     }
     let (u0, su, _) = robust_poly_fit(&pix, |p| p.2, r)?;
     let (v0, sv, _) = robust_poly_fit(&pix, |p| p.3, r)?;

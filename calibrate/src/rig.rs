@@ -48,11 +48,28 @@ pub struct RigOptions {
     /// Radius of the local fit around each corner in camera px; `None`: 0.4 squares
     /// (5..=25 px).
     pub corner_fit_radius_px: Option<f64>,
+    /// Which decoded pixels of the corner window take part in the local fit.
+    #[serde(default)]
+    pub corner_fit_pixels: CornerFitPixels,
     /// A view is used for the projector only if at least this fraction of its corners got
     /// projector coordinates.
     pub min_projector_corner_fraction: f64,
     /// What the final joint refinement moves.
     pub joint_refinement: JointRefinement,
+}
+
+/// Which decoded pixels around a corner give its projector coordinate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CornerFitPixels {
+    /// Decoded pixels with at least half the window's 90th-percentile modulation: the bright
+    /// squares (the dark squares' phase is noisier and, next to an edge, pulled towards the
+    /// bright side by the camera's blur).
+    #[default]
+    WellModulated,
+    /// Every decoded pixel in the window, dark squares included (SLStudio's selection: all
+    /// pixels above its modulation threshold).
+    AllDecoded,
 }
 
 /// What the final joint (stereo) refinement estimates.
@@ -81,6 +98,7 @@ impl Default for RigOptions {
             max_iterations: 100,
             min_modulation: 0.01,
             corner_fit_radius_px: None,
+            corner_fit_pixels: CornerFitPixels::WellModulated,
             min_projector_corner_fraction: 0.75,
             joint_refinement: JointRefinement::Full,
         }
@@ -88,13 +106,26 @@ impl Default for RigOptions {
 }
 
 impl RigOptions {
-    /// SLStudio's procedure: camera fx = fy, principal point at the centre, k1 only;
-    /// projector fx = fy, k1 only; lenses from the separate calibrations, then only
-    /// `projector_from_camera` refined jointly ([`JointRefinement::TransformOnly`]).
+    /// SLStudio's procedure (its `CalibratorLocHom`, which wrote the published example
+    /// calibration): camera fx = fy, principal point at the centre, k1 only; projector
+    /// fx = fy, k1 only; lenses from the separate calibrations, then only
+    /// `projector_from_camera` refined jointly ([`JointRefinement::TransformOnly`], OpenCV
+    /// `stereoCalibrate` with `CALIB_FIX_INTRINSIC`). Its corner measurement too, as far as
+    /// it is not patented: camera corners refined over ±5 px (`cornerSubPix` with a 5×5
+    /// half-window), projector coordinates from every pixel within 10 px of the corner whose
+    /// shading `3 × amplitude` exceeds 10 grey levels. (SLStudio fits a local homography to
+    /// them; the fit here stays the robust local quadratic.)
     pub fn slstudio() -> Self {
         Self {
             camera: LensConstraints::slstudio_camera(),
             projector: LensConstraints::slstudio_projector(),
+            detect: DetectOptions {
+                refine_half_window_px: Some(5),
+                ..DetectOptions::default()
+            },
+            min_modulation: 10.0 / (3.0 * 255.0),
+            corner_fit_radius_px: Some(10.0),
+            corner_fit_pixels: CornerFitPixels::AllDecoded,
             joint_refinement: JointRefinement::TransformOnly,
             ..Self::default()
         }
@@ -361,7 +392,7 @@ fn calibrate_rig_views(
             let fits: Vec<_> = det
                 .corners_px
                 .iter()
-                .map(|c| fit_corner(&maps, *c, radius))
+                .map(|c| fit_corner(&maps, *c, radius, options.corner_fit_pixels))
                 .collect();
             Ok(ViewData {
                 in_projector: fits.iter().map(|f| f.map(|f| f.px_in_projector)).collect(),
@@ -634,9 +665,14 @@ fn calibrate_rig_views(
         projector_only: proj_fit.lens,
         projector_only_rms_px: proj_fit.rms_px,
         corner_fit_residual_px: crate::detect::median(&mut all_fit_residuals),
-        corner_method: "robust (Huber-IRLS) local quadratic polynomial fit of decoded projector \
-                        column and row over well-modulated pixels within the corner window"
-            .into(),
+        corner_method: format!(
+            "robust (Huber-IRLS) local quadratic polynomial fit of decoded projector column and \
+             row over {} within the corner window",
+            match options.corner_fit_pixels {
+                CornerFitPixels::WellModulated => "well-modulated pixels",
+                CornerFitPixels::AllDecoded => "all decoded pixels",
+            }
+        ),
         rejected,
     };
     Ok(RigCalibration {

@@ -129,10 +129,11 @@ fn slstudio_calibration_matches_published_values() {
         pp_err < 20.0,
         "projector principal point {pp_err:.1} px off (> 20 px)"
     );
-    // Target 3 mm; measured 3.01 mm (z: 70.9 vs 67.9 mm), stable to ±0.3 mm over corner
-    // window choices; the independent OpenCV 5 reproduction in SOURCE.md gets 70.7 mm
-    // (2.8 mm). Asserted at 3.5 mm to catch regressions; the miss is stated in the report.
-    assert!(t_err < 3.5, "translation {t_err:.2} mm off (> 3.5 mm)");
+    // Target 3 mm; measured 2.81 mm (z: 70.73 vs 67.92 mm). Leaving one view out moves it
+    // by up to 0.6 mm (jackknife σ of t_z ≈ 0.9 mm), and the published lenses held fixed give
+    // 2.83 mm too (see `slstudio_procedure_variants`): the published t is not what these
+    // corners determine, so the margin is thin and any regression shows here.
+    assert!(t_err < 3.0, "translation {t_err:.2} mm off (> 3 mm)");
     assert!(rot_err < 0.5, "rotation {rot_err:.3}° off (> 0.5°)");
     for (name, v) in [
         ("camera", r.camera.rms_px),
@@ -224,15 +225,26 @@ fn slstudio_procedure_variants() {
     let base = RigOptions::slstudio();
     let mut variants: Vec<(&str, RigOptions)> = vec![("slstudio()", base.clone())];
     let mut o = base.clone();
-    o.detect.refine_half_window_px = Some(5);
-    variants.push(("camera refine ±5 px (cornerSubPix 5x5)", o));
+    o.detect.refine_half_window_px = None;
+    variants.push(("camera refine window 0.25 squares (<= 12 px)", o));
     let mut o = base.clone();
-    o.corner_fit_radius_px = Some(10.0);
-    variants.push(("projector fit radius 10 px", o));
+    o.corner_fit_radius_px = None;
+    variants.push(("projector fit radius 0.4 squares", o));
     let mut o = base.clone();
-    o.detect.refine_half_window_px = Some(5);
-    o.corner_fit_radius_px = Some(10.0);
-    variants.push(("both windows as SLStudio", o));
+    o.corner_fit_pixels = CornerFitPixels::WellModulated;
+    variants.push(("projector fit: well-modulated pixels", o));
+    let mut o = base.clone();
+    o.detect.refine_half_window_px = None;
+    o.corner_fit_radius_px = None;
+    o.corner_fit_pixels = CornerFitPixels::WellModulated;
+    o.min_modulation = RigOptions::default().min_modulation;
+    variants.push(("all three (slstudio() before 2026-12-14)", o));
+    let mut o = base.clone();
+    o.camera.principal_point = PrincipalPoint::Fixed {
+        cx: 844.0,
+        cy: 676.0,
+    };
+    variants.push(("camera centre at (W/2, H/2): +0.5 px", o));
     let mut o = base.clone();
     o.joint_refinement = JointRefinement::Full;
     variants.push(("full joint refinement", o));
@@ -349,11 +361,8 @@ fn slstudio_procedure_variants() {
         Ok(cal) => summary("projector coordinates + (15.6, -5.1) px", &cal),
         Err(e) => println!("shifted: {e}"),
     }
-    for (name, o) in &variants[..4] {
-        let name = format!("8-bit shading, {name}");
-        match calibrate_rig_decoded(&decoded, (1824, 1140), &board, o) {
-            Ok(cal) => summary(&name, &cal),
-            Err(e) => println!("{name}: {e}"),
-        }
+    match calibrate_rig_decoded(&decoded, (1824, 1140), &board, &base) {
+        Ok(cal) => summary("board found in SLStudio's 8-bit shading", &cal),
+        Err(e) => println!("8-bit shading: {e}"),
     }
 }

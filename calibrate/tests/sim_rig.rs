@@ -142,15 +142,44 @@ fn twelve_simulated_views_recover_camera_projector_and_transform() {
         },
     )
     .unwrap();
-    let s = &staged.calibration;
-    println!(
-        "staged: camera fx {:.4} %, projector fx {:.4} %, t {:.4} mm, R {:.4}°",
-        pct(s.camera.fx, cam.fx),
-        pct(s.projector.fx, proj.fx),
-        (s.projector_from_camera.translation_mm - pfc.translation_mm).norm(),
-        (s.projector_from_camera.rotation.inverse() * pfc.rotation)
-            .angle()
-            .to_degrees()
+    // SLStudio's corner measurement (±5 px camera refinement, every decoded pixel within
+    // 10 px for the projector) with this rig's lens model and the joint refinement.
+    let slstudio = RigOptions::slstudio();
+    let slstudio_corners = calibrate_rig(
+        &pattern(true),
+        &views,
+        &board,
+        &RigOptions {
+            detect: slstudio.detect,
+            min_modulation: slstudio.min_modulation,
+            corner_fit_radius_px: slstudio.corner_fit_radius_px,
+            corner_fit_pixels: slstudio.corner_fit_pixels,
+            ..RigOptions::default()
+        },
+    )
+    .unwrap();
+    let mut slstudio_t_err = f64::NAN;
+    for (name, s) in [
+        ("staged", &staged.calibration),
+        (
+            "SLStudio's corner measurement",
+            &slstudio_corners.calibration,
+        ),
+    ] {
+        let t_err = (s.projector_from_camera.translation_mm - pfc.translation_mm).norm();
+        println!(
+            "{name}: camera fx {:.4} %, projector fx {:.4} %, t {t_err:.4} mm, R {:.4}°",
+            pct(s.camera.fx, cam.fx),
+            pct(s.projector.fx, proj.fx),
+            (s.projector_from_camera.rotation.inverse() * pfc.rotation)
+                .angle()
+                .to_degrees()
+        );
+        slstudio_t_err = t_err;
+    }
+    assert!(
+        slstudio_t_err < 0.3,
+        "SLStudio's corner measurement: translation {slstudio_t_err} mm off"
     );
 }
 
