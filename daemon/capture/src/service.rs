@@ -18,6 +18,7 @@ use crate::outputs::{
     CaptureOutput, FileTiming, FinishedFile, FrameWriters, OutputSet, StageClock, small_outputs,
     write_outputs,
 };
+use rayon::prelude::*;
 use rig_fringe::{GrayF32, PatternDescription, StageObserver};
 use rig_hal::{Camera, Clock, DeviceError, DeviceKind, Frame, MonoTime, Projector};
 use rig_recon::output::StageTiming;
@@ -984,16 +985,22 @@ impl Worker {
 
     fn reconstruct(&mut self) -> Input {
         let mut clock = StageClock::new(self.shared.clock.as_ref());
-        let mut images = Vec::with_capacity(self.frames.len());
-        for (i, frame) in self.frames.iter().enumerate() {
-            match frame.as_ref().and_then(Frame::to_gray_f32) {
-                Some(mut image) => {
-                    self.reader().mask_band(&mut image);
-                    images.push(image);
-                }
-                None => return Input::ReconstructFailed(format!("frame {i} missing or malformed")),
-            }
-        }
+        // The frames to float, on both cores (one frame per work item).
+        let reader = self.reader();
+        let images: Result<Vec<GrayF32>, usize> = self
+            .frames
+            .par_iter()
+            .enumerate()
+            .map(|(i, frame)| {
+                let mut image = frame.as_ref().and_then(Frame::to_gray_f32).ok_or(i)?;
+                reader.mask_band(&mut image);
+                Ok(image)
+            })
+            .collect();
+        let images = match images {
+            Ok(images) => images,
+            Err(i) => return Input::ReconstructFailed(format!("frame {i} missing or malformed")),
+        };
         clock.stage_done("frames_to_float");
         let binned = self.preview_camera().is_some();
         if let (Some((_, depth)), Some(preview)) = (&mut self.preview, &self.config.preview) {

@@ -46,8 +46,65 @@ fn has_depth(z_mm: f32) -> bool {
     z_mm.is_finite() && z_mm > 0.0
 }
 
+/// A run of consecutive pixels without depth in one row: `x0..=x1` of row `y`.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    y: u32,
+    x0: u32,
+    x1: u32,
+}
+
+/// Union-find root of run `i`, halving the path on the way.
+fn root(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let up = parent[parent[i as usize] as usize];
+        parent[i as usize] = up;
+        i = up;
+    }
+    i
+}
+
+/// The runs of pixels without depth, row by row (raster order), and for each row the index
+/// of its first run (`row_start[y]..row_start[y + 1]`).
+fn runs_without_depth(width: usize, height: usize, depth_mm: &[f32]) -> (Vec<Run>, Vec<usize>) {
+    let mut runs = Vec::new();
+    let mut row_start = Vec::with_capacity(height + 1);
+    for (y, row) in depth_mm.chunks_exact(width).enumerate() {
+        row_start.push(runs.len());
+        let mut open: Option<usize> = None;
+        for (x, &z) in row.iter().enumerate() {
+            match (has_depth(z), open) {
+                (false, None) => open = Some(x),
+                (true, Some(x0)) => {
+                    runs.push(Run {
+                        y: y as u32,
+                        x0: x0 as u32,
+                        x1: x as u32 - 1,
+                    });
+                    open = None;
+                }
+                _ => {}
+            }
+        }
+        if let Some(x0) = open {
+            runs.push(Run {
+                y: y as u32,
+                x0: x0 as u32,
+                x1: width as u32 - 1,
+            });
+        }
+    }
+    row_start.push(runs.len());
+    (runs, row_start)
+}
+
 /// Fills small enclosed holes of `depth_mm` (row-major, `width × height`, NaN = no depth) in
 /// place. Returns the mask of filled pixels (same layout) and a summary.
+///
+/// The regions without depth are found as runs of pixels per row joined across rows
+/// (8-connectivity, union-find over runs), so the large background costs one scan of the
+/// image, not a flood fill; each small enclosed hole is then flooded on its own (from its
+/// first pixel in raster order, breadth first) for the solver.
 ///
 /// # Panics
 /// Never; a `depth_mm` whose length is not `width × height` is left untouched and reported as
@@ -61,62 +118,97 @@ pub fn fill_small_holes(
     let n = width * height;
     let mut filled = vec![false; depth_mm.len()];
     let mut report = FillReport::default();
-    if depth_mm.len() != n || width < 3 || height < 3 || options.max_hole_area_px == 0 {
+    if depth_mm.len() != n
+        || width < 3
+        || height < 3
+        || options.max_hole_area_px == 0
+        || n >= u32::MAX as usize
+    {
         return (filled, report);
     }
-    let mut visited = vec![false; n];
-    // Index of a pixel inside the hole being solved (u32::MAX elsewhere); reset after use.
-    let mut local = vec![u32::MAX; n];
+    let (runs, row_start) = runs_without_depth(width, height, depth_mm);
+    // Join each run with the runs of the row above that touch it (8-connectivity: their
+    // x ranges overlap once widened by one pixel).
+    let mut parent: Vec<u32> = (0..runs.len() as u32).collect();
+    for y in 1..height {
+        let (above, here) = (
+            row_start[y - 1]..row_start[y],
+            row_start[y]..row_start[y + 1],
+        );
+        let mut a = above.start;
+        for r in here {
+            let run = runs[r];
+            // Runs of the row above ending left of this one's widened start never touch it
+            // nor any later run of this row.
+            while a < above.end && runs[a].x1 + 1 < run.x0 {
+                a += 1;
+            }
+            let mut b = a;
+            while b < above.end && runs[b].x0 <= run.x1 + 1 {
+                let (ra, rb) = (root(&mut parent, r as u32), root(&mut parent, b as u32));
+                if ra != rb {
+                    // The smaller index stays the root: the root is the region's first run.
+                    let (lo, hi) = (ra.min(rb), ra.max(rb));
+                    parent[hi as usize] = lo;
+                }
+                b += 1;
+            }
+        }
+    }
+    // Area and border contact per region (indexed by its root run).
+    let mut area = vec![0usize; runs.len()];
+    let mut touches_border = vec![false; runs.len()];
+    for (i, run) in runs.iter().enumerate() {
+        let r = root(&mut parent, i as u32) as usize;
+        area[r] += (run.x1 - run.x0 + 1) as usize;
+        touches_border[r] |= run.y == 0
+            || run.y as usize == height - 1
+            || run.x0 == 0
+            || run.x1 as usize == width - 1;
+    }
+
+    // Per-pixel scratch, only once a hole is to be filled: flood marks and the solver's
+    // local indices (u32::MAX elsewhere; reset after use).
+    let mut scratch: Option<(Vec<bool>, Vec<u32>)> = None;
     let mut queue = VecDeque::new();
     let mut component: Vec<usize> = Vec::new();
-
-    for start in 0..n {
-        if visited[start] || has_depth(depth_mm[start]) {
+    // Roots are the regions' first runs, so regions come in the raster order of their first
+    // pixel.
+    for (i, run) in runs.iter().enumerate() {
+        if parent[i] as usize != i || touches_border[i] {
             continue;
         }
-        // Flood the whole region so it is visited once, keeping its pixels only while it is
-        // small enough to be filled.
-        component.clear();
-        let mut area = 0usize;
-        let mut touches_border = false;
-        visited[start] = true;
-        queue.push_back(start);
-        while let Some(i) = queue.pop_front() {
-            area += 1;
-            if area <= options.max_hole_area_px {
-                component.push(i);
-            }
-            let (x, y) = (i % width, i / width);
-            if x == 0 || y == 0 || x == width - 1 || y == height - 1 {
-                touches_border = true;
-            }
-            for dy in -1isize..=1 {
-                for dx in -1isize..=1 {
-                    if dx == 0 && dy == 0 {
-                        continue;
-                    }
-                    let (nx, ny) = (x as isize + dx, y as isize + dy);
-                    if nx < 0 || ny < 0 || nx >= width as isize || ny >= height as isize {
-                        continue;
-                    }
-                    let j = ny as usize * width + nx as usize;
-                    if !visited[j] && !has_depth(depth_mm[j]) {
-                        visited[j] = true;
-                        queue.push_back(j);
-                    }
-                }
-            }
-        }
-        if touches_border {
-            continue;
-        }
-        if area > options.max_hole_area_px {
+        if area[i] > options.max_hole_area_px {
             report.holes_too_large += 1;
             continue;
         }
-        solve_laplace(width, depth_mm, &component, &mut local);
-        for &i in &component {
-            filled[i] = true;
+        let (visited, local) = scratch.get_or_insert_with(|| (vec![false; n], vec![u32::MAX; n]));
+        let start = run.y as usize * width + run.x0 as usize;
+        component.clear();
+        visited[start] = true;
+        queue.push_back(start);
+        while let Some(p) = queue.pop_front() {
+            component.push(p);
+            // The hole does not touch the border: all eight neighbours exist.
+            for j in [
+                p - width - 1,
+                p - width,
+                p - width + 1,
+                p - 1,
+                p + 1,
+                p + width - 1,
+                p + width,
+                p + width + 1,
+            ] {
+                if !visited[j] && !has_depth(depth_mm[j]) {
+                    visited[j] = true;
+                    queue.push_back(j);
+                }
+            }
+        }
+        solve_laplace(width, depth_mm, &component, local);
+        for &p in &component {
+            filled[p] = true;
         }
         report.filled_px += component.len();
         report.holes_filled += 1;
@@ -311,6 +403,96 @@ mod tests {
         assert_eq!(report.holes_too_large, 1);
         assert!(small.iter().all(|&i| filled[i] && depth[i].is_finite()));
         assert!(large.iter().all(|&i| !filled[i] && depth[i].is_nan()));
+    }
+
+    /// What should be filled, by a plain flood fill of each region without depth: the
+    /// pixels of enclosed regions of at most `max` pixels, and the number of enclosed larger
+    /// ones.
+    fn reference(w: usize, h: usize, depth: &[f32], max: usize) -> (Vec<bool>, usize) {
+        let mut seen = vec![false; w * h];
+        let mut fill = vec![false; w * h];
+        let mut too_large = 0;
+        for start in 0..w * h {
+            if seen[start] || has_depth(depth[start]) {
+                continue;
+            }
+            seen[start] = true;
+            let (mut stack, mut region, mut border) = (vec![start], Vec::new(), false);
+            while let Some(i) = stack.pop() {
+                region.push(i);
+                let (x, y) = ((i % w) as i64, (i / w) as i64);
+                border |= x == 0 || y == 0 || x == w as i64 - 1 || y == h as i64 - 1;
+                for (dx, dy) in [
+                    (-1, -1),
+                    (0, -1),
+                    (1, -1),
+                    (-1, 0),
+                    (1, 0),
+                    (-1, 1),
+                    (0, 1),
+                    (1, 1),
+                ] {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx >= 0 && ny >= 0 && nx < w as i64 && ny < h as i64 {
+                        let j = ny as usize * w + nx as usize;
+                        if !seen[j] && !has_depth(depth[j]) {
+                            seen[j] = true;
+                            stack.push(j);
+                        }
+                    }
+                }
+            }
+            if !border && region.len() <= max {
+                region.iter().for_each(|&i| fill[i] = true);
+            } else if !border {
+                too_large += 1;
+            }
+        }
+        (fill, too_large)
+    }
+
+    #[test]
+    fn random_holes_are_filled_exactly_where_a_plain_flood_fill_says() {
+        let (w, h) = (97, 71);
+        // A deterministic pseudo-random pattern of holes of all sizes and shapes: blobs
+        // around random centres, some merging, some on the border, some large.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move |m: u64| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state % m
+        };
+        let (mut holes_filled, mut holes_too_large) = (0, 0);
+        for round in 0..20 {
+            let mut depth = plane(w, h);
+            for _ in 0..30 {
+                let (cx, cy) = (next(w as u64) as i64, next(h as u64) as i64);
+                let (rx, ry) = (next(9) as i64, next(6) as i64);
+                for y in (cy - ry).max(0)..(cy + ry + 1).min(h as i64) {
+                    for x in (cx - rx).max(0)..(cx + rx + 1).min(w as i64) {
+                        if next(4) > 0 {
+                            depth[y as usize * w + x as usize] = f32::NAN;
+                        }
+                    }
+                }
+            }
+            // Non-positive depth counts as missing too.
+            depth[next((w * h) as u64) as usize] = -1.0;
+            let (expected, too_large) = reference(w, h, &depth, 200);
+            let (filled, report) = fill_small_holes(w, h, &mut depth, &FillOptions::default());
+            assert_eq!(filled, expected, "round {round}");
+            assert_eq!(report.holes_too_large, too_large, "round {round}");
+            assert_eq!(report.filled_px, expected.iter().filter(|&&f| f).count());
+            assert!((0..w * h).all(|i| !filled[i] || has_depth(depth[i])));
+            holes_filled += report.holes_filled;
+            holes_too_large += report.holes_too_large;
+        }
+        // The pattern exercises both outcomes.
+        assert!(
+            holes_filled > 20 && holes_too_large > 5,
+            "{holes_filled} {holes_too_large}"
+        );
     }
 
     #[test]

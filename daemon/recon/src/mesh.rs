@@ -12,6 +12,7 @@
 //! Texture coordinates are the camera pixel centres normalised to `[0, 1]` with the origin at
 //! the top-left corner of the texture image (glTF's convention; OBJ flips v on export).
 
+use rayon::prelude::*;
 use rig_fringe::GrayF32;
 
 /// Knobs of mesh building.
@@ -135,89 +136,204 @@ pub fn build_mesh(
         return Err(MeshError::TooLarge(n));
     }
 
-    let mut vertex_of = vec![u32::MAX; n];
-    let vertex_count = points_mm.iter().filter(|p| is_point(p)).count();
+    let w = width as usize;
+    let h = height as usize;
+    if n == 0 {
+        return Ok((
+            Mesh {
+                image_size: [width, height],
+                ..Mesh::default()
+            },
+            MeshReport::default(),
+        ));
+    }
+    // Vertex numbering, row by row: each row's first vertex index, from the rows' point
+    // counts (rows are independent, so every pass below runs over rows in parallel and
+    // yields exactly the serial, raster-order result).
+    let row_counts: Vec<usize> = points_mm
+        .par_chunks(w)
+        .map(|row| row.iter().filter(|p| is_point(p)).count())
+        .collect();
+    let mut row_first = Vec::with_capacity(h + 1);
+    let mut vertex_count = 0usize;
+    for count in &row_counts {
+        row_first.push(vertex_count);
+        vertex_count += count;
+    }
+    row_first.push(vertex_count);
+
     let mut mesh = Mesh {
-        positions_mm: Vec::with_capacity(vertex_count),
-        normals: Vec::with_capacity(vertex_count),
-        texcoords: Vec::with_capacity(vertex_count),
-        colors: Vec::with_capacity(vertex_count),
-        pixels: Vec::with_capacity(vertex_count),
+        positions_mm: vec![[0.0; 3]; vertex_count],
+        normals: vec![[0.0; 3]; vertex_count],
+        texcoords: vec![[0.0; 2]; vertex_count],
+        colors: vec![[0; 3]; vertex_count],
+        pixels: vec![[0; 2]; vertex_count],
         triangles: Vec::new(),
         image_size: [width, height],
     };
-    let (w_f, h_f) = (width as f32, height as f32);
-    let grey = texture.as_raw();
-    for (i, p) in points_mm.iter().enumerate() {
-        if !is_point(p) {
-            continue;
-        }
-        let (x, y) = ((i % width as usize) as u32, (i / width as usize) as u32);
-        vertex_of[i] = mesh.positions_mm.len() as u32;
-        mesh.positions_mm.push(*p);
-        let towards_camera = normalised([-p[0], -p[1], -p[2]]).unwrap_or([0.0, 0.0, -1.0]);
-        let normal = match normalised(normals[i]) {
-            Some(nv) if nv[0] * p[0] + nv[1] * p[1] + nv[2] * p[2] > 0.0 => {
-                [-nv[0], -nv[1], -nv[2]]
-            }
-            Some(nv) => nv,
-            None => towards_camera,
+    let mut vertex_of = vec![u32::MAX; n];
+    {
+        let rows = VertexRows {
+            positions: split_rows(&mut mesh.positions_mm, &row_first),
+            normals: split_rows(&mut mesh.normals, &row_first),
+            texcoords: split_rows(&mut mesh.texcoords, &row_first),
+            colors: split_rows(&mut mesh.colors, &row_first),
+            pixels: split_rows(&mut mesh.pixels, &row_first),
         };
-        mesh.normals.push(normal);
-        mesh.texcoords
-            .push([(x as f32 + 0.5) / w_f, (y as f32 + 0.5) / h_f]);
-        let level = grey[i];
-        let byte = if level.is_finite() {
-            (level.clamp(0.0, 1.0) * 255.0).round() as u8
-        } else {
-            0
-        };
-        mesh.colors.push([byte; 3]);
-        mesh.pixels.push([x, y]);
+        let (w_f, h_f) = (width as f32, height as f32);
+        let grey = texture.as_raw();
+        vertex_of
+            .par_chunks_mut(w)
+            .zip(rows.into_par_iter())
+            .enumerate()
+            .for_each(|(y, (vertex_row, out))| {
+                let start = y * w;
+                let mut k = 0usize;
+                for (x, vertex) in vertex_row.iter_mut().enumerate() {
+                    let i = start + x;
+                    let p = &points_mm[i];
+                    if !is_point(p) {
+                        continue;
+                    }
+                    // Fewer than u32::MAX pixels (checked above): the index fits.
+                    *vertex = (row_first[y] + k) as u32;
+                    out.positions[k] = *p;
+                    let towards_camera =
+                        normalised([-p[0], -p[1], -p[2]]).unwrap_or([0.0, 0.0, -1.0]);
+                    out.normals[k] = match normalised(normals[i]) {
+                        Some(nv) if nv[0] * p[0] + nv[1] * p[1] + nv[2] * p[2] > 0.0 => {
+                            [-nv[0], -nv[1], -nv[2]]
+                        }
+                        Some(nv) => nv,
+                        None => towards_camera,
+                    };
+                    out.texcoords[k] = [(x as f32 + 0.5) / w_f, (y as f32 + 0.5) / h_f];
+                    let level = grey[i];
+                    let byte = if level.is_finite() {
+                        (level.clamp(0.0, 1.0) * 255.0).round() as u8
+                    } else {
+                        0
+                    };
+                    out.colors[k] = [byte; 3];
+                    out.pixels[k] = [x as u32, y as u32];
+                    k += 1;
+                }
+            });
     }
 
-    let mut report = MeshReport {
-        vertices: mesh.positions_mm.len(),
-        ..MeshReport::default()
-    };
     let jump = options.max_relative_depth_jump;
-    let z_of = |v: u32| mesh.positions_mm[v as usize][2];
-    let mut triangles = Vec::with_capacity(2 * vertex_count);
-    let w = width as usize;
-    for y in 0..(height as usize).saturating_sub(1) {
-        for x in 0..w.saturating_sub(1) {
-            let i = y * w + x;
-            let (a, b, c, d) = (
-                vertex_of[i],
-                vertex_of[i + 1],
-                vertex_of[i + w],
-                vertex_of[i + w + 1],
-            );
-            if a == u32::MAX || b == u32::MAX || c == u32::MAX || d == u32::MAX {
-                continue;
-            }
-            // a b
-            // c d   split along the diagonal with the smaller depth difference.
-            let pair = if (z_of(a) - z_of(d)).abs() <= (z_of(b) - z_of(c)).abs() {
-                [[a, c, d], [a, d, b]]
-            } else {
-                [[a, c, b], [b, c, d]]
-            };
-            for tri in pair {
-                let zs = tri.map(z_of);
-                let z_min = zs[0].min(zs[1]).min(zs[2]);
-                let z_max = zs[0].max(zs[1]).max(zs[2]);
-                if z_max - z_min > jump * z_min {
-                    report.triangles_dropped += 1;
-                } else {
-                    triangles.push(tri);
+    let positions = &mesh.positions_mm;
+    let z_of = |v: u32| positions[v as usize][2];
+    let vertex_of = &vertex_of;
+    // Per band of rows: its triangles in raster order and the count dropped.
+    let bands: Vec<(Vec<[u32; 3]>, usize)> = (0..h.saturating_sub(1))
+        .into_par_iter()
+        .step_by(TRIANGLE_BAND_ROWS)
+        .map(|first| {
+            let mut triangles = Vec::new();
+            let mut dropped = 0usize;
+            for y in first..(first + TRIANGLE_BAND_ROWS).min(h - 1) {
+                for x in 0..w.saturating_sub(1) {
+                    let i = y * w + x;
+                    let (a, b, c, d) = (
+                        vertex_of[i],
+                        vertex_of[i + 1],
+                        vertex_of[i + w],
+                        vertex_of[i + w + 1],
+                    );
+                    if a == u32::MAX || b == u32::MAX || c == u32::MAX || d == u32::MAX {
+                        continue;
+                    }
+                    // a b
+                    // c d   split along the diagonal with the smaller depth difference.
+                    let pair = if (z_of(a) - z_of(d)).abs() <= (z_of(b) - z_of(c)).abs() {
+                        [[a, c, d], [a, d, b]]
+                    } else {
+                        [[a, c, b], [b, c, d]]
+                    };
+                    for tri in pair {
+                        let zs = tri.map(z_of);
+                        let z_min = zs[0].min(zs[1]).min(zs[2]);
+                        let z_max = zs[0].max(zs[1]).max(zs[2]);
+                        if z_max - z_min > jump * z_min {
+                            dropped += 1;
+                        } else {
+                            triangles.push(tri);
+                        }
+                    }
                 }
             }
-        }
+            (triangles, dropped)
+        })
+        .collect();
+    let mut triangles = Vec::with_capacity(bands.iter().map(|(t, _)| t.len()).sum());
+    let mut report = MeshReport {
+        vertices: vertex_count,
+        ..MeshReport::default()
+    };
+    for (band, dropped) in bands {
+        triangles.extend_from_slice(&band);
+        report.triangles_dropped += dropped;
     }
     mesh.triangles = triangles;
     report.triangles = mesh.triangles.len();
     Ok((mesh, report))
+}
+
+/// Rows of camera pixels per parallel work item of the triangle pass.
+const TRIANGLE_BAND_ROWS: usize = 8;
+
+/// `data` cut into consecutive pieces `offsets[k]..offsets[k + 1]` (one per image row).
+fn split_rows<'a, T>(mut data: &'a mut [T], offsets: &[usize]) -> Vec<&'a mut [T]> {
+    let mut pieces = Vec::with_capacity(offsets.len().saturating_sub(1));
+    for pair in offsets.windows(2) {
+        let (piece, rest) = std::mem::take(&mut data).split_at_mut(pair[1] - pair[0]);
+        pieces.push(piece);
+        data = rest;
+    }
+    pieces
+}
+
+/// Each row's slices of the vertex attributes.
+struct VertexRows<'a> {
+    positions: Vec<&'a mut [[f32; 3]]>,
+    normals: Vec<&'a mut [[f32; 3]]>,
+    texcoords: Vec<&'a mut [[f32; 2]]>,
+    colors: Vec<&'a mut [[u8; 3]]>,
+    pixels: Vec<&'a mut [[u32; 2]]>,
+}
+
+/// One row's slices of the vertex attributes.
+struct VertexRow<'a> {
+    positions: &'a mut [[f32; 3]],
+    normals: &'a mut [[f32; 3]],
+    texcoords: &'a mut [[f32; 2]],
+    colors: &'a mut [[u8; 3]],
+    pixels: &'a mut [[u32; 2]],
+}
+
+impl<'a> VertexRows<'a> {
+    /// The rows, in order, for a parallel pass.
+    fn into_par_iter(self) -> impl IndexedParallelIterator<Item = VertexRow<'a>> {
+        let rows: Vec<VertexRow<'a>> = self
+            .positions
+            .into_iter()
+            .zip(self.normals)
+            .zip(self.texcoords)
+            .zip(self.colors)
+            .zip(self.pixels)
+            .map(
+                |((((positions, normals), texcoords), colors), pixels)| VertexRow {
+                    positions,
+                    normals,
+                    texcoords,
+                    colors,
+                    pixels,
+                },
+            )
+            .collect();
+        rows.into_par_iter()
+    }
 }
 
 #[cfg(test)]
@@ -301,6 +417,57 @@ mod tests {
         assert_eq!(report.vertices, 15);
         assert_eq!(report.triangles, 2 * (9 - 4));
         assert!(mesh.triangles.iter().flatten().all(|&v| (v as usize) < 15));
+    }
+
+    #[test]
+    fn vertices_and_triangles_come_in_raster_order_over_many_row_bands() {
+        // 41 × 37 pixels (several parallel bands of rows), points missing here and there and
+        // a depth step, against what the rules say cell by cell.
+        let (w, h) = (41u32, 37u32);
+        let mut points = grid(w, h, |x, y| if x + y < 40 { 600.0 } else { 640.0 });
+        for i in (0..points.len()).filter(|i| (i * 7919) % 13 == 0) {
+            points[i] = [f32::NAN; 3];
+        }
+        let normals = vec![[0.0, 0.0, -1.0]; (w * h) as usize];
+        let texture = GrayF32::new(w, h);
+        let (mesh, report) =
+            build_mesh(w, h, &points, &normals, &texture, &MeshOptions::default()).unwrap();
+        let pixel_index = |p: [u32; 2]| (p[1] * w + p[0]) as usize;
+        let indices: Vec<usize> = mesh.pixels.iter().map(|&p| pixel_index(p)).collect();
+        let expected: Vec<usize> = (0..points.len())
+            .filter(|&i| is_point(&points[i]))
+            .collect();
+        assert_eq!(indices, expected);
+        for (k, &i) in indices.iter().enumerate() {
+            assert_eq!(mesh.positions_mm[k], points[i]);
+        }
+        // Every cell with four points gives two triangles, kept or dropped, and the kept ones
+        // follow the cells' raster order.
+        let mut cells = 0;
+        let mut last_cell = 0;
+        for y in 0..h - 1 {
+            for x in 0..w - 1 {
+                let i = (y * w + x) as usize;
+                let w = w as usize;
+                if [i, i + 1, i + w, i + w + 1]
+                    .iter()
+                    .all(|&j| is_point(&points[j]))
+                {
+                    cells += 1;
+                }
+            }
+        }
+        assert_eq!(report.triangles + report.triangles_dropped, 2 * cells);
+        assert!(report.triangles_dropped > 0 && report.triangles > 0);
+        for t in &mesh.triangles {
+            let cell = t
+                .iter()
+                .map(|&v| pixel_index(mesh.pixels[v as usize]))
+                .min()
+                .unwrap();
+            assert!(cell >= last_cell);
+            last_cell = cell;
+        }
     }
 
     #[test]

@@ -40,19 +40,27 @@ fn min_max(positions: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
     (lo, hi)
 }
 
-/// Writes 4-byte words gathered into 64 KiB blocks: one `write_all` per block instead of per
-/// value (the daemon writes ~20 MB of them per capture on its trigger-to-stored path).
-fn write_words(out: &mut impl Write, words: impl Iterator<Item = [u8; 4]>) -> io::Result<()> {
+/// Writes arrays of 4-byte little-endian values: on a little-endian machine their memory is
+/// the file's bytes, written as they are (no copy; the daemon writes ~20 MB of them per
+/// capture on its trigger-to-stored path).
+#[cfg(target_endian = "little")]
+fn write_le<T: bytemuck::Pod>(out: &mut impl Write, values: &[T]) -> io::Result<()> {
+    out.write_all(bytemuck::cast_slice(values))
+}
+
+/// Writes arrays of 4-byte values (`f32` or `u32` components) little-endian, gathered into
+/// 64 KiB blocks.
+#[cfg(not(target_endian = "little"))]
+fn write_le<T: bytemuck::Pod>(out: &mut impl Write, values: &[T]) -> io::Result<()> {
     const BLOCK: usize = 64 * 1024;
+    let words: &[u32] = bytemuck::cast_slice(values);
     let mut block = Vec::with_capacity(BLOCK);
-    for word in words {
-        block.extend_from_slice(&word);
-        if block.len() >= BLOCK {
-            out.write_all(&block)?;
-            block.clear();
-        }
+    for chunk in words.chunks(BLOCK / 4) {
+        block.clear();
+        block.extend(chunk.iter().flat_map(|w| w.to_le_bytes()));
+        out.write_all(&block)?;
     }
-    out.write_all(&block)
+    Ok(())
 }
 
 /// Writes `mesh` as GLB with `texture_png` (PNG bytes, e.g. from
@@ -156,17 +164,10 @@ pub fn write_glb(mesh: &Mesh, texture_png: &[u8], out: impl Write) -> io::Result
     out.write_all(&(bin_len as u32).to_le_bytes())?;
     out.write_all(&CHUNK_BIN.to_le_bytes())?;
     if has_geometry {
-        let floats = mesh
-            .positions_mm
-            .iter()
-            .chain(&mesh.normals)
-            .flatten()
-            .chain(mesh.texcoords.iter().flatten());
-        write_words(&mut out, floats.map(|v| v.to_le_bytes()))?;
-        write_words(
-            &mut out,
-            mesh.triangles.iter().flatten().map(|v| v.to_le_bytes()),
-        )?;
+        write_le(&mut out, &mesh.positions_mm)?;
+        write_le(&mut out, &mesh.normals)?;
+        write_le(&mut out, &mesh.texcoords)?;
+        write_le(&mut out, &mesh.triangles)?;
     } else {
         // Keep the buffer length consistent with what was declared.
         out.write_all(&vec![0u8; image_offset])?;
