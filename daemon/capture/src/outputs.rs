@@ -362,8 +362,11 @@ pub fn write_outputs<M, E>(
                 if let Some(sink) = glb {
                     files.push(match &texture_bytes {
                         Some(Ok(png)) => write_through(sink, clock, |out| {
-                            rig_recon::export::gltf::write_glb(mesh, png, out)
-                                .map_err(|e| e.to_string())
+                            // Hashed and written at the same time: ~20 MB on the
+                            // trigger-to-stored path, after the mesh.
+                            let glb = rig_recon::export::gltf::glb_pieces(mesh, png)
+                                .map_err(|e| e.to_string())?;
+                            out.write_pieces(&glb.pieces()).map_err(|e| e.to_string())
                         }),
                         Some(Err(e)) => Err(e.clone()),
                         None => Err("no texture for mesh.glb".to_owned()),

@@ -74,6 +74,26 @@ impl FileSink {
         Ok(())
     }
 
+    /// Writes `pieces` (in order, after what is buffered) hashing them on this thread while
+    /// a second thread writes them to the file: for large files whose bytes are already in
+    /// memory, the two passes over them overlap instead of following each other.
+    pub fn write_pieces(&mut self, pieces: &[&[u8]]) -> io::Result<()> {
+        self.drain()?;
+        let Self {
+            file, hasher, size, ..
+        } = self;
+        std::thread::scope(|scope| {
+            let writer = scope.spawn(|| pieces.iter().try_for_each(|piece| file.write_all(piece)));
+            for piece in pieces {
+                hasher.update(piece);
+                *size += piece.len() as u64;
+            }
+            writer
+                .join()
+                .unwrap_or_else(|_| Err(io::Error::other("the file writer panicked")))
+        })
+    }
+
     /// Writes what is buffered and closes the file without fsyncing it (the commit does).
     fn close(mut self) -> Result<WrittenFile, StoreError> {
         self.drain().map_err(|e| StoreError::io(&self.path, e))?;

@@ -818,8 +818,13 @@ fn files_written_through_sinks_on_other_threads_are_stored_and_checksummed() {
                 // More than the sink's buffer, in small and large pieces.
                 let big = vec![i as u8; 300_000];
                 sink.write_all(b"frame ").unwrap();
-                sink.write_all(&big).unwrap();
-                sink.write_all(&big[..1000]).unwrap();
+                if i == 0 {
+                    sink.write_all(&big).unwrap();
+                    sink.write_all(&big[..1000]).unwrap();
+                } else {
+                    // Hashed and written on two threads, after what is buffered.
+                    sink.write_pieces(&[&big, &big[..1000]]).unwrap();
+                }
                 sink.finish().unwrap()
             })
         })

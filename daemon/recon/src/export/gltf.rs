@@ -11,6 +11,7 @@
 
 use crate::Mesh;
 use serde_json::json;
+use std::borrow::Cow;
 use std::io::{self, Write};
 
 const GLB_MAGIC: u32 = 0x4654_6C67; // "glTF"
@@ -40,33 +41,59 @@ fn min_max(positions: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
     (lo, hi)
 }
 
-/// Writes arrays of 4-byte little-endian values: on a little-endian machine their memory is
-/// the file's bytes, written as they are (no copy; the daemon writes ~20 MB of them per
-/// capture on its trigger-to-stored path).
+/// Arrays of 4-byte values (`f32` or `u32` components) as little-endian bytes: on a
+/// little-endian machine their memory is the file's bytes, borrowed as they are (no copy;
+/// the daemon writes ~20 MB of them per capture on its trigger-to-stored path).
 #[cfg(target_endian = "little")]
-fn write_le<T: bytemuck::Pod>(out: &mut impl Write, values: &[T]) -> io::Result<()> {
-    out.write_all(bytemuck::cast_slice(values))
+fn le_bytes<T: bytemuck::Pod>(values: &[T]) -> Cow<'_, [u8]> {
+    Cow::Borrowed(bytemuck::cast_slice(values))
 }
 
-/// Writes arrays of 4-byte values (`f32` or `u32` components) little-endian, gathered into
-/// 64 KiB blocks.
+/// Arrays of 4-byte values (`f32` or `u32` components) as little-endian bytes.
 #[cfg(not(target_endian = "little"))]
-fn write_le<T: bytemuck::Pod>(out: &mut impl Write, values: &[T]) -> io::Result<()> {
-    const BLOCK: usize = 64 * 1024;
+fn le_bytes<T: bytemuck::Pod>(values: &[T]) -> Cow<'_, [u8]> {
     let words: &[u32] = bytemuck::cast_slice(values);
-    let mut block = Vec::with_capacity(BLOCK);
-    for chunk in words.chunks(BLOCK / 4) {
-        block.clear();
-        block.extend(chunk.iter().flat_map(|w| w.to_le_bytes()));
-        out.write_all(&block)?;
+    Cow::Owned(words.iter().flat_map(|w| w.to_le_bytes()).collect())
+}
+
+/// A GLB file as consecutive pieces of bytes, most of them borrowed from the mesh: write
+/// them in order ([`write_glb`]), or hand them to a writer that can hash and write at the
+/// same time.
+#[derive(Debug, Clone)]
+pub struct GlbPieces<'a> {
+    pieces: Vec<Cow<'a, [u8]>>,
+}
+
+impl GlbPieces<'_> {
+    /// The pieces, in file order.
+    pub fn pieces(&self) -> Vec<&[u8]> {
+        self.pieces.iter().map(|p| p.as_ref()).collect()
     }
-    Ok(())
+
+    /// The file's length (bytes).
+    pub fn len(&self) -> usize {
+        self.pieces.iter().map(|p| p.len()).sum()
+    }
+
+    /// Never true: a GLB has a header.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
 }
 
 /// Writes `mesh` as GLB with `texture_png` (PNG bytes, e.g. from
-/// [`crate::export::texture_png`]) embedded as its base colour texture. A mesh without
-/// triangles gives a valid file with an empty scene node.
-pub fn write_glb(mesh: &Mesh, texture_png: &[u8], out: impl Write) -> io::Result<()> {
+/// [`crate::export::texture_png`]) embedded as its base colour texture ([`glb_pieces`]).
+pub fn write_glb(mesh: &Mesh, texture_png: &[u8], mut out: impl Write) -> io::Result<()> {
+    for piece in glb_pieces(mesh, texture_png)?.pieces() {
+        out.write_all(piece)?;
+    }
+    out.flush()
+}
+
+/// The GLB of `mesh` with `texture_png` (PNG bytes, e.g. from
+/// [`crate::export::texture_png`]) embedded as its base colour texture, as pieces. A mesh
+/// without triangles gives a valid file with an empty scene node.
+pub fn glb_pieces<'a>(mesh: &'a Mesh, texture_png: &'a [u8]) -> io::Result<GlbPieces<'a>> {
     let n = mesh.positions_mm.len();
     let has_geometry = n > 0 && !mesh.triangles.is_empty();
     let positions_len = 12 * n;
@@ -152,29 +179,32 @@ pub fn write_glb(mesh: &Mesh, texture_png: &[u8], out: impl Write) -> io::Result
     let total = u32::try_from(total)
         .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "GLB larger than 4 GiB"))?;
 
-    let mut out = io::BufWriter::with_capacity(1 << 16, out);
+    let mut head = Vec::with_capacity(28 + json_len);
     for word in [GLB_MAGIC, GLB_VERSION, total] {
-        out.write_all(&word.to_le_bytes())?;
+        head.extend_from_slice(&word.to_le_bytes());
     }
     // Both lengths fit in u32: their sum does.
-    out.write_all(&(json_len as u32).to_le_bytes())?;
-    out.write_all(&CHUNK_JSON.to_le_bytes())?;
-    out.write_all(&json_bytes)?;
-    out.write_all(&b"   "[..json_len - json_bytes.len()])?;
-    out.write_all(&(bin_len as u32).to_le_bytes())?;
-    out.write_all(&CHUNK_BIN.to_le_bytes())?;
+    head.extend_from_slice(&(json_len as u32).to_le_bytes());
+    head.extend_from_slice(&CHUNK_JSON.to_le_bytes());
+    head.extend_from_slice(&json_bytes);
+    head.extend_from_slice(&b"   "[..json_len - json_bytes.len()]);
+    head.extend_from_slice(&(bin_len as u32).to_le_bytes());
+    head.extend_from_slice(&CHUNK_BIN.to_le_bytes());
+    let mut pieces = vec![Cow::Owned(head)];
     if has_geometry {
-        write_le(&mut out, &mesh.positions_mm)?;
-        write_le(&mut out, &mesh.normals)?;
-        write_le(&mut out, &mesh.texcoords)?;
-        write_le(&mut out, &mesh.triangles)?;
+        pieces.push(le_bytes(&mesh.positions_mm));
+        pieces.push(le_bytes(&mesh.normals));
+        pieces.push(le_bytes(&mesh.texcoords));
+        pieces.push(le_bytes(&mesh.triangles));
     } else {
         // Keep the buffer length consistent with what was declared.
-        out.write_all(&vec![0u8; image_offset])?;
+        pieces.push(Cow::Owned(vec![0u8; image_offset]));
     }
-    out.write_all(texture_png)?;
-    out.write_all(&[0u8; 3][..bin_len - image_offset - texture_png.len()])?;
-    out.flush()
+    pieces.push(Cow::Borrowed(texture_png));
+    pieces.push(Cow::Borrowed(
+        &[0u8; 3][..bin_len - image_offset - texture_png.len()],
+    ));
+    Ok(GlbPieces { pieces })
 }
 
 #[cfg(test)]
@@ -267,6 +297,17 @@ mod tests {
         assert_eq!(&bin[img_off..img_off + png.len()], &png[..]);
         assert_eq!(doc["nodes"][0]["mesh"], 0);
         assert_eq!(doc["nodes"][0]["rotation"], json!([1.0, 0.0, 0.0, 0.0]));
+    }
+
+    #[test]
+    fn the_pieces_are_the_file() {
+        let mesh = sample_mesh();
+        let png = crate::export::texture_png(&rig_fringe::GrayF32::new(7, 5)).unwrap();
+        let mut bytes = Vec::new();
+        write_glb(&mesh, &png, &mut bytes).unwrap();
+        let pieces = glb_pieces(&mesh, &png).unwrap();
+        assert_eq!(pieces.pieces().concat(), bytes);
+        assert_eq!(pieces.len(), u32_at(&bytes, 8) as usize);
     }
 
     #[test]
