@@ -295,18 +295,15 @@ async fn capture_over_http_matches_ground_truth() {
     eprintln!("face over both_see: {both}\nface over both_see_interior(2): {inner}");
     // The foundation issue's face targets are RMS ≤ 0.15 mm, ≥ 97 % of both_see reconstructed
     // and no pixel off by more than 2 mm. Measured through the daemon (phase-shift codec, 12
-    // slides, this noise seed): both_see RMS 0.060 mm, 97.51 %, 2 px > 2 mm (max 2.22 mm, dim
-    // silhouette pixels); interior RMS 0.048 mm, 98.77 %, 0 px. The RMS and coverage targets
-    // are asserted; the 2 near-2 mm pixels are the stated gap (docs/NOTES.md, daemon section).
+    // slides, this noise seed): both_see RMS 0.057 mm, 97.30 %, 0 px > 2 mm (max 1.66 mm);
+    // interior RMS 0.048 mm, 98.68 %, 0 px. (Before the decoder's blended-fringe test, two
+    // silhouette pixels were at 2.08 and 2.22 mm.)
     assert!(both.rms_mm <= 0.15, "both_see RMS {both}");
     assert!(inner.rms_mm <= 0.15, "interior RMS {inner}");
     assert!(inner.coverage >= 0.97, "interior coverage {inner}");
     assert!(both.coverage >= 0.97, "both_see coverage {both}");
     assert!(both.median_mm <= 0.10, "both_see median {both}");
-    assert!(
-        both.gross as f64 <= 1e-3 * both.pixels as f64,
-        "both_see: more than 0.1 % of pixels beyond 2 mm: {both}"
-    );
+    assert_eq!(both.gross, 0, "both_see: pixels beyond 2 mm: {both}");
 
     // Validation and errors: typed JSON bodies, no path escapes the store.
     let get = |path: &str| c.get(format!("{}{path}", s.base)).send();

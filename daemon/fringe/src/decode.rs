@@ -34,7 +34,9 @@ pub struct DecodeOptions {
     pub smooth_coarse_levels: bool,
     /// Phase-shift codec: mask pixels whose projector coordinate does not continue a smooth
     /// surface in two non-collinear directions (a period picked wrong at an occlusion step or
-    /// on a dim pixel); see `phase_shift` (spatial checks).
+    /// on a dim pixel), and pixels whose finest fringe lost much more contrast than the next
+    /// coarser one (a blend of different projector coordinates beside a silhouette); see
+    /// `phase_shift` (spatial checks, blended-fringe test).
     pub mask_discontinuities: bool,
     /// Phase-shift codec: replace each projector coordinate by a modulation²-weighted plane
     /// fit over its 3×3 neighbours on the same surface (cuts noise by up to 3; exact on

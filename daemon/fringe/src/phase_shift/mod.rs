@@ -30,7 +30,10 @@
 //! fit over each pixel's 3×3 neighbours on the same surface, and a pixel whose fitted
 //! coordinate's expected noise (its window's modulations × the capture's noise level,
 //! measured on the fit residuals) exceeds `MAX_FIT_SIGMA_PERIODS` of the fine pitch is
-//! masked too (and counted with the unwrap failures).
+//! masked too (and counted with the unwrap failures). Last, with
+//! [`DecodeOptions::mask_discontinuities`], pixels whose finest fringe lost much more contrast
+//! than the next coarser one's, against the capture's median, are masked as blends of
+//! different projector coordinates ([`contrast`]).
 //!
 //! [`Decoded::modulation`] is the smallest modulation over all frequencies and axes (the mask
 //! test); [`Decoded::texture`] is the white frame if the pattern has one, else the mean of all
@@ -43,7 +46,7 @@
 //! Passes over bands of rows, run in parallel (rayon), all in `f32`: wrapped phase,
 //! modulation and texture, then the coarse levels' smoothing (stage `wrapped_phase`),
 //! temporal unwrapping and mask (stage `temporal_unwrap`), spatial checks and the plane fit
-//! (stage `spatial`).
+//! and the blended-fringe test (stage `spatial`).
 
 use crate::decode::check_frames;
 use crate::{
@@ -52,6 +55,7 @@ use crate::{
 };
 use rayon::prelude::*;
 
+mod contrast;
 mod math;
 mod smooth;
 mod spatial;
@@ -373,7 +377,7 @@ pub fn decode(
     };
     observer.stage_done("temporal_unwrap");
 
-    // Stage 3: spatial checks and the fine-level plane fit.
+    // Stage 3: spatial checks, the fine-level plane fit and the blended-fringe test.
     let mut valid = valid;
     if options.mask_discontinuities {
         let mut planes: Vec<(&mut [f32], f32)> = coords
@@ -409,6 +413,18 @@ pub fn decode(
         for c in &mut coords {
             for (c, &m) in c.iter_mut().zip(&mask) {
                 *c = if m > 0.0 { *c } else { f32::NAN };
+            }
+        }
+    }
+    // Last, so that the pixels it removes do not make their neighbours edge pixels for the
+    // spatial checks or shrink their fit windows.
+    if options.mask_discontinuities {
+        valid -= contrast::mask_blended_fringes(&axes, &raw, &mut mask);
+        for plane in &mut coords {
+            for (c, &m) in plane.iter_mut().zip(&mask) {
+                if m == 0.0 {
+                    *c = f32::NAN;
+                }
             }
         }
     }
@@ -852,6 +868,60 @@ mod tests {
         let px = d.projector_x.unwrap();
         let v = px.get_pixel(300, 4)[0];
         assert!((v - (1824.0 - 300.0)).abs() < 1e-2, "got {v}");
+    }
+
+    #[test]
+    fn blended_fringes_are_masked() {
+        // The booth's levels (pitches 12.8, 128, 1280 px). In a 40×8 block each camera pixel
+        // sees an even blend of projector columns x and x + 4 (0.31 fine periods apart): the
+        // fine phasors partly cancel (contrast × cos(0.31 π) = 0.56) while the middle level's
+        // hardly do (× 0.995), and the blend decodes 2 px off with every other test passed.
+        let p = pattern(
+            1280,
+            16,
+            PhaseShiftPattern::new(vec![PhaseShiftAxis::new(
+                Axis::Columns,
+                4,
+                &[100.0, 10.0, 1.0],
+            )]),
+        );
+        let clean = identity_frames(&p, 0.1, 0.8);
+        let mut frames = clean.clone();
+        for (f, c) in frames.iter_mut().zip(&clean) {
+            for y in 4..12 {
+                for x in 400..440 {
+                    let v = 0.5 * (c.get_pixel(x, y)[0] + c.get_pixel(x + 4, y)[0]);
+                    f.put_pixel(x, y, image::Luma([v]));
+                }
+            }
+        }
+        let d = decode(&p, &frames, &options(), &mut ()).unwrap();
+        let px = d.projector_x.as_ref().unwrap();
+        for y in 0..16 {
+            for x in 0..1280 {
+                let m = d.mask.get_pixel(x, y)[0];
+                if (4..12).contains(&y) && (400..440).contains(&x) {
+                    assert_eq!(m, 0.0, "blended pixel ({x}, {y}) kept");
+                    assert!(px.get_pixel(x, y)[0].is_nan());
+                } else if !(398..442).contains(&x) {
+                    assert_eq!(m, 1.0, "clean pixel ({x}, {y}) masked");
+                }
+            }
+        }
+        // Without the spatial checks the block decodes, about 2 px (half the spread) off.
+        let unchecked = DecodeOptions {
+            mask_discontinuities: false,
+            ..options()
+        };
+        let d = decode(&p, &frames, &unchecked, &mut ()).unwrap();
+        let px = d.projector_x.as_ref().unwrap();
+        for y in 5..11 {
+            for x in 402..438 {
+                assert_eq!(d.mask.get_pixel(x, y)[0], 1.0);
+                let error = f64::from(px.get_pixel(x, y)[0]) - f64::from(x);
+                assert!((error - 2.0).abs() < 0.1, "({x}, {y}) off by {error} px");
+            }
+        }
     }
 
     #[test]
