@@ -72,22 +72,10 @@ fn slstudio_calibration_matches_published_values() {
     let cam_f = 2195.12036;
     let proj_f = 2601.52563;
     let (proj_cx, proj_cy) = (866.541504, 1109.11121);
-    let rp = Matrix3::new(
-        0.964402318,
-        -0.120346159,
-        0.235467508,
-        0.153437316,
-        0.979882836,
-        -0.127619177,
-        -0.215372086,
-        0.159205735,
-        0.963466883,
-    );
-    let tp = Vector3::new(-145.282562, -36.4983406, 67.9231644);
-    let rot_err = (c.projector_from_camera.rotation.inverse()
-        * Rotation3::from_matrix_unchecked(rp))
-    .angle()
-    .to_degrees();
+    let (rp, tp) = published_rt();
+    let rot_err = (c.projector_from_camera.rotation.inverse() * rp)
+        .angle()
+        .to_degrees();
     let t_err = (c.projector_from_camera.translation_mm - tp).norm();
     let pp_err = ((c.projector.cx - proj_cx).powi(2) + (c.projector.cy - proj_cy).powi(2)).sqrt();
     println!(
