@@ -55,8 +55,25 @@ impl Default for Condition {
             texture: TextureSlide::Black,
             marker: MarkerMode::Added,
             order: UnwrapOrder::QualityGuided,
-            tuning: SeedTuning::default(),
+            tuning: experiment_tuning(),
         }
+    }
+}
+
+/// The default tuning, with overrides for experiments from the environment
+/// (`X_REF` = `albedo_reference_sigma_px`, `X_MFE` = `max_fit_error`); unset, the default.
+fn experiment_tuning() -> SeedTuning {
+    let d = SeedTuning::default();
+    let env = |name: &str, default: f64| {
+        std::env::var(name)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    SeedTuning {
+        albedo_reference_sigma_px: env("X_REF", d.albedo_reference_sigma_px),
+        max_fit_error: env("X_MFE", f64::from(d.max_fit_error)) as f32,
+        ..d
     }
 }
 
@@ -183,7 +200,7 @@ fn face_figures() -> Figures {
 }
 
 /// The issue's face targets that are met: median |Δz| ≤ 0.15 mm and RMS ≤ 0.6 mm over the
-/// reconstructed both-see pixels. Measured: 0.070 mm and 0.391 mm.
+/// reconstructed both-see pixels. Measured: 0.075 mm and 0.346 mm.
 #[test]
 fn face_median_and_rms_meet_the_issue_targets() {
     let f = face_figures();
@@ -195,21 +212,27 @@ fn face_median_and_rms_meet_the_issue_targets() {
     assert!(f.rms_mm <= 0.6, "face RMS |Δz| {:.3} mm > 0.6 mm", f.rms_mm);
 }
 
-/// The issue's face targets not met yet: ≥ 97 % of both-see pixels reconstructed and ≤ 0.5 %
-/// of them off by more than 2 mm.
+/// The issue's face gross-error target: ≤ 0.5 % of the reconstructed both-see pixels off by
+/// more than 2 mm. Measured: 0.380 % (σ 0 DN 0.391 %, σ 5 DN 0.200 %).
 #[test]
-#[ignore = "target not met yet: face σ 2 DN coverage 76.86 % of both-see, gross 0.66 % (median 0.070 mm and RMS 0.391 mm are met: face_median_and_rms_meet_the_issue_targets)"]
-fn face_coverage_and_gross_errors_meet_the_issue_targets() {
+fn face_gross_errors_meet_the_issue_target() {
+    let f = face_figures();
+    assert!(
+        f.gross_fraction <= 0.005,
+        "face: {:.3} % of reconstructed pixels off by > 2 mm (limit 0.5 %)",
+        100.0 * f.gross_fraction
+    );
+}
+
+/// The issue's face coverage target, not met yet: ≥ 97 % of both-see pixels reconstructed.
+#[test]
+#[ignore = "target not met yet: face σ 2 DN coverage 76.77 % of both-see (gross 0.380 %, median 0.075 mm and RMS 0.346 mm are met)"]
+fn face_coverage_meets_the_issue_target() {
     let f = face_figures();
     assert!(
         f.coverage >= 0.97,
         "face coverage {:.2} % < 97 % of both-see pixels",
         100.0 * f.coverage
-    );
-    assert!(
-        f.gross_fraction <= 0.005,
-        "face: {:.3} % of reconstructed pixels off by > 2 mm (limit 0.5 %)",
-        100.0 * f.gross_fraction
     );
 }
 
@@ -237,14 +260,14 @@ fn check_rms_within_0_15_mm_and_no_gross_errors(name: &str, scene: Scene) {
     );
 }
 
-/// Measured: RMS 0.113 mm, 100 % coverage, no gross errors.
+/// Measured: RMS 0.117 mm, 100 % coverage, no gross errors.
 #[test]
 fn plane_rms_within_0_15_mm_and_no_gross_errors() {
     check_rms_within_0_15_mm_and_no_gross_errors("plane", Scene::default_plane());
 }
 
 #[test]
-#[ignore = "target not met yet: sphere σ 2 DN RMS 0.190 mm, gross 0.048 %, coverage 86.7 %"]
+#[ignore = "target not met yet: sphere σ 2 DN RMS 0.159 mm, gross 0.009 % (20 px), coverage 83.8 % (test wants ≥ 95 %)"]
 fn sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
     check_rms_within_0_15_mm_and_no_gross_errors("sphere", Scene::default_sphere());
 }
@@ -795,7 +818,12 @@ fn print_stage_times() {
 #[allow(clippy::needless_range_loop)] // diagnostics compare several planes pixel by pixel
 fn face_error_breakdown() {
     let s = Booth::default_booth();
-    let face = s.trace(&Scene::default_face().expect("face"));
+    let scene = match std::env::var("SEED_SCENE").as_deref() {
+        Ok("sphere") => Scene::default_sphere(),
+        Ok("plane") => Scene::default_plane(),
+        _ => Scene::default_face().expect("face"),
+    };
+    let face = s.trace(&scene);
     let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
     let Codec::Seed(seed) = pattern.codec else {
         unreachable!()
@@ -994,4 +1022,247 @@ fn face_error_breakdown() {
     }
     println!("missing by reason [low modulation, fit error, other masks, unreached]: {why:?}");
     println!("gross by size [2–5, 5–10, > 10 mm]: {gross_sizes:?}");
+}
+
+/// Wrapped-phase error of the first local fit against the ground truth, binned by predictor
+/// (diagnostics; ignored).
+#[test]
+#[ignore]
+fn wrapped_phase_error_by_predictor() {
+    use rig_fringe::seed::{difference, filter, frequency, gabor};
+    let s = Booth::default_booth();
+    let scene = match std::env::var("SEED_SCENE").as_deref() {
+        Ok("sphere") => Scene::default_sphere(),
+        _ => Scene::default_face().expect("face"),
+    };
+    let face = s.trace(&scene);
+    let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
+    let noise: f64 = std::env::var("SEED_NOISE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2.0);
+    let camera = CameraSettings {
+        noise_dn: noise,
+        ..s.rig.camera
+    };
+    let frames = capture(&s.rig, &face, &pattern, &camera).expect("capture");
+    let t = SeedTuning::default();
+    let texture = filter::Plane::from_gray(&frames[0]);
+    let structure = filter::Plane::from_gray(&frames[1]);
+    let diff = difference::difference_image(&texture, &structure);
+    let period = frequency::fringe_period_from_row_spectrum(&diff).expect("period");
+    let env = filter::LowPass::gaussian(t.sigma_x_periods * period, t.sigma_y_px);
+    let g = gabor::gabor_wrapped_phase(&diff, period, env);
+    let min_mod = std::env::var("SEED_MINMOD")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.02f32);
+    let signal: Vec<bool> = g
+        .modulation
+        .data
+        .iter()
+        .map(|&m| m.is_finite() && m >= min_mod)
+        .collect();
+    let fw = filter::LowPass::gaussian(t.fit_sigma_x_periods * period, t.sigma_y_px);
+    let env_f = |name: &str, default: f64| {
+        std::env::var(name)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    let norm_sigma = env_f("SEED_NORM", 0.0);
+    let input = if norm_sigma > 0.0 {
+        let mut r = texture.clone();
+        filter::LowPass::gaussian(norm_sigma, norm_sigma).apply_plane(&mut r);
+        let mut v: Vec<f32> = r
+            .data
+            .iter()
+            .copied()
+            .zip(&signal)
+            .filter(|(_, s)| **s)
+            .map(|(v, _)| v)
+            .collect();
+        let med = difference::median(&mut v).expect("median");
+        let floor = env_f("SEED_FLOOR", 0.25) as f32 * med;
+        filter::Plane {
+            width: diff.width,
+            height: diff.height,
+            data: diff
+                .data
+                .iter()
+                .zip(&r.data)
+                .map(|(d, r)| d * med / r.max(floor))
+                .collect(),
+        }
+    } else {
+        diff.clone()
+    };
+    let fit = gabor::refine_phase_by_local_fit(&input, &signal, &g.phase, fw, t.fit_iterations);
+    let gt = face.ground_truth();
+    let w = gt.width as usize;
+    let omega = std::f32::consts::TAU / period as f32;
+    let mut rows: std::collections::BTreeMap<(i32, i32), [usize; 2]> = Default::default();
+    let mut sq: std::collections::BTreeMap<(i32, i32), f64> = Default::default();
+    let (mut total, mut bad_total) = (0usize, 0usize);
+    for i in 0..gt.both_see.len() {
+        if !gt.both_see[i] || (gt.projector_x[i] - 480.0).abs() < 30.0 {
+            continue;
+        }
+        total += 1;
+        let p = fit.phase.data[i];
+        let truth = (std::f64::consts::TAU * gt.projector_x[i] / 20.0) as f32;
+        let e = gabor::wrap(p - truth).abs();
+        let bad = e.is_nan() || e > 0.56;
+        bad_total += usize::from(bad);
+        let x = i % w;
+        let fe = fit.fit_error.data[i];
+        let f = if x > 0 && x + 1 < w {
+            0.5 * gabor::wrap(fit.phase.data[i + 1] - fit.phase.data[i - 1]) / omega
+        } else {
+            f32::NAN
+        };
+        let m = fit.amplitude.data[i];
+        let key = match std::env::var("SEED_BIN").as_deref() {
+            Ok("freq") => ((f * 10.0).floor() as i32, 0),
+            Ok("amp") => ((m * 100.0).floor() as i32, 0),
+            Ok("gmod") => ((g.modulation.data[i] * 100.0).floor() as i32, 0),
+            _ => ((fe * 20.0).floor() as i32, 0),
+        };
+        let key = if p.is_finite() { key } else { (-999, 0) };
+        let r = rows.entry(key).or_default();
+        r[0] += 1;
+        r[1] += usize::from(bad);
+        if e.is_finite() {
+            *sq.entry(key).or_default() += f64::from(e * e);
+        }
+    }
+    println!("both-see outside the band zone {total}, bad (|Δφ| > 0.56 rad or none) {bad_total}");
+    // Predictors ranked: bad fraction at given coverage of the zone's both-see pixels.
+    let mut support = filter::Plane {
+        width: w,
+        height: gt.height as usize,
+        data: signal.iter().map(|&s| if s { 1.0 } else { 0.0 }).collect(),
+    };
+    fw.apply_plane(&mut support);
+    let ph = &fit.phase.data;
+    let curvature = |i: usize| {
+        let x = i % w;
+        let d = 3;
+        if x < d || x + d >= w || i < 2 * w || i + 2 * w >= ph.len() {
+            return f32::NAN;
+        }
+        let cx = gabor::wrap(ph[i + d] - ph[i]) - gabor::wrap(ph[i] - ph[i - d]);
+        let cy = gabor::wrap(ph[i + 2 * w] - ph[i]) - gabor::wrap(ph[i] - ph[i - 2 * w]);
+        cx.abs().max(cy.abs())
+    };
+    type Predictor<'a> = Box<dyn Fn(usize) -> f32 + 'a>;
+    let predictors: Vec<(&str, Predictor)> = vec![
+        ("fit error", Box::new(|i| fit.fit_error.data[i])),
+        (
+            "fit error / √support",
+            Box::new(|i| fit.fit_error.data[i] / support.data[i].sqrt()),
+        ),
+        (
+            "fit error / support",
+            Box::new(|i| fit.fit_error.data[i] / support.data[i]),
+        ),
+        (
+            "fit error / support^1.5",
+            Box::new(|i| fit.fit_error.data[i] / support.data[i].powf(1.5)),
+        ),
+        (
+            "fit error / support^2",
+            Box::new(|i| fit.fit_error.data[i] / support.data[i].powi(2)),
+        ),
+        (
+            "fit error / support + curvature",
+            Box::new(|i| fit.fit_error.data[i] / support.data[i] + curvature(i)),
+        ),
+        ("1 / amplitude", Box::new(|i| 1.0 / fit.amplitude.data[i])),
+        (
+            "1 / gabor modulation",
+            Box::new(|i| 1.0 / g.modulation.data[i]),
+        ),
+        ("curvature", Box::new(curvature)),
+        (
+            "fit error / √support + curvature",
+            Box::new(|i| fit.fit_error.data[i] / support.data[i].sqrt() + curvature(i)),
+        ),
+        (
+            "residual rms / (amplitude² support)",
+            Box::new(|i| fit.fit_error.data[i] / (fit.amplitude.data[i] * support.data[i].sqrt())),
+        ),
+    ];
+    for (name, f) in &predictors {
+        let mut v: Vec<(f32, bool)> = Vec::new();
+        for i in 0..gt.both_see.len() {
+            if !gt.both_see[i]
+                || (gt.projector_x[i] - 480.0).abs() < 30.0
+                || !fit.phase.data[i].is_finite()
+            {
+                continue;
+            }
+            let truth = (std::f64::consts::TAU * gt.projector_x[i] / 20.0) as f32;
+            let e = gabor::wrap(fit.phase.data[i] - truth).abs();
+            let p = f(i);
+            v.push((
+                if p.is_finite() { p } else { f32::INFINITY },
+                e.is_nan() || e > 0.56,
+            ));
+        }
+        v.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut line = format!("{name:<40}");
+        let mut bad = 0usize;
+        let mut next = [0.70, 0.75, 0.80, 0.83, 0.85, 0.87].into_iter().peekable();
+        for (k, (p, b)) in v.iter().enumerate() {
+            bad += usize::from(*b);
+            if let Some(&c) = next.peek()
+                && (k + 1) as f64 >= c * total as f64
+            {
+                line += &format!(
+                    " | {:.0} %: {:.2} % (≤ {p:.3})",
+                    100.0 * c,
+                    100.0 * bad as f64 / (k + 1) as f64
+                );
+                next.next();
+            }
+        }
+        println!("{line}");
+    }
+    if let Some(dir) = std::env::var_os("SEED_DEBUG_DIR") {
+        let img = image::GrayImage::from_fn(gt.width, gt.height, |x, y| {
+            let i = (y * gt.width + x) as usize;
+            let p = fit.phase.data[i];
+            let truth = (std::f64::consts::TAU * gt.projector_x[i] / 20.0) as f32;
+            let e = gabor::wrap(p - truth).abs();
+            image::Luma([if !gt.both_see[i] {
+                0
+            } else if !p.is_finite() {
+                60
+            } else if e > 0.56 {
+                255
+            } else if fit.fit_error.data[i] > t.max_fit_error {
+                110
+            } else {
+                (160.0 + 80.0 * (e / 0.56)) as u8
+            }])
+        });
+        img.save(std::path::Path::new(&dir).join("phase_error_first_fit.png"))
+            .expect("write png");
+    }
+    let mut cum = [0usize; 2];
+    for (k, r) in &rows {
+        cum[0] += r[0];
+        cum[1] += r[1];
+        println!(
+            "bin {:>5}: n {:>7} bad {:>6} ({:>5.1} %), RMS {:.3} px | cumulative coverage {:>5.1} % bad {:>5.2} %",
+            k.0,
+            r[0],
+            r[1],
+            (sq.get(k).copied().unwrap_or(0.0) / r[0] as f64).sqrt() * 20.0 / std::f64::consts::TAU,
+            100.0 * r[1] as f64 / r[0] as f64,
+            100.0 * cum[0] as f64 / total as f64,
+            100.0 * cum[1] as f64 / cum[0].max(1) as f64
+        );
+    }
 }

@@ -53,7 +53,11 @@ fn frames() -> (PatternDescription, SeedPattern, Vec<GrayF32>) {
             return image::Luma([0.0]);
         }
         let r2 = ((x - cx) / 330.0).powi(2) + ((y - cy) / 430.0).powi(2);
-        let px = 160.0 + 0.95 * x + 40.0 * (1.0 - r2) + 1e-5 * (x - cx).powi(2);
+        // The marker band (projector column 480) crosses the ellipse near camera column 470.
+        // (With an offset of 160 it lay on the ellipse's left silhouette and was masked there;
+        // the decode then "found" it at the dark spot's albedo edge, cycles off: the albedo
+        // normalisation of session 5 removed that false band.)
+        let px = 0.95 * x + 40.0 * (1.0 - r2) + 1e-5 * (x - cx).powi(2);
         let py = 0.97 * y + 10.0;
         let a = albedo(x, y);
         image::Luma([quantise(0.12 * a + 0.8 * a * seed_intensity(&seed, px, py))])
@@ -201,7 +205,16 @@ fn bench(c: &mut Criterion) {
     });
     let gab = gabor::gabor_wrapped_phase(&diff, period, envelope);
     let signal: Vec<bool> = gab.modulation.data.iter().map(|&m| m >= 0.02).collect();
-    let reference = difference::albedo_reference(&texture, &diff, &signal, seed.texture_slide);
+    let reference = difference::albedo_reference(
+        &texture,
+        &diff,
+        &signal,
+        seed.texture_slide,
+        Some(LowPass::gaussian(
+            tuning.albedo_reference_sigma_px,
+            tuning.albedo_reference_sigma_px,
+        )),
+    );
     let normalised = difference::normalise_by_albedo(&diff, reference.as_ref());
     g.bench_function("3b local fit (one iteration)", |b| {
         b.iter(|| {

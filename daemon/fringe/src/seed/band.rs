@@ -24,7 +24,7 @@
 use super::filter::{
     LowPass, Plane, Rect, bounding_box, box_cascade_kernel, box_cascade_row, separable_filter,
 };
-use super::gabor::MIN_SUPPORT;
+use super::gabor::{MIN_SUPPORT, support_weighted_fit_error};
 use rayon::prelude::*;
 
 /// Result of [`refit_with_band_model`], over the rectangle it worked in (row-major, NaN where
@@ -201,7 +201,8 @@ struct BandFit {
     q: f32,
     /// `√(p² + q²)`, > 0.
     amplitude: f32,
-    /// Residual RMS over the window's carrier RMS `a·√(Σ m g² / 2 Σ m)`.
+    /// Residual RMS over the window's carrier RMS `a·√(Σ m g² / 2 Σ m)`, over the window's
+    /// support ([`super::gabor::support_weighted_fit_error`]).
     fit_error: f32,
 }
 
@@ -237,7 +238,7 @@ fn solve_band_window(mo: &[f32; MOMENTS]) -> Option<BandFit> {
         p: p as f32,
         q: q as f32,
         amplitude: amplitude as f32,
-        fit_error: (residual_ms / carrier_ms).sqrt() as f32,
+        fit_error: support_weighted_fit_error(residual_ms as f32, carrier_ms as f32, m0 as f32),
     })
 }
 

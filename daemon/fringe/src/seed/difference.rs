@@ -11,8 +11,9 @@
 //! one it is the ambient light's image, proportional to albedo only when there is ambient light
 //! worth the name (see [`albedo_reference`]).
 
-use super::filter::Plane;
+use super::filter::{LowPass, Plane};
 use crate::TextureSlide;
+use rayon::prelude::*;
 
 /// `structure − texture`, NaN where either is NaN.
 pub fn difference_image(texture: &Plane, structure: &Plane) -> Plane {
@@ -34,22 +35,30 @@ pub fn difference_image(texture: &Plane, structure: &Plane) -> Plane {
 const MIN_AMBIENT_RATIO: f32 = 0.15;
 /// Absolute floor of the median texture level for the same test (normalised grey).
 const MIN_AMBIENT_LEVEL: f32 = 6.0 / 255.0;
+/// Every how many pixels one enters the median levels of [`albedo_reference`] (odd, so the
+/// sample does not follow the fringe period or the image's row length).
+const STATISTICS_STRIDE: usize = 7;
 
 /// The per-pixel reference ΔI is divided by before phase estimation, or `None` when the texture
 /// frame does not measure albedo well enough (black texture slide and little ambient light).
 ///
-/// `signal` marks pixels with fringe signal (where the statistics are taken). The reference is
-/// clamped below at a quarter of its median so dark pixels do not blow up.
+/// `signal` marks pixels with fringe signal (where the statistics are taken). The texture frame
+/// is low-passed by `smoothing` first (its noise would otherwise enter every pixel of ΔI/ρ; a
+/// σ of about a pixel keeps albedo edges far sharper than the phase fit's window), and the
+/// reference is clamped below at a quarter of its median so dark pixels do not blow up.
 pub fn albedo_reference(
     texture: &Plane,
     difference: &Plane,
     signal: &[bool],
     slide: TextureSlide,
+    smoothing: Option<LowPass>,
 ) -> Option<Plane> {
     let mut t: Vec<f32> = Vec::new();
     let mut d: Vec<f32> = Vec::new();
-    for ((&tv, &dv), &s) in texture.data.iter().zip(&difference.data).zip(signal) {
-        if s && tv.is_finite() && dv.is_finite() {
+    // Medians of a sample (every STATISTICS_STRIDE-th pixel): two levels, not a census.
+    for i in (0..signal.len()).step_by(STATISTICS_STRIDE) {
+        let (tv, dv) = (texture.data[i], difference.data[i]);
+        if signal[i] && tv.is_finite() && dv.is_finite() {
             t.push(tv);
             d.push(dv.abs());
         }
@@ -65,9 +74,38 @@ pub fn albedo_reference(
         return None;
     }
     let floor = 0.25 * t_med;
-    let data = texture
+    let smoothed = smoothing.map(|lp| {
+        // Normalised convolution over the signal pixels at least as bright as the floor: the
+        // background (and the image's border) would darken the reference along a silhouette
+        // and lift the fringe there.
+        let mut pairs: Vec<[f32; 2]> = texture
+            .data
+            .par_iter()
+            .zip(signal)
+            .map(|(&v, &s)| {
+                if s && v >= floor {
+                    [v, 1.0]
+                } else {
+                    [0.0, 0.0]
+                }
+            })
+            .collect();
+        lp.apply(&mut pairs, texture.width);
+        Plane {
+            width: texture.width,
+            height: texture.height,
+            data: pairs
+                .par_iter()
+                .zip(&texture.data)
+                .map(|(&[v, w], &t)| if w > 0.0 { v / w } else { t })
+                .collect(),
+        }
+    });
+    let data = smoothed
+        .as_ref()
+        .unwrap_or(texture)
         .data
-        .iter()
+        .par_iter()
         .map(|&v| {
             if v.is_finite() {
                 v.max(floor) / t_med
@@ -102,7 +140,7 @@ pub fn normalise_by_albedo(difference: &Plane, reference: Option<&Plane>) -> Pla
             height: difference.height,
             data: difference
                 .data
-                .iter()
+                .par_iter()
                 .zip(&r.data)
                 .map(|(&d, &r)| d / r)
                 .collect(),
@@ -125,12 +163,51 @@ mod tests {
 
     #[test]
     fn dark_black_texture_gives_no_reference_but_white_does() {
-        let t = Plane::filled(8, 8, 1.0 / 255.0);
-        let d = Plane::filled(8, 8, 0.3);
-        let signal = vec![true; 64];
-        assert!(albedo_reference(&t, &d, &signal, TextureSlide::Black).is_none());
-        let bright = Plane::filled(8, 8, 0.5);
-        let r = albedo_reference(&bright, &d, &signal, TextureSlide::White).unwrap();
+        let t = Plane::filled(32, 32, 1.0 / 255.0);
+        let d = Plane::filled(32, 32, 0.3);
+        let signal = vec![true; 32 * 32];
+        assert!(albedo_reference(&t, &d, &signal, TextureSlide::Black, None).is_none());
+        let bright = Plane::filled(32, 32, 0.5);
+        let r = albedo_reference(&bright, &d, &signal, TextureSlide::White, None).unwrap();
         assert!(r.data.iter().all(|&v| (v - 1.0).abs() < 1e-6));
+        // Smoothed: a constant frame stays 1 everywhere (the low-pass is normalised).
+        let lp = Some(LowPass::gaussian(1.0, 1.0));
+        let r = albedo_reference(&bright, &d, &signal, TextureSlide::White, lp).unwrap();
+        assert!(r.data.iter().all(|&v| (v - 1.0).abs() < 1e-5));
+    }
+
+    /// The smoothed reference averages over the signal pixels only: next to a silhouette
+    /// (dark background, no signal) it keeps the object's level, and an albedo step keeps its
+    /// levels a few σ away from it.
+    #[test]
+    fn smoothed_reference_ignores_the_background_and_keeps_albedo_levels() {
+        let (w, h) = (64, 16);
+        // Background for x < 16, albedo 0.1 for 16 ≤ x < 40, 0.05 beyond (normalised grey).
+        let level = |x: usize| match x {
+            0..16 => 0.0,
+            16..40 => 0.1,
+            _ => 0.05,
+        };
+        let t = Plane {
+            width: w,
+            height: h,
+            data: (0..w * h).map(|i| level(i % w)).collect(),
+        };
+        let d = Plane::filled(w, h, 0.2);
+        let signal: Vec<bool> = (0..w * h).map(|i| i % w >= 16).collect();
+        let lp = Some(LowPass::gaussian(2.5, 2.5));
+        let r = albedo_reference(&t, &d, &signal, TextureSlide::Black, lp).unwrap();
+        let median = r.at(30, 8); // the reference is relative to the median level
+        assert!(
+            (median - r.at(16, 8)).abs() < 1e-5,
+            "edge {} vs {median}",
+            r.at(16, 8)
+        );
+        // Levels 10 px (4σ) from the albedo step: within 0.5 % of the true ratio 2.
+        let ratio = r.at(28, 8) / r.at(52, 8);
+        assert!(
+            (ratio - 2.0).abs() < 0.01,
+            "albedo ratio {ratio}, expected 2"
+        );
     }
 }

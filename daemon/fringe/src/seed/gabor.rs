@@ -171,6 +171,25 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
     }
 }
 
+/// The fit error a pixel is masked on: `√(residual mean square / carrier mean square)`
+/// divided by the window's `support` (0..1).
+///
+/// Why the support: a window cut by the mask (silhouette, occlusion, shadow) has fewer
+/// samples to average its model error over and no samples on one side to balance it, so the
+/// same relative residual biases its phase more. Measured on the simulated face against the
+/// ground-truth wrapped phase (σ 2 DN, outside the marker band, first fit): keeping 80 % of the
+/// both-see pixels, 0.96 % of them are off by more than 0.56 rad (≈ 2 mm) when ranked by the
+/// plain fit error, 0.76 % by fit error / support (0.81 % by fit error / √support, 0.47 % and
+/// 0.81 % with the albedo-normalised input). Infinite when the carrier vanishes.
+#[inline]
+pub fn support_weighted_fit_error(residual_ms: f32, carrier_ms: f32, support: f32) -> f32 {
+    if carrier_ms > 0.0 && support > 0.0 {
+        (residual_ms.max(0.0) / carrier_ms).sqrt() / support
+    } else {
+        f32::INFINITY
+    }
+}
+
 /// Result of [`refine_phase_by_local_fit`].
 #[derive(Debug, Clone)]
 pub struct LocalFit {
@@ -181,10 +200,15 @@ pub struct LocalFit {
     /// Local offset `c` (units of the input signal).
     pub offset: Plane,
     /// RMS of the residual `s − c − a cos Φ` in the window, divided by the carrier's RMS
-    /// `a/√2`: near 0 where the model fits, ≳ 1 where there is no clean fringe.
+    /// `a/√2` and by the window's support (its weight on pixels that take part, 1 inside the
+    /// mask, ½ for a window cut in half by it; see [`support_weighted_fit_error`]): near 0 where
+    /// the model fits, ≳ 1 where there is no clean fringe.
     pub fit_error: Plane,
     /// The fitted fringe without its offset, `a cos Φ` (units of the input signal).
     pub carrier: Plane,
+    /// The window's support: its weight on pixels that take part (0..1), which
+    /// [`Self::fit_error`] is divided by.
+    pub support: Plane,
 }
 
 /// Refines a wrapped phase by fitting `c + a cos Φ` locally (see the module docs).
@@ -207,6 +231,7 @@ pub fn refine_phase_by_local_fit(
         offset: nan(),
         fit_error: nan(),
         carrier: nan(),
+        support: nan(),
     };
     let usable =
         |i: usize| weight[i] && signal.data[i].is_finite() && initial_phase.data[i].is_finite();
@@ -273,10 +298,11 @@ pub fn refine_phase_by_local_fit(
         .zip(out.amplitude.data[rows.clone()].par_chunks_mut(w))
         .zip(out.offset.data[rows.clone()].par_chunks_mut(w))
         .zip(out.fit_error.data[rows.clone()].par_chunks_mut(w))
-        .zip(out.carrier.data[rows].par_chunks_mut(w))
+        .zip(out.carrier.data[rows.clone()].par_chunks_mut(w))
+        .zip(out.support.data[rows].par_chunks_mut(w))
         .zip(next.par_chunks(cw))
         .for_each(
-            |(((((phase, amplitude), offset), fit_error), carrier), fits)| {
+            |((((((phase, amplitude), offset), fit_error), carrier), support), fits)| {
                 for (k, p) in fits.iter().enumerate() {
                     let Some(fit) = p.fit else {
                         continue;
@@ -287,12 +313,9 @@ pub fn refine_phase_by_local_fit(
                     amplitude[j] = amp;
                     offset[j] = fit.c0;
                     carrier[j] = amp * p.u[0];
-                    let carrier_rms = amp * std::f32::consts::FRAC_1_SQRT_2;
-                    fit_error[j] = if carrier_rms > 0.0 {
-                        fit.residual_ms.max(0.0).sqrt() / carrier_rms
-                    } else {
-                        f32::INFINITY
-                    };
+                    support[j] = fit.support;
+                    fit_error[j] =
+                        support_weighted_fit_error(fit.residual_ms, 0.5 * amp * amp, fit.support);
                 }
             },
         );
@@ -400,6 +423,8 @@ struct WindowFit {
     bi: f32,
     /// Weighted mean squared residual.
     residual_ms: f32,
+    /// The window's weight on pixels that take part (`Σw m / Σw`, 0..1).
+    support: f32,
 }
 
 /// Solves the 3×3 normal equations of `s ≈ c₀ + Re(b·e^{iΦ̂})` from the window moments
@@ -437,6 +462,7 @@ fn solve_window(mo: &[f32]) -> Option<WindowFit> {
         br: br as f32,
         bi: bi as f32,
         residual_ms: residual as f32,
+        support: m0 as f32,
     })
 }
 

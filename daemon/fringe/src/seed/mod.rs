@@ -32,7 +32,7 @@ pub mod unwrap;
 
 use crate::{
     DecodeError, DecodeOptions, DecodeReport, Decoded, GrayF32, Intermediate, IntermediateKind,
-    MarkerMode, PatternDescription, SeedPattern, StageObserver, TextureSlide, UnwrapOrder,
+    MarkerMode, PatternDescription, SeedPattern, StageObserver, UnwrapOrder,
 };
 use filter::{LowPass, Plane};
 use gabor::wrap;
@@ -53,12 +53,24 @@ pub struct SeedTuning {
     pub fit_sigma_x_periods: f64,
     /// Gabor envelope σ along y, in camera pixels (0 = one row).
     pub sigma_y_px: f64,
-    /// Divide ΔI by the texture frame when the texture slide is white (then the texture frame
-    /// is ambient + projector light, both ∝ albedo, and the ratio is albedo-free). With the
-    /// black slide the texture frame is the dim ambient image, whose noise costs more than the
-    /// albedo edges (measured on the simulated face: median 0.140 px with, 0.104 px without), so
-    /// it is never used then.
+    /// Divide ΔI by the texture frame, low-passed by [`Self::albedo_reference_sigma_px`]
+    /// ([`difference::albedo_reference`]): with the white slide the texture frame is ambient +
+    /// projector light, both ∝ albedo; with the black slide it is the ambient light's image,
+    /// used when there is ambient light worth the name. The ratio is albedo-free, so eyebrows,
+    /// lips and moles no longer put amplitude and offset steps into the fit's windows.
     pub albedo_normalisation: bool,
+    /// σ (px) of the low-pass the texture frame is smoothed with before it serves as albedo
+    /// reference (0 = none). Unsmoothed, the dim black-slide ambient image's noise cost more
+    /// than its albedo edges gained (median 0.140 px with, 0.104 px without). Smoothed, on the
+    /// first fit against the ground-truth wrapped phase (simulated face, σ 2 DN, 80 % of
+    /// both-see kept) 0.47 / 0.50 / 0.52 % of the pixels are off by > 0.56 rad at σ 1 / 1.5 /
+    /// 2.5 px instead of 0.76 % without the division; through the whole decode (median /
+    /// RMS / coverage / gross; before the smoothing was confined to signal pixels) σ 1: face
+    /// σ 2 DN 0.085 mm / 0.338 / 76.71 % / 0.344 %, σ 5 DN 0.137 / 0.306 / 68.6 % / 0.12 %,
+    /// plane σ 5 DN RMS 0.150 mm; σ 2.5: 0.075 / 0.344 / 77.01 / 0.363, σ 5 DN 0.110 / 0.309
+    /// / 71.9 / 0.19, plane 0.127; σ 4: 0.071 / 0.351 / 76.96 / 0.394, σ 5 DN 0.096 / 0.308 /
+    /// 71.9 / 0.22, plane 0.115. Without the division: 0.067 / 0.342 / 74.62 / 0.414.
+    pub albedo_reference_sigma_px: f64,
     /// Backfitting iterations of the local fit before the marker stage (0 = Gabor phase only).
     /// Measured on the simulated face (window 0.75 periods): 1 → RMS 1.76 mm, 2 → 0.89 mm,
     /// 4 → 1.14 mm (the iteration drifts on curved fringes).
@@ -67,12 +79,13 @@ pub struct SeedTuning {
     /// (0 = off, the default: measured on the simulated face it raised the median column error
     /// from 0.118 to 0.140 px, the model of the grating being too crude at the band edges).
     pub marker_subtraction_iterations: usize,
-    /// Mask pixels whose local fit error (residual RMS / carrier RMS) exceeds this. Measured
-    /// on the simulated face with the band refit (σ 2 DN, median / RMS / coverage / gross):
-    /// 0.6 → 0.073 / 1.83 mm / 79.3 % / 1.65 %; 0.55 → 0.070 / 0.39 mm / 76.9 % / 0.66 %
-    /// (0.5 → 0.37 mm, 74.9 %, 0.57 %). The RMS at 0.6 is a few clusters two periods off at
-    /// the chin-over-neck and nose occlusions, whose fit error is 0.54–0.60; plane and sphere
-    /// are unaffected or better at 0.55.
+    /// Mask pixels whose local fit error (residual RMS / carrier RMS / the window's support,
+    /// [`gabor::support_weighted_fit_error`]) exceeds this. Measured on the simulated face
+    /// with the band refit and the smoothed albedo reference (σ 2 DN, median / RMS / coverage
+    /// / gross): 0.5 → 0.073 / 0.32 mm / 75.0 % / 0.28 %; 0.55 → 0.075 / 0.34 / 77.0 / 0.36;
+    /// 0.6 → 0.078 / 1.84 / 79.3 / 1.22; 0.7 → 24.6 mm RMS, 20.7 % gross. Beyond 0.55 the
+    /// gross errors are clusters whole periods off at the chin-over-neck and nose occlusions
+    /// (unwrapping through the pixels the looser limit lets in), not the pixels' own phase.
     pub max_fit_error: f32,
     /// Mask pixels whose local phase gradient is outside `[lo, hi]` times the global
     /// `2π/λ_cam` (and above 0.8π rad/px, where the fringe aliases).
@@ -92,6 +105,7 @@ impl Default for SeedTuning {
             fit_sigma_x_periods: 0.75,
             sigma_y_px: 1.5,
             albedo_normalisation: true,
+            albedo_reference_sigma_px: 2.5,
             fit_iterations: 2,
             marker_subtraction_iterations: 0,
             max_fit_error: 0.55,
@@ -111,6 +125,7 @@ impl SeedTuning {
             fit_sigma_x_periods: 1.0,
             sigma_y_px: 0.0,
             albedo_normalisation: false,
+            albedo_reference_sigma_px: 0.0,
             fit_iterations: 0,
             marker_subtraction_iterations: 0,
             max_fit_error: f32::INFINITY,
@@ -191,13 +206,20 @@ pub fn decode_tuned(
             "{signal_count} pixels have fringe modulation ≥ {min_mod}"
         )));
     }
-    let reference = if tuning.albedo_normalisation && seed.texture_slide == TextureSlide::White {
-        difference::albedo_reference(&texture, &diff, &signal, seed.texture_slide)
+    let reference = if tuning.albedo_normalisation {
+        let smoothing = (tuning.albedo_reference_sigma_px > 0.0).then(|| {
+            LowPass::gaussian(
+                tuning.albedo_reference_sigma_px,
+                tuning.albedo_reference_sigma_px,
+            )
+        });
+        difference::albedo_reference(&texture, &diff, &signal, seed.texture_slide, smoothing)
     } else {
         None
     };
     let normalised = difference::normalise_by_albedo(&diff, reference.as_ref());
-    let (phase, amplitude, fit_error, carrier) = if tuning.fit_iterations > 0 {
+    observer.stage_done("albedo_reference");
+    let (phase, amplitude, fit_error, carrier, support) = if tuning.fit_iterations > 0 {
         let fit = gabor::refine_phase_by_local_fit(
             &normalised,
             &signal,
@@ -205,7 +227,13 @@ pub fn decode_tuned(
             fit_window,
             tuning.fit_iterations,
         );
-        (fit.phase, fit.amplitude, fit.fit_error, fit.carrier)
+        (
+            fit.phase,
+            fit.amplitude,
+            fit.fit_error,
+            fit.carrier,
+            Some(fit.support),
+        )
     } else {
         let amplitude = match &reference {
             None => gabor.modulation.clone(),
@@ -236,6 +264,7 @@ pub fn decode_tuned(
             amplitude,
             Plane::filled(w, h, 0.0),
             carrier,
+            None,
         )
     };
     observer.stage_done("local_fit");
@@ -247,14 +276,28 @@ pub fn decode_tuned(
     // (marker::band_seeds), so every surface that sees the band is anchored by its own band
     // pixels. With the band refit, the band is searched for with a fit-error limit of at least
     // BAND_SEARCH_MAX_FIT_ERROR (the marker grating itself raises the first fit's error in the
-    // band; the refit then models it and the final masks use the tuning's limit).
+    // band; the refit then models it and the final masks use the tuning's limit). The search
+    // limit applies to the fit error not divided by the support, as it was validated: a band
+    // near a silhouette has windows cut by the mask (the bench's synthetic band lies 10–35 px
+    // inside the ellipse's edge and was masked whole by the support-weighted error).
     let band_refit = tuning.band_refit_iterations > 0 && seed.marker.mode == MarkerMode::Added;
     let loose_valid = (band_refit && tuning.max_fit_error < BAND_SEARCH_MAX_FIT_ERROR).then(|| {
         let loose = SeedTuning {
             max_fit_error: BAND_SEARCH_MAX_FIT_ERROR,
             ..tuning.clone()
         };
-        phase_masks(&signal, &phase, &amplitude, &fit_error, omega, &loose)
+        let plain_fit_error = support.as_ref().map(|s| Plane {
+            width: w,
+            height: h,
+            data: fit_error
+                .data
+                .par_iter()
+                .zip(&s.data)
+                .map(|(e, s)| e * s)
+                .collect(),
+        });
+        let fit_error = plain_fit_error.as_ref().unwrap_or(&fit_error);
+        phase_masks(&signal, &phase, &amplitude, fit_error, omega, &loose)
     });
     let band_valid: &[bool] = loose_valid.as_deref().unwrap_or(&valid);
     let period_ratio = seed.period_px / period; // projector px per camera px along x
