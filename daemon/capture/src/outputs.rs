@@ -5,8 +5,9 @@
 //! `calibration.json`, `report.json`. OBJ/VRML and the decoder intermediates are left to
 //! `rigd reconstruct`. Every file is encoded straight into the store's sink (hashed and
 //! written as it is produced) and fsynced by the thread that wrote it: frames while the later
-//! slides are grabbed ([`FrameWriters`]), the depth map's files while the mesh is built, the
-//! GLB once it is ([`write_outputs`]).
+//! slides are grabbed ([`FrameWriters`]), the depth map's files while the mesh is built. The
+//! GLB, written once the mesh is there (hashed and written at the same time, ~20 MB), is the
+//! last file: the commit fsyncs it together with the small files ([`write_outputs`]).
 
 use image::ImageEncoder;
 use rig_fringe::{IntermediateKind, PatternDescription, StageObserver};
@@ -165,7 +166,7 @@ pub struct FileTiming {
     pub bytes: u64,
     /// Encoding, hashing and writing to the page cache (ms).
     pub write_ms: f64,
-    /// Its fsync (ms).
+    /// Its fsync (ms; 0 for a file the commit fsyncs).
     pub fsync_ms: f64,
 }
 
@@ -184,12 +185,37 @@ fn write_through(
     clock: &dyn Clock,
     encode: impl FnOnce(&mut FileSink) -> Result<(), String>,
 ) -> Result<FinishedFile, String> {
+    write_and_close(sink, clock, Durability::Fsync, encode)
+}
+
+/// Whether a file's writer fsyncs it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Durability {
+    /// The writer fsyncs it (in the background, while the capture goes on).
+    Fsync,
+    /// The commit fsyncs it, with the small files (the last file written: its fsync then
+    /// overlaps theirs instead of coming before them).
+    AtCommit,
+}
+
+/// Encodes into `sink` (`encode`) and closes it, fsynced or left to the commit, timing both
+/// with `clock`.
+fn write_and_close(
+    sink: Result<FileSink, String>,
+    clock: &dyn Clock,
+    durability: Durability,
+    encode: impl FnOnce(&mut FileSink) -> Result<(), String>,
+) -> Result<FinishedFile, String> {
     let mut sink = sink?;
     let name = sink.name().to_string();
     let started = clock.now();
     encode(&mut sink).map_err(|e| format!("writing {name}: {e}"))?;
     let encoded = clock.now();
-    let written = sink.finish().map_err(|e| e.to_string())?;
+    let written = match durability {
+        Durability::Fsync => sink.finish(),
+        Durability::AtCommit => sink.close(),
+    }
+    .map_err(|e| e.to_string())?;
     let synced = clock.now();
     Ok(FinishedFile {
         timing: FileTiming {
@@ -268,7 +294,7 @@ impl FrameWriters {
 /// thread: `depth.tiff`, `depth.png`, `mask.png` and `texture.png` each on a thread of its
 /// own from the start, then `mesh.glb` (and `mesh.ply`) once the mesh is there. Each file is
 /// encoded straight into its sink (hashed and written as it is produced) and fsynced by the
-/// thread that wrote it. `pattern.json`, `calibration.json` and `report.json` are left to
+/// thread that wrote it, except `mesh.glb`, which the commit fsyncs. `pattern.json`, `calibration.json` and `report.json` are left to
 /// the caller (the report needs the finished timings). Returns the mesh and one result per
 /// file.
 pub fn write_outputs<M, E>(
@@ -361,13 +387,15 @@ pub fn write_outputs<M, E>(
                 });
                 if let Some(sink) = glb {
                     files.push(match &texture_bytes {
-                        Some(Ok(png)) => write_through(sink, clock, |out| {
-                            // Hashed and written at the same time: ~20 MB on the
-                            // trigger-to-stored path, after the mesh.
-                            let glb = rig_recon::export::gltf::glb_pieces(mesh, png)
-                                .map_err(|e| e.to_string())?;
-                            out.write_pieces(&glb.pieces()).map_err(|e| e.to_string())
-                        }),
+                        Some(Ok(png)) => {
+                            write_and_close(sink, clock, Durability::AtCommit, |out| {
+                                // Hashed and written at the same time: ~20 MB on the
+                                // trigger-to-stored path, after the mesh; fsynced by the commit.
+                                let glb = rig_recon::export::gltf::glb_pieces(mesh, png)
+                                    .map_err(|e| e.to_string())?;
+                                out.write_pieces(&glb.pieces()).map_err(|e| e.to_string())
+                            })
+                        }
                         Some(Err(e)) => Err(e.clone()),
                         None => Err("no texture for mesh.glb".to_owned()),
                     });

@@ -18,7 +18,6 @@ use crate::outputs::{
     CaptureOutput, FileTiming, FinishedFile, FrameWriters, OutputSet, StageClock, small_outputs,
     write_outputs,
 };
-use rayon::prelude::*;
 use rig_fringe::{GrayF32, PatternDescription, StageObserver};
 use rig_hal::{Camera, Clock, DeviceError, DeviceKind, Frame, MonoTime, Projector};
 use rig_recon::output::StageTiming;
@@ -436,6 +435,7 @@ impl CaptureService {
             projector,
             staged: None,
             frames: Vec::new(),
+            float_frames: Vec::new(),
             last_frame: None,
             reconstruction: None,
             capture: None,
@@ -597,6 +597,9 @@ struct Worker {
     projector: Box<dyn Projector>,
     staged: Option<StagedCapture>,
     frames: Vec<Option<Frame>>,
+    /// Each kept frame converted to float on the rayon pool as soon as it is kept (while
+    /// the next slides are shown and grabbed); taken by the reconstruction.
+    float_frames: Vec<Option<mpsc::Receiver<Option<GrayF32>>>>,
     last_frame: Option<Frame>,
     reconstruction: Option<(
         rig_recon::Reconstruction,
@@ -761,6 +764,7 @@ impl Worker {
         // No capture id: the capture notices of a preview frame are not published.
         self.preview = Some((now, None));
         self.frames = vec![None; slide_count];
+        self.float_frames = (0..slide_count).map(|_| None).collect();
         self.device_times = DeviceTimes::default();
         self.execute(actions.into());
         if lock(&self.shared.machine).capture_in_flight() == Some(capture) {
@@ -771,6 +775,7 @@ impl Worker {
         }
         self.preview = None;
         self.frames.clear();
+        self.float_frames.clear();
         self.last_frame = None;
         self.shared.previewing.store(false, Ordering::SeqCst);
     }
@@ -808,6 +813,7 @@ impl Worker {
         *lock(&self.shared.current) = Some(id.clone());
         self.staged = Some(staged);
         self.frames = vec![None; self.config.machine.slide_count];
+        self.float_frames = (0..self.config.machine.slide_count).map(|_| None).collect();
         self.capture = Some((capture, id.clone(), started));
         self.device_times = DeviceTimes::default();
         let _ = reply.send(Ok(id));
@@ -831,6 +837,7 @@ impl Worker {
         self.frame_writers.clear();
         self.written.clear();
         self.frames.clear();
+        self.float_frames.clear();
         self.last_frame = None;
         self.reconstruction = None;
         if let Some(staged) = self.staged.take() {
@@ -937,6 +944,17 @@ impl Worker {
             Action::KeepFrame { step } => {
                 if let Some(slot) = self.frames.get_mut(step) {
                     *slot = self.last_frame.take();
+                    if let (Some(frame), Some(float)) =
+                        (slot.as_ref(), self.float_frames.get_mut(step))
+                    {
+                        let (done, converted) = mpsc::sync_channel(1);
+                        let frame = frame.clone();
+                        rayon::spawn(move || {
+                            // The capture may be gone (discarded) by now: nobody waits then.
+                            let _ = done.send(frame.to_gray_f32());
+                        });
+                        *float = Some(converted);
+                    }
                     if let (Some(frame), Some(staged)) = (slot, self.staged.as_mut())
                         && self.preview.is_none()
                         && self.config.outputs.contains(CaptureOutput::Frames)
@@ -961,6 +979,7 @@ impl Worker {
             Action::Store => Some(self.store()),
             Action::Discard => {
                 self.frames.iter_mut().for_each(|f| *f = None);
+                self.float_frames.iter_mut().for_each(|f| *f = None);
                 self.frame_writers.clear();
                 self.written.clear();
                 self.reconstruction = None;
@@ -985,22 +1004,24 @@ impl Worker {
 
     fn reconstruct(&mut self) -> Input {
         let mut clock = StageClock::new(self.shared.clock.as_ref());
-        // The frames to float, on both cores (one frame per work item).
+        // The frames in float, converted in the background as they were kept (waiting for
+        // the last ones), the frame-code band masked out.
+        let mut float_frames = std::mem::take(&mut self.float_frames);
         let reader = self.reader();
-        let images: Result<Vec<GrayF32>, usize> = self
-            .frames
-            .par_iter()
-            .enumerate()
-            .map(|(i, frame)| {
-                let mut image = frame.as_ref().and_then(Frame::to_gray_f32).ok_or(i)?;
-                reader.mask_band(&mut image);
-                Ok(image)
-            })
-            .collect();
-        let images = match images {
-            Ok(images) => images,
-            Err(i) => return Input::ReconstructFailed(format!("frame {i} missing or malformed")),
-        };
+        let mut images = Vec::with_capacity(self.frames.len());
+        for (i, frame) in self.frames.iter().enumerate() {
+            let converted = match float_frames.get_mut(i).and_then(Option::take) {
+                Some(pending) => pending.recv().ok().flatten(),
+                None => frame.as_ref().and_then(Frame::to_gray_f32),
+            };
+            match converted {
+                Some(mut image) => {
+                    reader.mask_band(&mut image);
+                    images.push(image);
+                }
+                None => return Input::ReconstructFailed(format!("frame {i} missing or malformed")),
+            }
+        }
         clock.stage_done("frames_to_float");
         let binned = self.preview_camera().is_some();
         if let (Some((_, depth)), Some(preview)) = (&mut self.preview, &self.config.preview) {

@@ -198,14 +198,13 @@ pub fn build_mesh(
                     // Fewer than u32::MAX pixels (checked above): the index fits.
                     *vertex = (row_first[y] + k) as u32;
                     out.positions[k] = *p;
-                    let towards_camera =
-                        normalised([-p[0], -p[1], -p[2]]).unwrap_or([0.0, 0.0, -1.0]);
                     out.normals[k] = match normalised(normals[i]) {
                         Some(nv) if nv[0] * p[0] + nv[1] * p[1] + nv[2] * p[2] > 0.0 => {
                             [-nv[0], -nv[1], -nv[2]]
                         }
                         Some(nv) => nv,
-                        None => towards_camera,
+                        // Towards the camera.
+                        None => normalised([-p[0], -p[1], -p[2]]).unwrap_or([0.0, 0.0, -1.0]),
                     };
                     out.texcoords[k] = [(x as f32 + 0.5) / w_f, (y as f32 + 0.5) / h_f];
                     let level = grey[i];

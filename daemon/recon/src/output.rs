@@ -300,8 +300,16 @@ pub fn colour_map(image: &GrayF32, kind: IntermediateKind) -> image::RgbImage {
     let (w, h) = image.dimensions();
     let data = image.as_raw();
     let range = robust_range(data);
-    let map: Box<dyn Fn(f32) -> [u8; 3]> = match (kind, range) {
-        (_, None) => Box::new(|_| [0, 0, 0]),
+    let mut rgb = vec![0u8; data.len() * 3];
+    // Each map is applied by a loop of its own (monomorphic, no call per pixel).
+    fn apply(rgb: &mut [u8], data: &[f32], map: impl Fn(f32) -> [u8; 3]) {
+        for (pixel, &v) in rgb.chunks_exact_mut(3).zip(data) {
+            pixel.copy_from_slice(&map(v));
+        }
+    }
+    match (kind, range) {
+        // All black.
+        (_, None) => {}
         (IntermediateKind::Phase, Some((lo, hi))) => {
             let tau = std::f32::consts::TAU;
             let period = if hi - lo <= tau * 1.01 {
@@ -309,7 +317,7 @@ pub fn colour_map(image: &GrayF32, kind: IntermediateKind) -> image::RgbImage {
             } else {
                 ((hi - lo) / 16.0).max(tau)
             };
-            Box::new(move |v| colormap::cyclic(v, period))
+            apply(&mut rgb, data, move |v| colormap::cyclic(v, period));
         }
         (IntermediateKind::Scalar, Some((lo, hi))) => {
             // A table of 4096 steps over the range: within 1 DN of the exact map (the
@@ -320,7 +328,7 @@ pub fn colour_map(image: &GrayF32, kind: IntermediateKind) -> image::RgbImage {
                 .map(|i| colormap::viridis(i as f32 / (STEPS - 1) as f32))
                 .collect();
             let scale = (STEPS - 1) as f32 / (hi - lo).max(f32::MIN_POSITIVE);
-            Box::new(move |v| {
+            apply(&mut rgb, data, move |v| {
                 let t = (v - lo) * scale;
                 if t.is_nan() {
                     [0, 0, 0]
@@ -328,17 +336,13 @@ pub fn colour_map(image: &GrayF32, kind: IntermediateKind) -> image::RgbImage {
                     // Clamped into the table; the cast of a finite value in range is exact.
                     table[t.clamp(0.0, (STEPS - 1) as f32).round() as usize]
                 }
-            })
+            });
         }
         (IntermediateKind::Signed, Some((lo, hi))) => {
             let span = lo.abs().max(hi.abs()).max(f32::MIN_POSITIVE);
-            Box::new(move |v| colormap::diverging(v / span))
+            apply(&mut rgb, data, move |v| colormap::diverging(v / span));
         }
-        (IntermediateKind::Labels, Some(_)) => Box::new(colormap::label),
-    };
-    let mut rgb = vec![0u8; data.len() * 3];
-    for (pixel, &v) in rgb.chunks_exact_mut(3).zip(data) {
-        pixel.copy_from_slice(&map(v));
+        (IntermediateKind::Labels, Some(_)) => apply(&mut rgb, data, colormap::label),
     }
     // `data` holds w × h values, so `rgb` is exactly w × h × 3 bytes and `from_raw` succeeds;
     // the fallback is never taken.

@@ -93,9 +93,10 @@ fn reconstruction_stage_times() {
         let rec = Reconstruction::assemble(depth, mesh);
         let texture = rig_recon::export::texture_png(&rec.decoded.texture).unwrap();
         stages.stage_done("texture_png");
-        let mut glb = Vec::new();
+        let pieces = rig_recon::export::gltf::glb_pieces(&rec.mesh, &texture).unwrap();
+        let mut glb = Vec::with_capacity(pieces.len());
         rig_recon::export::gltf::write_glb(&rec.mesh, &texture, &mut glb).unwrap();
-        stages.stage_done("glb (in memory)");
+        stages.stage_done("glb (into memory)");
         std::hint::black_box(&glb);
         all.push(stages.done);
     }

@@ -94,8 +94,10 @@ impl FileSink {
         })
     }
 
-    /// Writes what is buffered and closes the file without fsyncing it (the commit does).
-    fn close(mut self) -> Result<WrittenFile, StoreError> {
+    /// Writes what is buffered and closes the file without fsyncing it: the commit fsyncs
+    /// it, together with the capture's other files not fsynced yet (concurrent fsyncs share
+    /// the filesystem's journal commits). For a file finished just before the commit.
+    pub fn close(mut self) -> Result<WrittenFile, StoreError> {
         self.drain().map_err(|e| StoreError::io(&self.path, e))?;
         Ok(self.into_written(false))
     }
