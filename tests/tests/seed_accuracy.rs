@@ -55,25 +55,8 @@ impl Default for Condition {
             texture: TextureSlide::Black,
             marker: MarkerMode::Added,
             order: UnwrapOrder::QualityGuided,
-            tuning: experiment_tuning(),
+            tuning: SeedTuning::default(),
         }
-    }
-}
-
-/// The default tuning, with overrides for experiments from the environment
-/// (`X_REF` = `albedo_reference_sigma_px`, `X_MFE` = `max_fit_error`); unset, the default.
-fn experiment_tuning() -> SeedTuning {
-    let d = SeedTuning::default();
-    let env = |name: &str, default: f64| {
-        std::env::var(name)
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(default)
-    };
-    SeedTuning {
-        albedo_reference_sigma_px: env("X_REF", d.albedo_reference_sigma_px),
-        max_fit_error: env("X_MFE", f64::from(d.max_fit_error)) as f32,
-        ..d
     }
 }
 
