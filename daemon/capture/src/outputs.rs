@@ -16,7 +16,7 @@ use rig_recon::export::ply::PlyContent;
 use rig_recon::output::StageTiming;
 use rig_recon::{DepthMap, Mesh, Reconstruction};
 use rig_store::{FileSink, StagedCapture, WrittenFile};
-use std::io::{Cursor, Write};
+use std::io::Write;
 use std::sync::Arc;
 
 /// Times the reconstruction stages with a [`Clock`].
@@ -92,16 +92,6 @@ fn png_frame(frame: &Frame, out: impl std::io::Write) -> Result<(), String> {
             )
         }
     }
-}
-
-fn tiff_f32(width: u32, height: u32, data: &[f32]) -> Result<Vec<u8>, String> {
-    let mut out = Cursor::new(Vec::new());
-    tiff::encoder::TiffEncoder::new(&mut out)
-        .and_then(|mut enc| {
-            enc.write_image::<tiff::encoder::colortype::Gray32Float>(width, height, data)
-        })
-        .map_err(|e| e.to_string())?;
-    Ok(out.into_inner())
 }
 
 /// One optional file (or group of files) of a stored capture; which are written is
@@ -321,7 +311,9 @@ pub fn write_outputs<M, E>(
         if let Some(sink) = depth_tiff {
             jobs.push(scope.spawn(move || {
                 write_through(sink, clock, |out| {
-                    out.write_all(&tiff_f32(w, h, depth.depth_mm.as_raw())?)
+                    let tiff = rig_recon::output::f32_tiff_pieces(&depth.depth_mm)
+                        .ok_or_else(|| "depth map too large for a TIFF".to_owned())?;
+                    out.write_pieces(&[&tiff[0], &tiff[1]])
                         .map_err(|e| e.to_string())
                 })
             }));

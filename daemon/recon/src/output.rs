@@ -12,6 +12,7 @@
 use crate::Reconstruction;
 use crate::export::{self, ply::PlyContent};
 use rig_fringe::{GrayF32, IntermediateKind, PatternDescription};
+use std::borrow::Cow;
 use std::fs;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -161,23 +162,76 @@ pub fn write_mask_png(
     })
 }
 
-/// Writes a float32 single-channel TIFF (e.g. depth in mm, NaN = none).
+/// A float32 single-channel TIFF (e.g. depth in mm, NaN = none) as two pieces of bytes: the
+/// header with its one IFD, then the samples as one uncompressed strip, borrowed from the
+/// image on a little-endian machine (the daemon writes 5 MB of them per capture, hashed and
+/// written at once). `None` when the samples exceed TIFF's 4 GiB.
+pub fn f32_tiff_pieces(image: &GrayF32) -> Option<[Cow<'_, [u8]>; 2]> {
+    // Header (8 bytes), IFD at 8: entry count, 10 entries of 12 bytes, next-IFD offset 0;
+    // the strip starts at 136 (4-byte aligned).
+    const STRIP_OFFSET: u32 = 136;
+    const LONG: u16 = 4;
+    const SHORT: u16 = 3;
+    let (width, height) = image.dimensions();
+    let strip_bytes = u32::try_from(image.as_raw().len().checked_mul(4)?).ok()?;
+    STRIP_OFFSET.checked_add(strip_bytes)?;
+    let entries: [(u16, u16, u32); 10] = [
+        (256, LONG, width),        // ImageWidth
+        (257, LONG, height),       // ImageLength
+        (258, SHORT, 32),          // BitsPerSample
+        (259, SHORT, 1),           // Compression: none
+        (262, SHORT, 1),           // PhotometricInterpretation: BlackIsZero
+        (273, LONG, STRIP_OFFSET), // StripOffsets
+        (277, SHORT, 1),           // SamplesPerPixel
+        (278, LONG, height),       // RowsPerStrip: one strip
+        (279, LONG, strip_bytes),  // StripByteCounts
+        (339, SHORT, 3),           // SampleFormat: IEEE floating point
+    ];
+    let mut head = Vec::with_capacity(STRIP_OFFSET as usize);
+    head.extend_from_slice(b"II");
+    head.extend_from_slice(&42u16.to_le_bytes());
+    head.extend_from_slice(&8u32.to_le_bytes());
+    head.extend_from_slice(&(entries.len() as u16).to_le_bytes());
+    for (tag, kind, value) in entries {
+        head.extend_from_slice(&tag.to_le_bytes());
+        head.extend_from_slice(&kind.to_le_bytes());
+        head.extend_from_slice(&1u32.to_le_bytes());
+        // A SHORT value sits in the first two bytes of the 4-byte field.
+        if kind == SHORT {
+            head.extend_from_slice(&(value as u16).to_le_bytes());
+            head.extend_from_slice(&[0, 0]);
+        } else {
+            head.extend_from_slice(&value.to_le_bytes());
+        }
+    }
+    head.extend_from_slice(&0u32.to_le_bytes());
+    head.resize(STRIP_OFFSET as usize, 0);
+    Some([Cow::Owned(head), f32_le_bytes(image.as_raw())])
+}
+
+/// `f32` samples as little-endian bytes, borrowed on a little-endian machine.
+#[cfg(target_endian = "little")]
+fn f32_le_bytes(values: &[f32]) -> Cow<'_, [u8]> {
+    Cow::Borrowed(bytemuck::cast_slice(values))
+}
+
+/// `f32` samples as little-endian bytes.
+#[cfg(not(target_endian = "little"))]
+fn f32_le_bytes(values: &[f32]) -> Cow<'_, [u8]> {
+    Cow::Owned(values.iter().flat_map(|v| v.to_le_bytes()).collect())
+}
+
+/// Writes a float32 single-channel TIFF (e.g. depth in mm, NaN = none; [`f32_tiff_pieces`]).
 pub fn write_f32_tiff(path: &Path, image: &GrayF32) -> Result<(), OutputError> {
-    let file = fs::File::create(path).map_err(write_err(path))?;
-    let mut writer = BufWriter::new(file);
-    let encode_err = |e: tiff::TiffError| OutputError::Encode {
+    let pieces = f32_tiff_pieces(image).ok_or_else(|| OutputError::Encode {
         path: path.to_owned(),
-        message: e.to_string(),
-    };
-    let mut encoder = tiff::encoder::TiffEncoder::new(&mut writer).map_err(encode_err)?;
-    encoder
-        .write_image::<tiff::encoder::colortype::Gray32Float>(
-            image.width(),
-            image.height(),
-            image.as_raw(),
-        )
-        .map_err(encode_err)?;
-    writer.flush().map_err(write_err(path))
+        message: "image too large for a TIFF".to_owned(),
+    })?;
+    let mut file = fs::File::create(path).map_err(write_err(path))?;
+    for piece in &pieces {
+        file.write_all(piece).map_err(write_err(path))?;
+    }
+    Ok(())
 }
 
 /// Reads a float32 single-channel TIFF written by [`write_f32_tiff`].
