@@ -56,11 +56,52 @@ fn contrast_ratio(axes: &[AxisPlan], frames: &[&[f32]], i: usize) -> Option<f32>
     worst
 }
 
-/// Masks (sets to 0) the decoded pixels of `mask` whose fringes are blended; returns how many.
+/// Bins of the ratio histogram over `[0, RATIO_HISTOGRAM_TOP)`: the median is read to
+/// 1/1024, far finer than the test needs (ratios of masked pixels sit ≥ 0.1 below the limit).
+const RATIO_BINS: usize = 4096;
+/// Ratios at or above this (4: a finest fringe four times the coarser's contrast, only noise
+/// does that) fall in the last bin.
+const RATIO_HISTOGRAM_TOP: f32 = 4.0;
+
+/// The median of the finite `ratios` (non-negative), to the histogram's bin width; `None`
+/// when there is none.
+fn median_ratio(ratios: &[f32]) -> Option<f32> {
+    let scale = RATIO_BINS as f32 / RATIO_HISTOGRAM_TOP;
+    let histogram = ratios
+        .par_chunks(1 << 14)
+        .map(|chunk| {
+            let mut bins = vec![0u32; RATIO_BINS];
+            for &r in chunk.iter().filter(|r| r.is_finite()) {
+                // `as` saturates: negative → 0, beyond the top → clamped to the last bin.
+                bins[((r * scale) as usize).min(RATIO_BINS - 1)] += 1;
+            }
+            bins
+        })
+        .reduce(
+            || vec![0u32; RATIO_BINS],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                a
+            },
+        );
+    let count: u64 = histogram.iter().map(|&c| u64::from(c)).sum();
+    let mut below = 0u64;
+    for (bin, &c) in histogram.iter().enumerate() {
+        below += u64::from(c);
+        if c > 0 && 2 * below > count {
+            return Some((bin as f32 + 0.5) / scale);
+        }
+    }
+    None
+}
+
+/// Masks (sets to 0) the decoded pixels of `mask` whose fringes are blended, and sets their
+/// entries of every plane of `coords` to NaN; returns how many.
 pub(super) fn mask_blended_fringes(
     axes: &[AxisPlan],
     frames: &[&[f32]],
     mask: &mut [f32],
+    coords: &mut [Vec<f32>],
 ) -> usize {
     let ratios: Vec<f32> = mask
         .par_iter()
@@ -73,19 +114,46 @@ pub(super) fn mask_blended_fringes(
             }
         })
         .collect();
-    let mut decoded: Vec<f32> = ratios.iter().copied().filter(|r| r.is_finite()).collect();
-    if decoded.is_empty() {
+    let Some(median) = median_ratio(&ratios) else {
         return 0;
-    }
-    let middle = decoded.len() / 2;
-    let (_, &mut median, _) = decoded.select_nth_unstable_by(middle, f32::total_cmp);
+    };
     let limit = MIN_CONTRAST_RATIO_OF_MEDIAN * median;
     let mut masked = 0;
-    for (m, &r) in mask.iter_mut().zip(&ratios) {
-        if r.is_finite() && r < limit {
+    for (i, (m, &r)) in mask.iter_mut().zip(&ratios).enumerate() {
+        if r < limit {
             *m = 0.0;
             masked += 1;
+            for plane in coords.iter_mut() {
+                if let Some(c) = plane.get_mut(i) {
+                    *c = f32::NAN;
+                }
+            }
         }
     }
     masked
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_the_histogram_is_within_a_bin() {
+        let ratios: Vec<f32> = (0..10_001)
+            .map(|i| {
+                if i % 10 == 0 {
+                    f32::NAN
+                } else {
+                    0.5 + i as f32 * 1e-4
+                }
+            })
+            .collect();
+        let mut finite: Vec<f32> = ratios.iter().copied().filter(|r| r.is_finite()).collect();
+        finite.sort_by(f32::total_cmp);
+        let exact = finite[finite.len() / 2];
+        let median = median_ratio(&ratios).unwrap();
+        assert!((median - exact).abs() <= RATIO_HISTOGRAM_TOP / RATIO_BINS as f32);
+        assert_eq!(median_ratio(&[f32::NAN; 4]), None);
+        assert!(median_ratio(&[7.0, 9.0, 8.0]).unwrap() < RATIO_HISTOGRAM_TOP);
+    }
 }

@@ -419,14 +419,7 @@ pub fn decode(
     // Last, so that the pixels it removes do not make their neighbours edge pixels for the
     // spatial checks or shrink their fit windows.
     if options.mask_discontinuities {
-        valid -= contrast::mask_blended_fringes(&axes, &raw, &mut mask);
-        for plane in &mut coords {
-            for (c, &m) in plane.iter_mut().zip(&mask) {
-                if m == 0.0 {
-                    *c = f32::NAN;
-                }
-            }
-        }
+        valid -= contrast::mask_blended_fringes(&axes, &raw, &mut mask, &mut coords);
     }
     observer.stage_done("spatial");
 
