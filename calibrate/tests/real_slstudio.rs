@@ -27,21 +27,40 @@ fn load_views() -> Option<Vec<Vec<GrayF32>>> {
     Some(views)
 }
 
+/// The real calibration set: the five board views, the pattern SLStudio projected and the
+/// board it showed. `None` when the data is absent.
+struct RealSet {
+    views: Vec<Vec<GrayF32>>,
+    pattern: PatternDescription,
+    board: BoardSpec,
+}
+
+fn real_set() -> Option<RealSet> {
+    Some(RealSet {
+        views: load_views()?,
+        pattern: PatternDescription::from_json(include_str!(
+            "../../examples/slstudio-calibration.pattern.json"
+        ))
+        .unwrap(),
+        board: "13x9@10mm".parse().unwrap(),
+    })
+}
+
 fn pct(a: f64, b: f64) -> f64 {
     100.0 * (a - b).abs() / b
 }
 
 #[test]
 fn slstudio_calibration_matches_published_values() {
-    let Some(views) = load_views() else {
+    let Some(RealSet {
+        views,
+        pattern,
+        board,
+    }) = real_set()
+    else {
         println!("SKIPPED: SLStudio calibration data not found at {DATA}");
         return;
     };
-    let pattern = PatternDescription::from_json(include_str!(
-        "../../examples/slstudio-calibration.pattern.json"
-    ))
-    .unwrap();
-    let board: BoardSpec = "13x9@10mm".parse().unwrap();
     // For the record: the full joint refinement (lenses free too) on the same data.
     let full = calibrate_rig(
         &pattern,
@@ -201,15 +220,15 @@ fn slstudio_shading(frames: &[GrayF32]) -> GrayF32 {
 #[test]
 #[ignore = "diagnostic: prints figures, asserts nothing beyond success"]
 fn slstudio_procedure_variants() {
-    let Some(views) = load_views() else {
+    let Some(RealSet {
+        views,
+        pattern,
+        board,
+    }) = real_set()
+    else {
         println!("SKIPPED: SLStudio calibration data not found at {DATA}");
         return;
     };
-    let pattern = PatternDescription::from_json(include_str!(
-        "../../examples/slstudio-calibration.pattern.json"
-    ))
-    .unwrap();
-    let board: BoardSpec = "13x9@10mm".parse().unwrap();
     let base = RigOptions::slstudio();
     let mut variants: Vec<(&str, RigOptions)> = vec![("slstudio()", base.clone())];
     let mut o = base.clone();

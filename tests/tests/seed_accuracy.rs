@@ -791,6 +791,44 @@ fn print_stage_times() {
     }
 }
 
+/// The diagnostics' capture: the scene named by `SEED_SCENE` (`sphere`, `plane`; the face by
+/// default) with the default seed pattern, at the camera noise `SEED_NOISE` in DN (2 by default).
+fn diagnostic_capture() -> DiagnosticCapture {
+    let s = Booth::default_booth();
+    let scene = match std::env::var("SEED_SCENE").as_deref() {
+        Ok("sphere") => Scene::default_sphere(),
+        Ok("plane") => Scene::default_plane(),
+        _ => Scene::default_face().expect("face"),
+    };
+    let traced = s.trace(&scene);
+    let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
+    let noise_dn: f64 = std::env::var("SEED_NOISE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2.0);
+    let camera = CameraSettings {
+        noise_dn,
+        ..s.rig.camera
+    };
+    let frames = capture(&s.rig, &traced, &pattern, &camera).expect("capture");
+    DiagnosticCapture {
+        booth: s,
+        traced,
+        pattern,
+        frames,
+        noise_dn,
+    }
+}
+
+/// What [`diagnostic_capture`] captured, and with which noise.
+struct DiagnosticCapture {
+    booth: Booth,
+    traced: GeometryBuffer,
+    pattern: PatternDescription,
+    frames: Vec<rig_fringe::GrayF32>,
+    noise_dn: f64,
+}
+
 /// Where the face's gross errors and missing pixels are (diagnostics; ignored): each both-see
 /// pixel is classed by its distance to the nearest pixel outside both-see (silhouette,
 /// occlusion, shadow), by the marker band zone and by the texture level (dark albedo), and the
@@ -800,26 +838,16 @@ fn print_stage_times() {
 #[ignore]
 #[allow(clippy::needless_range_loop)] // diagnostics compare several planes pixel by pixel
 fn face_error_breakdown() {
-    let s = Booth::default_booth();
-    let scene = match std::env::var("SEED_SCENE").as_deref() {
-        Ok("sphere") => Scene::default_sphere(),
-        Ok("plane") => Scene::default_plane(),
-        _ => Scene::default_face().expect("face"),
-    };
-    let face = s.trace(&scene);
-    let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
+    let DiagnosticCapture {
+        booth: s,
+        traced: face,
+        pattern,
+        frames,
+        noise_dn: noise,
+    } = diagnostic_capture();
     let Codec::Seed(seed) = pattern.codec else {
         unreachable!()
     };
-    let noise: f64 = std::env::var("SEED_NOISE")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(2.0);
-    let camera = CameraSettings {
-        noise_dn: noise,
-        ..s.rig.camera
-    };
-    let frames = capture(&s.rig, &face, &pattern, &camera).expect("capture");
     let d = decode_default(&pattern, &seed, &frames).expect("face decodes");
     let px = d.projector_x.as_ref().expect("columns");
     let depth = s.tri.depth_from_columns(px.as_raw()).expect("depth");
@@ -1013,22 +1041,11 @@ fn face_error_breakdown() {
 #[ignore]
 fn wrapped_phase_error_by_predictor() {
     use rig_fringe::seed::{difference, filter, frequency, gabor};
-    let s = Booth::default_booth();
-    let scene = match std::env::var("SEED_SCENE").as_deref() {
-        Ok("sphere") => Scene::default_sphere(),
-        _ => Scene::default_face().expect("face"),
-    };
-    let face = s.trace(&scene);
-    let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
-    let noise: f64 = std::env::var("SEED_NOISE")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(2.0);
-    let camera = CameraSettings {
-        noise_dn: noise,
-        ..s.rig.camera
-    };
-    let frames = capture(&s.rig, &face, &pattern, &camera).expect("capture");
+    let DiagnosticCapture {
+        traced: face,
+        frames,
+        ..
+    } = diagnostic_capture();
     let t = SeedTuning::default();
     let texture = filter::Plane::from_gray(&frames[0]);
     let structure = filter::Plane::from_gray(&frames[1]);
