@@ -28,22 +28,17 @@ fn load_views() -> Option<Vec<Vec<GrayF32>>> {
 }
 
 /// The real calibration set: the five board views, the pattern SLStudio projected and the
-/// board it showed. `None` when the data is absent.
-struct RealSet {
-    views: Vec<Vec<GrayF32>>,
-    pattern: PatternDescription,
-    board: BoardSpec,
-}
-
-fn real_set() -> Option<RealSet> {
-    Some(RealSet {
-        views: load_views()?,
-        pattern: PatternDescription::from_json(include_str!(
-            "../../examples/slstudio-calibration.pattern.json"
-        ))
-        .unwrap(),
-        board: "13x9@10mm".parse().unwrap(),
-    })
+/// board it showed. `None`, after saying the test is skipped, when the data is absent.
+fn real_set() -> Option<(Vec<Vec<GrayF32>>, PatternDescription, BoardSpec)> {
+    let Some(views) = load_views() else {
+        println!("SKIPPED: SLStudio calibration data not found at {DATA}");
+        return None;
+    };
+    let pattern = PatternDescription::from_json(include_str!(
+        "../../examples/slstudio-calibration.pattern.json"
+    ))
+    .unwrap();
+    Some((views, pattern, "13x9@10mm".parse().unwrap()))
 }
 
 fn pct(a: f64, b: f64) -> f64 {
@@ -52,13 +47,7 @@ fn pct(a: f64, b: f64) -> f64 {
 
 #[test]
 fn slstudio_calibration_matches_published_values() {
-    let Some(RealSet {
-        views,
-        pattern,
-        board,
-    }) = real_set()
-    else {
-        println!("SKIPPED: SLStudio calibration data not found at {DATA}");
+    let Some((views, pattern, board)) = real_set() else {
         return;
     };
     // For the record: the full joint refinement (lenses free too) on the same data.
@@ -220,13 +209,7 @@ fn slstudio_shading(frames: &[GrayF32]) -> GrayF32 {
 #[test]
 #[ignore = "diagnostic: prints figures, asserts nothing beyond success"]
 fn slstudio_procedure_variants() {
-    let Some(RealSet {
-        views,
-        pattern,
-        board,
-    }) = real_set()
-    else {
-        println!("SKIPPED: SLStudio calibration data not found at {DATA}");
+    let Some((views, pattern, board)) = real_set() else {
         return;
     };
     let base = RigOptions::slstudio();
