@@ -74,46 +74,50 @@ pub fn albedo_reference(
         return None;
     }
     let floor = 0.25 * t_med;
-    let smoothed = smoothing.map(|lp| {
-        // Normalised convolution over the signal pixels at least as bright as the floor: the
-        // background (and the image's border) would darken the reference along a silhouette
-        // and lift the fringe there.
-        let mut pairs: Vec<[f32; 2]> = texture
-            .data
-            .par_iter()
-            .zip(signal)
-            .map(|(&v, &s)| {
-                if s && v >= floor {
-                    [v, 1.0]
+    // The smoothing is a normalised convolution over the signal pixels at or above the floor
+    // (weight 1, 0 elsewhere); it runs over their bounding box widened by the filter's reach,
+    // which equals filtering the whole image (the weights are 0 outside). Pixels the smoothing
+    // does not reach keep their own value.
+    let (w, h) = (texture.width, texture.height);
+    let takes_part = |i: usize| signal[i] && texture.data[i] >= floor;
+    let smoothed = smoothing.and_then(|lp| {
+        let b = super::filter::bounding_box(w, h, takes_part)?;
+        let reach = |ws: [usize; 3]| ws.iter().map(|b| b / 2).sum::<usize>();
+        let crop = b.grown(reach(lp.x).max(reach(lp.y)), w, h);
+        let mut pairs: Vec<[f32; 2]> = (0..crop.width * crop.height)
+            .into_par_iter()
+            .map(|k| {
+                let i = crop.image_index(k, w);
+                if takes_part(i) {
+                    [texture.data[i], 1.0]
                 } else {
                     [0.0, 0.0]
                 }
             })
             .collect();
-        lp.apply(&mut pairs, texture.width);
-        Plane {
-            width: texture.width,
-            height: texture.height,
-            data: pairs
-                .par_iter()
-                .zip(&texture.data)
-                .map(|(&[v, w], &t)| if w > 0.0 { v / w } else { t })
-                .collect(),
-        }
+        lp.apply(&mut pairs, crop.width);
+        Some((crop, pairs))
     });
-    let data = smoothed
-        .as_ref()
-        .unwrap_or(texture)
-        .data
-        .par_iter()
-        .map(|&v| {
-            if v.is_finite() {
-                v.max(floor) / t_med
-            } else {
-                f32::NAN
-            }
-        })
-        .collect();
+    let mut data: Vec<f32> = texture.data.clone();
+    if let Some((crop, pairs)) = &smoothed {
+        data[crop.y0 * w..(crop.y0 + crop.height) * w]
+            .par_chunks_mut(w)
+            .zip(pairs.par_chunks(crop.width))
+            .for_each(|(row, smooth)| {
+                for (t, &[v, wt]) in row[crop.x0..crop.x0 + crop.width].iter_mut().zip(smooth) {
+                    if wt > 0.0 {
+                        *t = v / wt;
+                    }
+                }
+            });
+    }
+    data.par_iter_mut().for_each(|v| {
+        *v = if v.is_finite() {
+            v.max(floor) / t_med
+        } else {
+            f32::NAN
+        };
+    });
     Some(Plane {
         width: texture.width,
         height: texture.height,

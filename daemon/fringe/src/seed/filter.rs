@@ -219,7 +219,8 @@ pub fn blur_rows<const K: usize>(data: &mut [[f32; K]], width: usize, widths: [u
 const COLUMN_TASK_ROWS: usize = 32;
 
 /// Low-pass along columns with the box cascade, in place. Parallel over bands of output rows,
-/// each of which primes its own running sums.
+/// each of which primes its own running sums; the passes alternate between `data` and one
+/// scratch copy.
 pub fn blur_cols<const K: usize>(
     data: &mut [[f32; K]],
     width: usize,
@@ -229,54 +230,75 @@ pub fn blur_cols<const K: usize>(
     if widths.iter().all(|&w| w <= 1) || height == 0 || width == 0 {
         return;
     }
+    let mut scratch = vec![[0.0f32; K]; data.len()];
+    let mut in_scratch = false;
     for &bw in widths.iter().filter(|&&bw| bw > 1) {
-        let src = data.to_vec();
-        let r = bw / 2;
-        let scale = 1.0 / bw as f32;
-        data.par_chunks_mut(width * COLUMN_TASK_ROWS)
-            .enumerate()
-            .for_each(|(band, dst)| {
-                let y0 = band * COLUMN_TASK_ROWS;
-                let rows = dst.len() / width;
-                let mut acc = vec![[0.0f32; K]; width];
-                // Prime with the window of row y0 - 1, rows y0 - 1 - r ..= y0 - 1 + r (clipped):
-                // the loop then slides it to row y0.
-                let lo = y0.saturating_sub(r + 1);
-                for y in lo..(y0 + r).min(height) {
-                    let row = &src[y * width..(y + 1) * width];
+        if in_scratch {
+            box_cols_banded(&scratch, data, width, height, bw);
+        } else {
+            box_cols_banded(data, &mut scratch, width, height, bw);
+        }
+        in_scratch = !in_scratch;
+    }
+    if in_scratch {
+        data.copy_from_slice(&scratch);
+    }
+}
+
+/// One box filter of odd width along columns, `src` into `dst`, parallel over bands of
+/// [`COLUMN_TASK_ROWS`] output rows.
+fn box_cols_banded<const K: usize>(
+    src: &[[f32; K]],
+    dst: &mut [[f32; K]],
+    width: usize,
+    height: usize,
+    bw: usize,
+) {
+    let r = bw / 2;
+    let scale = 1.0 / bw as f32;
+    dst.par_chunks_mut(width * COLUMN_TASK_ROWS)
+        .enumerate()
+        .for_each(|(band, dst)| {
+            let y0 = band * COLUMN_TASK_ROWS;
+            let rows = dst.len() / width;
+            let mut acc = vec![[0.0f32; K]; width];
+            // Prime with the window of row y0 - 1, rows y0 - 1 - r ..= y0 - 1 + r (clipped):
+            // the loop then slides it to row y0.
+            let lo = y0.saturating_sub(r + 1);
+            for y in lo..(y0 + r).min(height) {
+                let row = &src[y * width..(y + 1) * width];
+                for (a, v) in acc.iter_mut().zip(row) {
+                    for c in 0..K {
+                        a[c] += v[c];
+                    }
+                }
+            }
+            for k in 0..rows {
+                let y = y0 + k;
+                if y + r < height {
+                    let row = &src[(y + r) * width..(y + r + 1) * width];
                     for (a, v) in acc.iter_mut().zip(row) {
                         for c in 0..K {
                             a[c] += v[c];
                         }
                     }
                 }
-                for k in 0..rows {
-                    let y = y0 + k;
-                    if y + r < height {
-                        let row = &src[(y + r) * width..(y + r + 1) * width];
-                        for (a, v) in acc.iter_mut().zip(row) {
-                            for c in 0..K {
-                                a[c] += v[c];
-                            }
-                        }
-                    }
-                    if y > r {
-                        let row = &src[(y - r - 1) * width..(y - r) * width];
-                        for (a, v) in acc.iter_mut().zip(row) {
-                            for c in 0..K {
-                                a[c] -= v[c];
-                            }
-                        }
-                    }
-                    let out = &mut dst[k * width..(k + 1) * width];
-                    for (o, a) in out.iter_mut().zip(&acc) {
+                if y > r {
+                    let row = &src[(y - r - 1) * width..(y - r) * width];
+                    for (a, v) in acc.iter_mut().zip(row) {
                         for c in 0..K {
-                            o[c] = a[c] * scale;
+                            a[c] -= v[c];
                         }
                     }
                 }
-            });
-    }
+                let out = &mut dst[k * width..(k + 1) * width];
+                for (o, a) in out.iter_mut().zip(&acc) {
+                    for c in 0..K {
+                        o[c] = a[c] * scale;
+                    }
+                }
+            }
+        });
 }
 
 /// A separable low-pass: box cascades along x (σ_x) then along y (σ_y).
@@ -453,6 +475,85 @@ pub fn box_cascade_row<const K: usize>(
     }
     if in_scratch {
         row.copy_from_slice(scratch);
+    }
+}
+
+/// One box filter of odd width along the columns of a `width`-column block of `K`-channel
+/// samples (row-major), zero outside: the same sums in the same order as [`box_row`] on each
+/// column, vectorised across the block's columns. `acc` is a scratch row.
+fn box_columns<const K: usize>(
+    src: &[[f32; K]],
+    dst: &mut [[f32; K]],
+    acc: &mut [[f32; K]],
+    width: usize,
+    box_width: usize,
+) {
+    let n = src.len() / width.max(1);
+    let r = box_width / 2;
+    let scale = 1.0 / box_width as f32;
+    let acc = acc.as_flattened_mut();
+    acc.fill(0.0);
+    let row = |y: usize| src[y * width..(y + 1) * width].as_flattened();
+    for y in 0..r.min(n) {
+        for (a, &v) in acc.iter_mut().zip(row(y)) {
+            *a += v;
+        }
+    }
+    for i in 0..n {
+        if i + r < n {
+            for (a, &v) in acc.iter_mut().zip(row(i + r)) {
+                *a += v;
+            }
+        }
+        if i > r {
+            for (a, &v) in acc.iter_mut().zip(row(i - r - 1)) {
+                *a -= v;
+            }
+        }
+        for (d, &a) in dst[i * width..(i + 1) * width]
+            .as_flattened_mut()
+            .iter_mut()
+            .zip(acc.iter())
+        {
+            *d = a * scale;
+        }
+    }
+}
+
+/// Buffers of [`box_cascade_columns`], reused between calls.
+#[derive(Default)]
+pub struct ColumnCascadeBuffers<const K: usize> {
+    scratch: Vec<[f32; K]>,
+    acc: Vec<[f32; K]>,
+}
+
+/// Box cascade along the columns of a `width`-column block of `K`-channel samples (row-major),
+/// in place: per column exactly [`box_cascade_row`] on that column (same sums, same order),
+/// without transposing, the inner loops running across the block's columns. Serial; callers
+/// run blocks of columns (stripes) in parallel.
+pub fn box_cascade_columns<const K: usize>(
+    data: &mut [[f32; K]],
+    width: usize,
+    buffers: &mut ColumnCascadeBuffers<K>,
+    widths: [usize; 3],
+) {
+    if width == 0 {
+        return;
+    }
+    buffers.scratch.resize(data.len(), [0.0; K]);
+    buffers.acc.resize(width, [0.0; K]);
+    let scratch = &mut buffers.scratch[..data.len()];
+    let mut in_scratch = false;
+    for &bw in widths.iter().filter(|&&bw| bw > 1) {
+        if in_scratch {
+            box_columns(scratch, data, &mut buffers.acc, width, bw);
+        } else {
+            box_columns(data, scratch, &mut buffers.acc, width, bw);
+        }
+        in_scratch = !in_scratch;
+    }
+    if in_scratch {
+        data.copy_from_slice(scratch);
     }
 }
 
@@ -745,6 +846,34 @@ mod tests {
         assert!(worst < 1e-6, "worst {worst} rad (tolerance 1e-6 rad)");
         assert_eq!(fast_atan2(0.0, 0.0), 0.0);
         assert!(fast_atan2(f32::NAN, 1.0).is_nan());
+    }
+
+    #[test]
+    fn column_cascade_equals_the_row_cascade_of_each_column_exactly() {
+        let (w, h) = (13, 97);
+        let data: Vec<[f32; 2]> = (0..w * h)
+            .map(|i| {
+                [
+                    ((i * 7919) % 101) as f32 / 101.0,
+                    if i % 5 == 0 { 0.0 } else { 1.0 },
+                ]
+            })
+            .collect();
+        let widths = box_widths_for_sigma(6.0);
+        let mut columns = data.clone();
+        box_cascade_columns(
+            &mut columns,
+            w,
+            &mut ColumnCascadeBuffers::default(),
+            widths,
+        );
+        for x in 0..w {
+            let mut column: Vec<[f32; 2]> = (0..h).map(|y| data[y * w + x]).collect();
+            box_cascade_row(&mut column, &mut Vec::new(), widths);
+            for (y, v) in column.iter().enumerate() {
+                assert_eq!(*v, columns[y * w + x], "column {x}, row {y}");
+            }
+        }
     }
 
     #[test]

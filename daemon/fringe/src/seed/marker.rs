@@ -15,7 +15,9 @@
 //! refinement can subtract it: the added grating is a step in the signal's mean at the band
 //! edges, the main bias source there.
 
-use super::filter::{LowPass, Plane, box_cascade_row, fast_atan2, transpose};
+use super::filter::{
+    ColumnCascadeBuffers, LowPass, Plane, bounding_box, box_cascade_columns, fast_atan2,
+};
 use rayon::prelude::*;
 use std::f64::consts::TAU;
 
@@ -35,10 +37,13 @@ pub struct MarkerEnergy {
 /// pixels `weight` marks; `main_amplitude` normalises the energy. The grating's phase (only
 /// [`marker_model`] needs it) is computed when `with_phase`, else left NaN.
 ///
-/// All filtering is along y, so the image is transposed (cache blocks) and every column is
-/// handled as one contiguous row: local mean, demodulation and the Gaussian-like box cascade
-/// (σ = 0.75 marker periods) in one pass per column, in parallel; the results are transposed
-/// back.
+/// All filtering is along y. The work is confined to the weighted pixels' bounding box (rows
+/// widened by the filter's reach, so the result is exactly the whole image's) and split into
+/// stripes of [`STRIPE_COLUMNS`] columns, in parallel: per stripe the local mean, the
+/// demodulation and the Gaussian-like box cascade (σ = 0.75 marker periods) run down the
+/// columns with the inner loops across the stripe ([`box_cascade_columns`]: per column the same
+/// sums in the same order as a cascade along the column), then the stripes' rows are copied
+/// into the image planes.
 pub fn marker_energy(
     residual: &Plane,
     weight: &[bool],
@@ -47,93 +52,129 @@ pub fn marker_energy(
     with_phase: bool,
 ) -> MarkerEnergy {
     let (w, h) = (residual.width, residual.height);
+    let mut out = MarkerEnergy {
+        relative_amplitude: Plane::filled(w, h, f32::NAN),
+        amplitude: Plane::filled(w, h, f32::NAN),
+        phase: Plane::filled(w, h, f32::NAN),
+    };
+    let usable = |i: usize| weight[i] && residual.data[i].is_finite();
+    let Some(b) = bounding_box(w, h, usable) else {
+        return out;
+    };
     let envelope = LowPass::gaussian(0.0, 0.75 * period_px);
+    let reach: usize = envelope.y.iter().map(|b| b / 2).sum();
+    let y0 = b.y0.saturating_sub(reach);
+    let y1 = (b.y0 + b.height + reach).min(h);
     let omega = TAU / period_px;
-    let carrier: Vec<(f32, f32)> = (0..h)
+    let carrier: Vec<(f32, f32)> = (y0..y1)
         .map(|y| {
             let p = (omega * y as f64) % TAU;
             (p.cos() as f32, p.sin() as f32)
         })
         .collect();
-    let masked: Vec<f32> = residual
-        .data
-        .par_iter()
-        .zip(weight)
-        .map(|(&v, &ok)| if ok && v.is_finite() { v } else { f32::NAN })
-        .collect();
-    let mut columns = vec![0.0f32; w * h];
-    transpose(&masked, w, h, &mut columns);
-    // Per column (a row of `columns`): (amplitude, phase), NaN where undefined.
-    let mut out_t = vec![(f32::NAN, f32::NAN); w * h];
-    out_t
-        .par_chunks_mut(h)
-        .zip(columns.par_chunks(h))
-        .for_each_init(
-            || (vec![[0.0f32; 2]; h], vec![[0.0f32; 2]; h], Vec::new()),
-            |(mean, demod, scratch), (out, column)| {
-                for (m, &v) in mean.iter_mut().zip(column.iter()) {
-                    *m = if v.is_finite() { [1.0, v] } else { [0.0, 0.0] };
+    let stripes: Vec<Stripe> = (b.x0..b.x0 + b.width)
+        .step_by(STRIPE_COLUMNS)
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .map_init(
+            || (Vec::new(), Vec::new(), ColumnCascadeBuffers::default()),
+            |(column, mean, buffers): &mut (Vec<f32>, Vec<[f32; 2]>, _), x0| {
+                let sw = STRIPE_COLUMNS.min(b.x0 + b.width - x0);
+                // The stripe's samples, NaN where they do not take part.
+                column.clear();
+                for y in y0..y1 {
+                    column.extend((y * w + x0..y * w + x0 + sw).map(|i| {
+                        if usable(i) {
+                            residual.data[i]
+                        } else {
+                            f32::NAN
+                        }
+                    }));
                 }
-                box_cascade_row(mean, scratch, envelope.y);
-                for (y, ((d, &v), m)) in demod
-                    .iter_mut()
-                    .zip(column.iter())
-                    .zip(mean.iter())
-                    .enumerate()
+                mean.clear();
+                mean.extend(column.iter().map(
+                    |&v| {
+                        if v.is_finite() { [1.0, v] } else { [0.0, 0.0] }
+                    },
+                ));
+                box_cascade_columns(mean, sw, buffers, envelope.y);
+                let mut demod: Vec<[f32; 2]> = Vec::with_capacity(column.len());
+                for ((samples, means), &(c, s)) in column
+                    .chunks_exact(sw)
+                    .zip(mean.chunks_exact(sw))
+                    .zip(&carrier)
                 {
-                    *d = if v.is_finite() && m[0] > 0.0 {
-                        let v = v - m[1] / m[0];
-                        let (c, s) = carrier[y];
-                        [v * c, -v * s]
-                    } else {
-                        [0.0, 0.0]
-                    };
+                    demod.extend(samples.iter().zip(means).map(|(&v, m)| {
+                        if v.is_finite() && m[0] > 0.0 {
+                            let v = v - m[1] / m[0];
+                            [v * c, -v * s]
+                        } else {
+                            [0.0, 0.0]
+                        }
+                    }));
                 }
-                box_cascade_row(demod, scratch, envelope.y);
-                for (y, o) in out.iter_mut().enumerate() {
-                    let support = mean[y][0];
-                    if !column[y].is_finite() || support < super::gabor::MIN_SUPPORT {
-                        continue;
-                    }
-                    let (br, bi) = (demod[y][0] / support, demod[y][1] / support);
-                    let (c, s) = carrier[y];
-                    let psi = if with_phase {
-                        fast_atan2(br * s + bi * c, br * c - bi * s)
-                    } else {
-                        f32::NAN
-                    };
-                    *o = (2.0 * (br * br + bi * bi).sqrt(), psi);
+                box_cascade_columns(&mut demod, sw, buffers, envelope.y);
+                let mut values = Vec::with_capacity(column.len());
+                for (((samples, means), demods), &(c, s)) in column
+                    .chunks_exact(sw)
+                    .zip(mean.chunks_exact(sw))
+                    .zip(demod.chunks_exact(sw))
+                    .zip(&carrier)
+                {
+                    values.extend(samples.iter().zip(means).zip(demods).map(|((v, m), d)| {
+                        let support = m[0];
+                        if !v.is_finite() || support < super::gabor::MIN_SUPPORT {
+                            return (f32::NAN, f32::NAN);
+                        }
+                        let (br, bi) = (d[0] / support, d[1] / support);
+                        let psi = if with_phase {
+                            fast_atan2(br * s + bi * c, br * c - bi * s)
+                        } else {
+                            f32::NAN
+                        };
+                        (2.0 * (br * br + bi * bi).sqrt(), psi)
+                    }));
+                }
+                Stripe {
+                    x0,
+                    width: sw,
+                    values,
                 }
             },
-        );
-    let (amplitude_t, phase_t): (Vec<f32>, Vec<f32>) = out_t.into_par_iter().unzip();
-    let mut amplitude = Plane::filled(w, h, f32::NAN);
-    let mut phase = Plane::filled(w, h, f32::NAN);
-    transpose(&amplitude_t, h, w, &mut amplitude.data);
-    if with_phase {
-        transpose(&phase_t, h, w, &mut phase.data);
-    }
-    let relative = amplitude
-        .data
-        .par_iter()
-        .zip(&main_amplitude.data)
-        .map(|(&amp, &a)| {
-            if amp.is_finite() && a.is_finite() && a > 0.0 {
-                amp / a
-            } else {
-                f32::NAN
-            }
-        })
+        )
         .collect();
-    MarkerEnergy {
-        relative_amplitude: Plane {
-            width: w,
-            height: h,
-            data: relative,
-        },
-        amplitude,
-        phase,
-    }
+    out.amplitude.data[y0 * w..y1 * w]
+        .par_chunks_mut(w)
+        .zip(out.relative_amplitude.data[y0 * w..y1 * w].par_chunks_mut(w))
+        .zip(out.phase.data[y0 * w..y1 * w].par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(k, ((amplitude, relative), phase))| {
+            let main = &main_amplitude.data[(y0 + k) * w..(y0 + k + 1) * w];
+            for stripe in &stripes {
+                let sw = stripe.width;
+                let row = &stripe.values[k * sw..(k + 1) * sw];
+                for (x, &(amp, psi)) in (stripe.x0..).zip(row) {
+                    amplitude[x] = amp;
+                    phase[x] = psi;
+                    let a = main[x];
+                    if amp.is_finite() && a.is_finite() && a > 0.0 {
+                        relative[x] = amp / a;
+                    }
+                }
+            }
+        });
+    out
+}
+
+/// Columns per parallel task of [`marker_energy`] (the inner loops' length).
+const STRIPE_COLUMNS: usize = 32;
+
+/// One stripe of columns of [`marker_energy`]: its first column, its width and its
+/// `(amplitude, phase)` samples, row-major over the stripe's rows.
+struct Stripe {
+    x0: usize,
+    width: usize,
+    values: Vec<(f32, f32)>,
 }
 
 /// Pixels whose absolute phase the marker band gives directly, without unwrapping.
