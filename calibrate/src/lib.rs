@@ -46,6 +46,6 @@ pub use report::{
 };
 pub use response::{ResponseFit, ResponseOptions, ResponseReport, fit_response, measure_response};
 pub use rig::{
-    CornerFitPixels, DecodedView, JointRefinement, RigCalibration, RigOptions, RigReport,
-    calibrate_rig, calibrate_rig_decoded,
+    CornerFitPixels, DecodedView, JointRefinement, RigCalibration, RigCorners, RigOptions,
+    RigReport, calibrate_rig, calibrate_rig_decoded, measure_rig_corners,
 };

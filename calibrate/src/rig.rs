@@ -246,6 +246,60 @@ pub fn calibrate_rig(
     board: &BoardSpec,
     options: &RigOptions,
 ) -> Result<RigCalibration, CalibrateError> {
+    let decoded = decode_views(pattern, views, options)?;
+    let projector = (pattern.projector.width, pattern.projector.height);
+    calibrate_rig_views(decoded, projector, board, options)
+}
+
+/// Board corners measured in camera and projector as [`calibrate_rig`] measures them, without
+/// calibrating: what [`crate::check_rig_calibration`] checks a given calibration against.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RigCorners {
+    /// Camera corners per input view (row-major), `None` where the view was rejected.
+    pub corners_px: Vec<Option<Vec<Point2<f64>>>>,
+    /// Projector coordinates per corner per view (`None` per corner where not decoded).
+    pub corners_in_projector: Vec<Option<Vec<Option<Point2<f64>>>>>,
+    /// Views left out, with reasons.
+    pub rejected: Vec<RejectedView>,
+}
+
+/// Detects the board and fits each corner's projector coordinates in every view (the first
+/// half of [`calibrate_rig`], with the same options).
+pub fn measure_rig_corners(
+    pattern: &PatternDescription,
+    views: &[Vec<GrayF32>],
+    board: &BoardSpec,
+    options: &RigOptions,
+) -> Result<RigCorners, CalibrateError> {
+    let decoded = decode_views(pattern, views, options)?;
+    let (_, per_view) = measure_views(decoded, board, options)?;
+    let mut corners = RigCorners {
+        corners_px: Vec::new(),
+        corners_in_projector: Vec::new(),
+        rejected: Vec::new(),
+    };
+    for (view, measured) in per_view.into_iter().enumerate() {
+        match measured {
+            Ok(v) => {
+                corners.corners_px.push(Some(v.corners));
+                corners.corners_in_projector.push(Some(v.in_projector));
+            }
+            Err(reason) => {
+                corners.rejected.push(RejectedView { view, reason });
+                corners.corners_px.push(None);
+                corners.corners_in_projector.push(None);
+            }
+        }
+    }
+    Ok(corners)
+}
+
+/// Decodes every view's projector columns and rows and picks its board image.
+fn decode_views(
+    pattern: &PatternDescription,
+    views: &[Vec<GrayF32>],
+    options: &RigOptions,
+) -> Result<Vec<Result<DecodedView, RejectReason>>, CalibrateError> {
     pattern
         .validate()
         .map_err(|e| CalibrateError::Pattern(e.to_string()))?;
@@ -304,8 +358,7 @@ pub fn calibrate_rig(
             })
         })
         .collect();
-    let projector = (pattern.projector.width, pattern.projector.height);
-    calibrate_rig_views(decoded, projector, board, options)
+    Ok(decoded)
 }
 
 /// Calibrates from views decoded elsewhere (any codec that gives both projector axes).
@@ -331,12 +384,15 @@ struct ViewData {
     square_px: f64,
 }
 
-fn calibrate_rig_views(
+/// Each view's camera size and measured corners (or why it was rejected).
+type MeasuredViews = ((u32, u32), Vec<Result<ViewData, RejectReason>>);
+
+/// Detects the board in each decoded view and fits its corners' projector coordinates.
+fn measure_views(
     decoded: Vec<Result<DecodedView, RejectReason>>,
-    (pw, ph): (u32, u32),
     board: &BoardSpec,
     options: &RigOptions,
-) -> Result<RigCalibration, CalibrateError> {
+) -> Result<MeasuredViews, CalibrateError> {
     board.validate()?;
     let policy = options.policy()?;
     if decoded.is_empty() {
@@ -402,6 +458,17 @@ fn calibrate_rig_views(
             })
         })
         .collect();
+    Ok(((cw, ch), per_view))
+}
+
+fn calibrate_rig_views(
+    decoded: Vec<Result<DecodedView, RejectReason>>,
+    (pw, ph): (u32, u32),
+    board: &BoardSpec,
+    options: &RigOptions,
+) -> Result<RigCalibration, CalibrateError> {
+    let policy = options.policy()?;
+    let ((cw, ch), per_view) = measure_views(decoded, board, options)?;
     let mut rejected = Vec::new();
     let board_points = board.corners_in_board();
     let mut cam_views = Vec::new();

@@ -113,6 +113,12 @@ fn twelve_simulated_views_recover_camera_projector_and_transform() {
     let check = |c: &rig_calibration::Calibration| {
         check_rig_calibration(c, &board, &cal.corners_px, &cal.corners_in_projector, 100).unwrap()
     };
+    // The corners the check is given are those `measure_rig_corners` measures alone.
+    let measured =
+        measure_rig_corners(&pattern(true), &views, &board, &RigOptions::default()).unwrap();
+    assert_eq!(measured.corners_px, cal.corners_px);
+    assert_eq!(measured.corners_in_projector, cal.corners_in_projector);
+    assert!(measured.rejected.is_empty(), "{:?}", measured.rejected);
     let at_truth = check(&truth);
     let mut moved = truth.clone();
     moved.projector_from_camera.translation_mm.z += 2.0;

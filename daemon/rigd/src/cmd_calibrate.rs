@@ -1,7 +1,8 @@
 //! `rigd calibrate`: camera + projector calibration from checkerboard views lit by a
 //! phase-shift pattern (`rig_calibrate::calibrate_rig`), camera-only calibration from plain
-//! photos (`rigd calibrate camera`), and the grey-ramp radiometric response
-//! (`rigd calibrate response`).
+//! photos (`rigd calibrate camera`), the grey-ramp radiometric response
+//! (`rigd calibrate response`), and a check of an existing calibration against new board views
+//! (`rigd calibrate check`, `rig_calibrate::check_rig_calibration`).
 //!
 //! Everything is computed in memory first; the outputs are then written as temporary files
 //! next to their targets and renamed into place, so a failed run leaves nothing behind (and
@@ -10,10 +11,11 @@
 use anyhow::{Context, Result, bail};
 use image::{GrayImage, RgbImage};
 use rig_calibrate::{
-    BoardSpec, CalibrateError, CameraOptions, JointRefinement, LensConstraints, PrincipalPoint,
-    RejectReason, RejectedView, RigOptions, calibrate_camera, calibrate_rig, measure_response,
+    BoardSpec, CalibrateError, CalibrationCheck, CameraOptions, JointRefinement, LensConstraints,
+    PrincipalPoint, RejectReason, RejectedView, RigOptions, calibrate_camera, calibrate_rig,
+    check_rig_calibration, measure_response, measure_rig_corners,
 };
-use rig_calibration::{CalibrationFile, Intrinsics, Naming, ReprojectionErrors};
+use rig_calibration::{CalibrationFile, ImportHint, Intrinsics, Naming, ReprojectionErrors};
 use rig_fringe::GrayF32;
 use std::path::{Path, PathBuf};
 
@@ -97,6 +99,47 @@ pub enum Mode {
     /// order, levels in [0, 1]: divide 8-bit levels by 255). The curve is stored into the
     /// `--calib` file (replaced atomically; use `--out` to write elsewhere).
     Response(ResponseArgs),
+    /// Check a calibration against board views: has the rig moved since it was calibrated?
+    ///
+    /// The board corners are measured in camera and projector as `rigd calibrate` measures
+    /// them; with every lens parameter and the camera–projector transform held fixed only the
+    /// board poses are fitted, and the camera, projector and stereo reprojection RMS are
+    /// printed. Then the transform alone is refitted (lenses still fixed), and how far it moves
+    /// is printed: a bumped projector shows here. Exits 1 when a limit is exceeded (the figures
+    /// are printed first); writes nothing.
+    Check(CheckArgs),
+}
+
+/// Arguments of `rigd calibrate check`.
+#[derive(Debug, clap::Args)]
+pub struct CheckArgs {
+    /// Calibration to check (rigd JSON, or OpenCV/SLStudio XML or YAML).
+    #[arg(long)]
+    pub calibration: PathBuf,
+    /// Pattern description (JSON) the views were captured with (phase-shift, both axes).
+    #[arg(long)]
+    pub pattern: PathBuf,
+    /// Checkerboard: inner corners and square size, e.g. `13x9@10mm`.
+    #[arg(long)]
+    pub board: String,
+    /// View folders, one per board pose (named as for `rigd calibrate`).
+    #[arg(long, required = true, num_args = 1..)]
+    pub views: Vec<PathBuf>,
+    /// How corners are measured (as for `rigd calibrate --model`).
+    #[arg(long, value_enum, default_value_t = Model::Default)]
+    pub model: Model,
+    /// Largest acceptable stereo reprojection RMS with the calibration as given, px.
+    #[arg(long, default_value_t = 1.0)]
+    pub max_stereo_rms_px: f64,
+    /// Largest acceptable move of the refitted camera–projector translation, mm.
+    #[arg(long, default_value_t = 1.0)]
+    pub max_translation_change_mm: f64,
+    /// Largest acceptable turn of the refitted camera–projector rotation, degrees.
+    #[arg(long, default_value_t = 0.1)]
+    pub max_rotation_change_deg: f64,
+    /// Print the figures as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Arguments of `rigd calibrate camera`.
@@ -141,6 +184,7 @@ pub fn run(args: &Args) -> Result<()> {
     match &args.mode {
         Some(Mode::Camera(camera)) => run_camera(camera),
         Some(Mode::Response(response)) => run_response(response),
+        Some(Mode::Check(check)) => run_check(check),
         None => run_rig(args),
     }
 }
@@ -158,24 +202,7 @@ fn run_rig(args: &Args) -> Result<()> {
     };
     let board = parse_board(board_text)?;
     let pattern = crate::common::load_pattern(pattern_path)?;
-    let frame_count = pattern.frame_count();
-    let mut views = Vec::with_capacity(args.views.len());
-    for dir in &args.views {
-        let paths = view_frames(dir)?;
-        if paths.len() != frame_count {
-            bail!(
-                "view {} holds {} frames, the pattern {} has {frame_count}",
-                dir.display(),
-                paths.len(),
-                pattern_path.display()
-            );
-        }
-        let frames = paths
-            .iter()
-            .map(|p| rig_recon::output::read_frame(p).context("reading a view frame"))
-            .collect::<Result<Vec<GrayF32>>>()?;
-        views.push(frames);
-    }
+    let views = load_views(&args.views, pattern.frame_count(), pattern_path)?;
     let options = rig_options(args);
     let names: Vec<String> = args.views.iter().map(|p| p.display().to_string()).collect();
     let cal = calibrate_rig(&pattern, &views, &board, &options)
@@ -259,11 +286,134 @@ fn run_rig(args: &Args) -> Result<()> {
     Ok(())
 }
 
-fn rig_options(args: &Args) -> RigOptions {
-    let mut options = match args.model {
+/// Reads each view folder's frames, refusing a folder whose frame count is not the pattern's.
+fn load_views(
+    dirs: &[PathBuf],
+    frame_count: usize,
+    pattern_path: &Path,
+) -> Result<Vec<Vec<GrayF32>>> {
+    let mut views = Vec::with_capacity(dirs.len());
+    for dir in dirs {
+        let paths = view_frames(dir)?;
+        if paths.len() != frame_count {
+            bail!(
+                "view {} holds {} frames, the pattern {} has {frame_count}",
+                dir.display(),
+                paths.len(),
+                pattern_path.display()
+            );
+        }
+        let frames = paths
+            .iter()
+            .map(|p| rig_recon::output::read_frame(p).context("reading a view frame"))
+            .collect::<Result<Vec<GrayF32>>>()?;
+        views.push(frames);
+    }
+    Ok(views)
+}
+
+fn model_options(model: Model) -> RigOptions {
+    match model {
         Model::Default => RigOptions::default(),
         Model::Slstudio => RigOptions::slstudio(),
-    };
+    }
+}
+
+fn run_check(args: &CheckArgs) -> Result<()> {
+    let board = parse_board(&args.board)?;
+    let file = crate::common::load_calibration(&args.calibration, ImportHint::default())?;
+    let pattern = crate::common::load_pattern(&args.pattern)?;
+    let views = load_views(&args.views, pattern.frame_count(), &args.pattern)?;
+    let names: Vec<String> = args.views.iter().map(|p| p.display().to_string()).collect();
+    let corners = measure_rig_corners(&pattern, &views, &board, &model_options(args.model))
+        .map_err(|e| calibrate_error(e, &names))
+        .context("measuring the board corners failed")?;
+    let check = check_rig_calibration(
+        &file.calibration,
+        &board,
+        &corners.corners_px,
+        &corners.corners_in_projector,
+        100,
+    )
+    .map_err(|e| calibrate_error(e, &names))
+    .context("checking the calibration failed")?;
+    let exceeded = check_limits(&check, args);
+    if args.json {
+        println!(
+            "{}",
+            pretty(&serde_json::json!({
+                "format": "rigd-calibration-check",
+                "version": 1,
+                "calibration": args.calibration.display().to_string(),
+                "views": names,
+                "check": check,
+                "rejected": corners.rejected,
+                "exceeded": exceeded,
+            }))?
+        );
+    } else {
+        println!(
+            "checked {} against {} views ({} with projector corners)",
+            args.calibration.display(),
+            check.camera_views,
+            check.projector_views
+        );
+        println!(
+            "RMS camera {:.3} px, projector {:.3} px, stereo {:.3} px",
+            check.camera_rms_px, check.projector_rms_px, check.stereo_rms_px
+        );
+        println!(
+            "refitted camera-projector transform: moved {:.3} mm, turned {:.3} deg, stereo RMS {:.3} px",
+            check.refit_translation_change_mm,
+            check.refit_rotation_change_deg,
+            check.refitted_stereo_rms_px
+        );
+        print_rejected(&corners.rejected, &names);
+    }
+    if !exceeded.is_empty() {
+        bail!(
+            "the calibration does not hold for these views: {}",
+            exceeded.join("; ")
+        );
+    }
+    Ok(())
+}
+
+/// What in `check` exceeds the limits `args` set (empty when the calibration holds).
+fn check_limits(check: &CalibrationCheck, args: &CheckArgs) -> Vec<String> {
+    if check.projector_views == 0 {
+        return vec!["no view has projector corners, so the stereo figures are unknown".into()];
+    }
+    let figures = [
+        (
+            "stereo RMS",
+            check.stereo_rms_px,
+            args.max_stereo_rms_px,
+            "px",
+        ),
+        (
+            "the refitted translation moved",
+            check.refit_translation_change_mm,
+            args.max_translation_change_mm,
+            "mm",
+        ),
+        (
+            "the refitted rotation turned",
+            check.refit_rotation_change_deg,
+            args.max_rotation_change_deg,
+            "deg",
+        ),
+    ];
+    figures
+        .iter()
+        // A NaN figure (a fit that failed) counts as exceeded.
+        .filter(|(_, value, limit, _)| value.is_nan() || value > limit)
+        .map(|(name, value, limit, unit)| format!("{name} {value:.3} {unit} > {limit} {unit}"))
+        .collect()
+}
+
+fn rig_options(args: &Args) -> RigOptions {
+    let mut options = model_options(args.model);
     if args.fix_principal_point {
         options.camera.principal_point = PrincipalPoint::FixedAtCentre;
     }

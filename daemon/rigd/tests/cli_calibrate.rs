@@ -120,6 +120,44 @@ fn calibrates_the_real_slstudio_set() {
             "calib.report.json"
         ]
     );
+
+    // `rigd calibrate check`: our calibration explains the views it came from (the refit
+    // does not move the transform), while SLStudio's published one, whose translation differs
+    // from ours by ~2.8 mm, is reported as not holding by the default 1 mm limit.
+    let check = |calibration: &Path| {
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![
+            &"calibrate",
+            &"check",
+            &"--calibration",
+            &calibration,
+            &"--pattern",
+            &pattern,
+            &"--board",
+            &"13x9@10mm",
+            &"--model",
+            &"slstudio",
+            &"--views",
+        ];
+        for v in &views {
+            args.push(v);
+        }
+        rigd(&args)
+    };
+    let o = check(&out);
+    let stdout = text(&o.stdout);
+    println!("{stdout}");
+    assert_eq!(o.status.code(), Some(0), "stderr: {}", text(&o.stderr));
+    assert!(stdout.contains("against 5 views"), "{stdout}");
+    assert!(
+        stdout.contains("moved 0.0"),
+        "the refit stays put: {stdout}"
+    );
+    let o = check(&data.join("calibration.xml"));
+    let err = text(&o.stderr);
+    println!("{}{err}", text(&o.stdout));
+    assert_eq!(o.status.code(), Some(1), "stderr: {err}");
+    assert!(err.contains("refitted translation moved 2."), "{err}");
+    assert_eq!(files_in(tmp.path()).len(), 5, "the check writes nothing");
 }
 
 #[test]
@@ -192,6 +230,54 @@ fn blank_views_fail_with_the_reason_and_write_nothing() {
     assert_eq!(o.status.code(), Some(1), "stderr: {err}");
     assert!(err.contains("frames"), "{err}");
     assert!(files_in(&out_dir).is_empty());
+
+    // Checking a calibration against views without a board fails with the reason, and a
+    // calibration file that does not exist is named.
+    let lens = |width: u32, height: u32, f: f64| rig_calibration::Intrinsics {
+        width,
+        height,
+        fx: f,
+        fy: f,
+        cx: f64::from(width) / 2.0,
+        cy: f64::from(height) / 2.0,
+        skew: 0.0,
+        distortion: Default::default(),
+    };
+    let mut moved = rig_calibration::RigidTransform::identity();
+    moved.translation_mm.x = -200.0;
+    let calibration_file = tmp.path().join("calib.json");
+    std::fs::write(
+        &calibration_file,
+        CalibrationFile::from(rig_calibration::Calibration {
+            camera: lens(320, 240, 300.0),
+            projector: lens(1280, 800, 1500.0),
+            projector_from_camera: moved,
+        })
+        .to_json()
+        .unwrap(),
+    )
+    .unwrap();
+    for (calibration, expected) in [
+        (&calibration_file, "usable views"),
+        (&tmp.path().join("missing.json"), "missing.json"),
+    ] {
+        let o = rigd(&[
+            &"calibrate",
+            &"check",
+            &"--calibration",
+            calibration,
+            &"--pattern",
+            &pattern_path,
+            &"--board",
+            &"13x9@10mm",
+            &"--views",
+            &views[0],
+            &views[1],
+        ]);
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "stderr: {err}");
+        assert!(err.contains(expected), "{err}");
+    }
 
     // A bad board spec.
     let o = rigd(&[
