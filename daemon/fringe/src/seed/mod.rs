@@ -22,6 +22,7 @@
 //! frequency, unreachable by unwrapping) are NaN in `projector_x` and 0 in `mask`.
 
 pub mod band;
+pub mod confidence;
 pub mod difference;
 pub mod filter;
 pub mod frequency;
@@ -93,6 +94,16 @@ pub struct SeedTuning {
     /// Mask both pixels of a vertical neighbour pair whose wrapped phase differs by more than
     /// this (rad): occlusion steps that leave no residue.
     pub max_phase_step_y: f32,
+    /// Mask pixels whose predicted phase error ([`confidence`]: the Gabor phase's noise σ
+    /// and the local fit's offset-gradient bias in quadrature; infinite where the bias cannot
+    /// be measured) exceeds this (rad). The default 0.14 rad is a quarter of the phase of a
+    /// gross depth error in the booth (2 mm ≈ 0.56 rad: 1.12 mm per projector px at 600 mm,
+    /// λ/2π = 3.18 px/rad), so a gross error is a > 4σ event. Measured (median / RMS /
+    /// coverage / gross, σ 2 DN): sphere RMS 0.159 → 0.142 mm, gross 0.009 → 0 %; face
+    /// 0.075 / 0.346 / 76.77 / 0.380 → 0.074 / 0.329 / 76.47 / 0.288 (almost all of it from
+    /// the pixels whose bias cannot be measured). At 0.045 rad the sphere measured 0.130 mm
+    /// but the face at σ 5 DN kept 42.9 % instead of 71.4 %; at 0.06, 69.0 %.
+    pub max_phase_sigma: f32,
     /// Iterations of the band-model refit after unwrapping ([`band`]: the added marker band's
     /// half amplitude and offset modelled instead of masked; 0 = off).
     pub band_refit_iterations: usize,
@@ -111,6 +122,7 @@ impl Default for SeedTuning {
             max_fit_error: 0.55,
             local_frequency_range: (0.3, 2.5),
             max_phase_step_y: 1.0,
+            max_phase_sigma: 0.14,
             band_refit_iterations: 2,
         }
     }
@@ -131,6 +143,7 @@ impl SeedTuning {
             max_fit_error: f32::INFINITY,
             local_frequency_range: (f32::NEG_INFINITY, f32::INFINITY),
             max_phase_step_y: f32::INFINITY,
+            max_phase_sigma: f32::INFINITY,
             band_refit_iterations: 0,
         }
     }
@@ -219,7 +232,7 @@ pub fn decode_tuned(
     };
     let normalised = difference::normalise_by_albedo(&diff, reference.as_ref());
     observer.stage_done("albedo_reference");
-    let (phase, amplitude, fit_error, carrier, support) = if tuning.fit_iterations > 0 {
+    let (phase, amplitude, fit_error, carrier, support, offset) = if tuning.fit_iterations > 0 {
         let fit = gabor::refine_phase_by_local_fit(
             &normalised,
             &signal,
@@ -233,6 +246,7 @@ pub fn decode_tuned(
             fit.fit_error,
             fit.carrier,
             Some(fit.support),
+            Some(fit.offset),
         )
     } else {
         let amplitude = match &reference {
@@ -265,11 +279,26 @@ pub fn decode_tuned(
             Plane::filled(w, h, 0.0),
             carrier,
             None,
+            None,
         )
     };
     observer.stage_done("local_fit");
+    // The predicted phase error (rad): pixels whose σ makes a gross error (2 mm, 0.56 rad in
+    // the booth) a likelier than 4σ event, or whose bias cannot be measured, are not trusted.
+    let phase_sigma = confidence::predicted_phase_sigma_plane(&confidence::PhaseSigmaInputs {
+        noise_sigma: confidence::difference_noise_sigma(&diff, &signal).unwrap_or(0.0),
+        gabor_modulation: &gabor.modulation,
+        gabor_window: envelope,
+        fit: offset.as_ref().map(|o| (o, &amplitude, &phase)),
+        fit_window,
+    });
+    let trusted: Vec<bool> = signal
+        .par_iter()
+        .zip(&phase_sigma.data)
+        .map(|(&s, &p)| s && (p.is_nan() || p <= tuning.max_phase_sigma))
+        .collect();
     let omega = (TAU / period) as f32;
-    let valid = phase_masks(&signal, &phase, &amplitude, &fit_error, omega, tuning);
+    let valid = phase_masks(&trusted, &phase, &amplitude, &fit_error, omega, tuning);
     observer.stage_done("masks");
 
     // 4. Marker band seeds: the band gives the absolute phase of its own pixels directly
@@ -297,7 +326,7 @@ pub fn decode_tuned(
                 .collect(),
         });
         let fit_error = plain_fit_error.as_ref().unwrap_or(&fit_error);
-        phase_masks(&signal, &phase, &amplitude, fit_error, omega, &loose)
+        phase_masks(&trusted, &phase, &amplitude, fit_error, omega, &loose)
     });
     let band_valid: &[bool] = loose_valid.as_deref().unwrap_or(&valid);
     let period_ratio = seed.period_px / period; // projector px per camera px along x
@@ -351,6 +380,7 @@ pub fn decode_tuned(
         let refit = refit_band(
             &normalised,
             &signal,
+            &trusted,
             BandInputs {
                 phase,
                 amplitude: &amplitude,
@@ -524,6 +554,7 @@ pub fn decode_tuned(
         intermediate("gabor_phase", IntermediateKind::Phase, gabor.phase),
         intermediate("wrapped_phase", IntermediateKind::Phase, wrapped_out),
         intermediate("fit_error", IntermediateKind::Scalar, fit_error),
+        intermediate("phase_sigma", IntermediateKind::Scalar, phase_sigma),
         intermediate("residues", IntermediateKind::Labels, residue_labels),
         intermediate("band_seeds", IntermediateKind::Labels, seed_labels),
         intermediate("unwrapped_phase", IntermediateKind::Phase, unwrapped.phase),
@@ -601,6 +632,7 @@ struct BandInputs<'a> {
 fn refit_band(
     normalised: &Plane,
     signal: &[bool],
+    trusted: &[bool],
     first: BandInputs<'_>,
     band_phase: BandPhase,
     fit_window: LowPass,
@@ -674,7 +706,7 @@ fn refit_band(
         }
     }
     let (changed, outer) = (r.grown(2, w, h), r.grown(4, w, h));
-    let masks = phase_masks_in(signal, &phase, amplitude, &fit_error, omega, tuning, outer);
+    let masks = phase_masks_in(trusted, &phase, amplitude, &fit_error, omega, tuning, outer);
     for (k, &m) in masks.iter().enumerate() {
         let (x, y) = (outer.x0 + k % outer.width, outer.y0 + k / outer.width);
         if (changed.x0..changed.x0 + changed.width).contains(&x)
