@@ -170,7 +170,7 @@ pub fn cascade_sigma(widths: [usize; 3]) -> f64 {
 /// One box filter of odd width along a row of `K`-channel samples, zero outside:
 /// `dst[i] = Σ src[i−r..=i+r] / width`.
 fn box_row<const K: usize>(src: &[[f32; K]], dst: &mut [[f32; K]], width: usize) {
-    let n = src.len();
+    let n = src.len().min(dst.len());
     let r = width / 2;
     let scale = 1.0 / width as f32;
     let mut acc = [0.0f32; K];
@@ -179,18 +179,54 @@ fn box_row<const K: usize>(src: &[[f32; K]], dst: &mut [[f32; K]], width: usize)
             acc[c] += v[c];
         }
     }
-    for i in 0..n {
-        if i + r < n {
+    // Three runs without branches in the loop: the window's leading sample enters while
+    // `i + r < n`, its trailing one leaves once `i > r` (same sums in the same order as one
+    // loop testing both per sample).
+    let enter_end = n.saturating_sub(r);
+    let leave_start = (r + 1).min(n);
+    let both = leave_start..enter_end.max(leave_start);
+    // Non-empty only when `leave_start = r + 1` and `both.end + r ≤ n`.
+    let (entering, leaving) = if both.is_empty() {
+        (&src[..0], &src[..0])
+    } else {
+        (
+            &src[both.start + r..both.end + r],
+            &src[both.start - leave_start..both.end - leave_start],
+        )
+    };
+    for i in 0..leave_start {
+        if i < enter_end {
             let v = src[i + r];
             for c in 0..K {
                 acc[c] += v[c];
             }
         }
-        if i > r {
-            let v = src[i - r - 1];
+        let d = &mut dst[i];
+        for c in 0..K {
+            d[c] = acc[c] * scale;
+        }
+    }
+    for ((d, enter), leave) in dst[both.clone()].iter_mut().zip(entering).zip(leaving) {
+        for c in 0..K {
+            acc[c] += enter[c];
+        }
+        for c in 0..K {
+            acc[c] -= leave[c];
+        }
+        for c in 0..K {
+            d[c] = acc[c] * scale;
+        }
+    }
+    for i in both.end..n {
+        if i < enter_end {
+            let v = src[i + r];
             for c in 0..K {
-                acc[c] -= v[c];
+                acc[c] += v[c];
             }
+        }
+        let v = src[i - r - 1];
+        for c in 0..K {
+            acc[c] -= v[c];
         }
         let d = &mut dst[i];
         for c in 0..K {
@@ -846,6 +882,48 @@ mod tests {
         assert!(worst < 1e-6, "worst {worst} rad (tolerance 1e-6 rad)");
         assert_eq!(fast_atan2(0.0, 0.0), 0.0);
         assert!(fast_atan2(f32::NAN, 1.0).is_nan());
+    }
+
+    /// [`box_row`] against the one-loop form it was split from, for rows shorter and longer
+    /// than the box (bit-exact: same sums in the same order).
+    #[test]
+    fn box_row_equals_the_single_loop_form_exactly() {
+        fn single_loop(src: &[[f32; 2]], width: usize) -> Vec<[f32; 2]> {
+            let (n, r, scale) = (src.len(), width / 2, 1.0 / width as f32);
+            let mut acc = [0.0f32; 2];
+            for v in src.iter().take(r.min(n)) {
+                for c in 0..2 {
+                    acc[c] += v[c];
+                }
+            }
+            let mut dst = vec![[0.0f32; 2]; n];
+            for i in 0..n {
+                if i + r < n {
+                    for c in 0..2 {
+                        acc[c] += src[i + r][c];
+                    }
+                }
+                if i > r {
+                    for c in 0..2 {
+                        acc[c] -= src[i - r - 1][c];
+                    }
+                }
+                for c in 0..2 {
+                    dst[i][c] = acc[c] * scale;
+                }
+            }
+            dst
+        }
+        for n in [0, 1, 3, 5, 8, 9, 10, 17, 40] {
+            let src: Vec<[f32; 2]> = (0..n)
+                .map(|i| [((i * 7919) % 101) as f32 / 101.0, (i % 3) as f32])
+                .collect();
+            for width in [1, 3, 9, 17] {
+                let mut dst = vec![[0.0f32; 2]; n];
+                box_row(&src, &mut dst, width);
+                assert_eq!(dst, single_loop(&src, width), "n {n}, width {width}");
+            }
+        }
     }
 
     #[test]

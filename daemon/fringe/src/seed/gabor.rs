@@ -386,12 +386,13 @@ fn fit_iteration<const K: usize>(crop: &Crop<'_>, u: &[[f32; 2]], next: &mut [Pi
                 let Some(fit) = solve_window(mo) else {
                     continue;
                 };
-                let norm = (fit.br * fit.br + fit.bi * fit.bi).sqrt();
-                if norm > 0.0 {
-                    let (er, ei) = (fit.br / norm, fit.bi / norm);
-                    let (vr, vi) = (u[0] * er - u[1] * ei, u[0] * ei + u[1] * er);
-                    let vn = (vr * vr + vi * vi).sqrt();
-                    o.u = [vr / vn, vi / vn];
+                // u · b/|b|, normalised: the same direction as u · b, so one normalisation
+                // (one square root and one reciprocal) does.
+                let (vr, vi) = (u[0] * fit.br - u[1] * fit.bi, u[0] * fit.bi + u[1] * fit.br);
+                let vn = (vr * vr + vi * vi).sqrt();
+                if vn > 0.0 {
+                    let inv = 1.0 / vn;
+                    o.u = [vr * inv, vi * inv];
                 }
                 o.fit = Some(fit);
             }
@@ -452,9 +453,10 @@ fn solve_window(mo: &[f32]) -> Option<WindowFit> {
     let co11 = a * f - c * c;
     let co12 = b * c - a * e;
     let co22 = a * d - b * b;
-    let c0 = (co00 * r0 + co01 * r1 + co02 * r2) / det;
-    let br = (co01 * r0 + co11 * r1 + co12 * r2) / det;
-    let bi = (co02 * r0 + co12 * r1 + co22 * r2) / det;
+    let inv_det = 1.0 / det;
+    let c0 = (co00 * r0 + co01 * r1 + co02 * r2) * inv_det;
+    let br = (co01 * r0 + co11 * r1 + co12 * r2) * inv_det;
+    let bi = (co02 * r0 + co12 * r1 + co22 * r2) * inv_det;
     // Σw r² = Σw s² − θ·(Xᵀ W s).
     let residual = (s2 - (c0 * r0 + br * r1 + bi * r2)) / m0;
     Some(WindowFit {
