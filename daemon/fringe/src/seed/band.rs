@@ -247,6 +247,8 @@ fn solve_band_window(mo: &[f32; MOMENTS]) -> Option<BandFit> {
 #[allow(clippy::needless_range_loop)] // triangular index arithmetic reads clearer with indices
 fn cholesky_solve<const R: usize>(a: &[[f64; R]; R], rhs: &[f64; R], n: usize) -> Option<[f64; R]> {
     let mut l = [[0.0f64; R]; R];
+    // The reciprocals of the pivots, so each is divided by once.
+    let mut inv_pivot = [0.0f64; R];
     for j in 0..n {
         let mut d = a[j][j];
         for k in 0..j {
@@ -256,12 +258,13 @@ fn cholesky_solve<const R: usize>(a: &[[f64; R]; R], rhs: &[f64; R], n: usize) -
             return None;
         }
         l[j][j] = d.sqrt();
+        inv_pivot[j] = 1.0 / l[j][j];
         for i in j + 1..n {
             let mut v = a[i][j];
             for k in 0..j {
                 v -= l[i][k] * l[j][k];
             }
-            l[i][j] = v / l[j][j];
+            l[i][j] = v * inv_pivot[j];
         }
     }
     let mut z = [0.0f64; R];
@@ -270,7 +273,7 @@ fn cholesky_solve<const R: usize>(a: &[[f64; R]; R], rhs: &[f64; R], n: usize) -
         for k in 0..i {
             v -= l[i][k] * z[k];
         }
-        z[i] = v / l[i][i];
+        z[i] = v * inv_pivot[i];
     }
     let mut theta = [0.0f64; R];
     for i in (0..n).rev() {
@@ -278,7 +281,7 @@ fn cholesky_solve<const R: usize>(a: &[[f64; R]; R], rhs: &[f64; R], n: usize) -
         for k in i + 1..n {
             v -= l[k][i] * theta[k];
         }
-        theta[i] = v / l[i][i];
+        theta[i] = v * inv_pivot[i];
     }
     Some(theta)
 }
