@@ -85,28 +85,35 @@ impl FrameCodeBand {
     }
 
     /// A copy of `slide` with the band stamped in: guard rows and cell rows black across the
-    /// whole width, then the cells of `code` white.
+    /// whole width, then the cells of `code` white ([`Self::stamp_in_place`]).
     pub fn stamp(&self, slide: &GrayF32, code: FrameCode) -> GrayF32 {
         let mut out = slide.clone();
-        let (w, h) = out.dimensions();
-        let rows = self.rows();
-        for y in rows.start..rows.end.min(h) {
-            for x in 0..w {
-                out.put_pixel(x, y, image::Luma([0.0]));
-            }
-        }
+        self.stamp_in_place(&mut out, code);
+        out
+    }
+
+    /// Stamps the band of `code` into `slide`: guard rows and cell rows black across the
+    /// whole width, then the cells of `code` white. Only the band's rows change, so a slide
+    /// stamped once can be re-stamped with another code (the daemon keeps one stamped copy
+    /// per slide instead of copying the whole slide for every step).
+    pub fn stamp_in_place(&self, slide: &mut GrayF32, code: FrameCode) {
+        let (w, h) = slide.dimensions();
+        let (w, rows) = (w as usize, self.rows());
+        let data: &mut [f32] = slide;
+        let band_start = (rows.start.min(h) as usize) * w;
+        let band_end = (rows.end.min(h) as usize) * w;
+        data[band_start..band_end].fill(0.0);
         for cell in 0..2 * self.bits() {
             if !self.cell_is_white(cell, code) {
                 continue;
             }
-            let x0 = self.left_column + cell * self.cell_width;
+            let x0 = (self.left_column + cell * self.cell_width).min(w as u32) as usize;
+            let x1 = (self.left_column + (cell + 1) * self.cell_width).min(w as u32) as usize;
             for y in self.top_row..(self.top_row + self.height_rows).min(h) {
-                for x in x0..(x0 + self.cell_width).min(w) {
-                    out.put_pixel(x, y, image::Luma([1.0]));
-                }
+                let row = y as usize * w;
+                data[row + x0..row + x1].fill(1.0);
             }
         }
-        out
     }
 
     /// Projector rows the band blacks out or uses: `top_row − guard .. top_row + height + guard`.
@@ -371,6 +378,37 @@ mod tests {
         // Truncation: counter 9 has the same low 3 bits as 1.
         assert_eq!(band.code(2, 9), band.code(2, 1));
         assert_ne!(band.code(2, 1), band.code(3, 1));
+    }
+
+    #[test]
+    fn restamping_in_place_equals_stamping_a_fresh_copy() {
+        let band = FrameCodeBand {
+            top_row: 10,
+            height_rows: 8,
+            left_column: 4,
+            cell_width: 6,
+            guard_rows: 2,
+            slide_bits: 3,
+            counter_bits: 3,
+        };
+        let pattern = GrayF32::from_fn(100, 40, |x, y| image::Luma([((x + y) % 7) as f32 / 6.0]));
+        let mut reused = band.stamp(&pattern, band.code(5, 7));
+        for (slide, counter) in [(5usize, 0u64), (0, 7), (3, 2), (7, 5)] {
+            let code = band.code(slide, counter);
+            band.stamp_in_place(&mut reused, code);
+            assert_eq!(
+                reused,
+                band.stamp(&pattern, code),
+                "slide {slide} counter {counter}"
+            );
+        }
+        // Outside the band's rows (4..24) the slide is untouched.
+        let fresh = band.stamp(&pattern, band.code(1, 1));
+        for y in (0..4).chain(24..40) {
+            for x in 0..100 {
+                assert_eq!(fresh.get_pixel(x, y), pattern.get_pixel(x, y));
+            }
+        }
     }
 
     #[test]

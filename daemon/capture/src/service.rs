@@ -412,10 +412,10 @@ impl CaptureService {
         shared.check_space();
         let (commands, receiver) = mpsc::channel();
         let default_subject = config.default_subject.clone();
-        let slide_images = |pattern: &PatternDescription| -> Vec<GrayF32> {
+        let slide_images = |pattern: &PatternDescription| -> Vec<Arc<GrayF32>> {
             rig_fringe::slides(pattern)
                 .into_iter()
-                .map(|s| s.image)
+                .map(|s| Arc::new(s.image))
                 .collect()
         };
         let slides = slide_images(&config.pattern);
@@ -586,9 +586,12 @@ impl CaptureService {
 struct Worker {
     shared: Arc<Shared>,
     config: ServiceConfig,
-    slides: Vec<GrayF32>,
-    /// The preview pattern's slides (empty without preview).
-    preview_slides: Vec<GrayF32>,
+    /// The pattern's slides, each stamped in place with its latest frame code before it is
+    /// shown (only the band's rows change; the projector has let go of a slide by the time
+    /// it comes round again, so no slide is copied).
+    slides: Vec<Arc<GrayF32>>,
+    /// The preview pattern's slides (empty without preview), stamped the same way.
+    preview_slides: Vec<Arc<GrayF32>>,
     /// The preview frame in flight: when it started, its depth map once reconstructed.
     preview: Option<(MonoTime, Option<rig_recon::DepthMap>)>,
     /// Preview frames published.
@@ -906,16 +909,20 @@ impl Worker {
         match action {
             Action::Show { step, code } => {
                 let slides = if self.preview.is_some() {
-                    &self.preview_slides
+                    &mut self.preview_slides
                 } else {
-                    &self.slides
+                    &mut self.slides
                 };
-                let Some(slide) = slides.get(step) else {
+                let Some(slide) = slides.get_mut(step) else {
                     return Some(Input::Abort(format!("the pattern has no slide {step}")));
                 };
                 let started = self.shared.clock.now();
-                let stamped = Arc::new(self.config.machine.band.stamp(slide, code));
-                let shown = self.projector.show(stamped, self.config.flip_timeout);
+                // Copies the slide only if the projector still holds it.
+                self.config
+                    .machine
+                    .band
+                    .stamp_in_place(Arc::make_mut(slide), code);
+                let shown = self.projector.show(slide.clone(), self.config.flip_timeout);
                 self.device_times.show += self.shared.clock.now().since(started);
                 Some(match shown {
                     Ok(shown) => Input::Shown {
