@@ -198,11 +198,71 @@ pub fn decode(
     options: &DecodeOptions,
     observer: &mut dyn StageObserver,
 ) -> Result<Decoded, DecodeError> {
+    decode_with_early(pattern, frames, Vec::new(), options, observer)
+}
+
+/// Part of a decode done from some of the frames before the rest are in (capture order; the
+/// capture loop receives its frames one by one): see [`early_groups`]. Opaque; hand it to
+/// [`decode_with_early`] with all the frames.
+#[derive(Debug, Clone)]
+pub struct EarlyDecode(crate::phase_shift::EarlyLevel);
+
+/// The groups of frames (capture order) whose part of the decode can run as soon as they are
+/// in, ordered by their last frame ([`decode_early`]); empty for a codec without such parts.
+/// Phase shift: every frequency level but the one captured last (its wrapped phase and
+/// modulation).
+pub fn early_groups(pattern: &PatternDescription) -> Vec<std::ops::Range<usize>> {
+    match &pattern.codec {
+        Codec::Seed(_) => Vec::new(),
+        Codec::PhaseShift(ps) => crate::phase_shift::early_groups(pattern, ps),
+    }
+}
+
+/// The part of the decode of group `group` (one of [`early_groups`]) from its frames,
+/// `frames` (prepared exactly as the frames later given to [`decode_with_early`]).
+pub fn decode_early(
+    pattern: &PatternDescription,
+    group: std::ops::Range<usize>,
+    frames: &[GrayF32],
+) -> Result<EarlyDecode, DecodeError> {
+    match &pattern.codec {
+        Codec::Seed(_) => Err(DecodeError::InvalidOption {
+            option: "early group",
+            reason: "the seed codec has no early groups".into(),
+        }),
+        Codec::PhaseShift(ps) => {
+            crate::phase_shift::early_level(pattern, ps, group, frames).map(EarlyDecode)
+        }
+    }
+}
+
+/// [`decode`], taking the parts in `early` ([`decode_early`] of these same frames) as they are
+/// instead of computing them again: the result is the same, bit for bit.
+pub fn decode_with_early(
+    pattern: &PatternDescription,
+    frames: &[GrayF32],
+    early: Vec<EarlyDecode>,
+    options: &DecodeOptions,
+    observer: &mut dyn StageObserver,
+) -> Result<Decoded, DecodeError> {
     pattern.validate()?;
     check_frames(pattern.frame_count(), pattern.codec.name(), frames)?;
     match &pattern.codec {
-        Codec::Seed(seed) => crate::seed::decode(pattern, seed, frames, options, observer),
-        Codec::PhaseShift(ps) => crate::phase_shift::decode(pattern, ps, frames, options, observer),
+        Codec::Seed(seed) if early.is_empty() => {
+            crate::seed::decode(pattern, seed, frames, options, observer)
+        }
+        Codec::Seed(_) => Err(DecodeError::InvalidOption {
+            option: "early group",
+            reason: "the seed codec has no early groups".into(),
+        }),
+        Codec::PhaseShift(ps) => crate::phase_shift::decode_with_early(
+            pattern,
+            ps,
+            frames,
+            early.into_iter().map(|e| e.0).collect(),
+            options,
+            observer,
+        ),
     }
 }
 

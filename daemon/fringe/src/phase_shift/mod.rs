@@ -54,6 +54,7 @@ use crate::{
     IntermediateKind, PatternDescription, PhaseShiftPattern, StageObserver,
 };
 use rayon::prelude::*;
+use std::ops::Range;
 
 mod contrast;
 mod math;
@@ -176,11 +177,112 @@ fn plan(pattern: &PatternDescription, ps: &PhaseShiftPattern) -> Vec<AxisPlan> {
         .collect()
 }
 
+/// One frequency level's wrapped phase and modulation, computed from its own frames before
+/// the rest of the capture is in ([`early_level`]); [`decode_with_early`] uses it instead of
+/// computing it again (the result is the same, bit for bit).
+#[derive(Debug, Clone)]
+pub struct EarlyLevel {
+    /// The level's first frame (capture order): which level it is.
+    first_frame: usize,
+    /// Frame size.
+    size: (u32, u32),
+    /// Wrapped phase (rad), as stage 1 computes it.
+    wrapped: Vec<f32>,
+    /// The level's modulation.
+    modulation: Vec<f32>,
+}
+
+/// The frame ranges (capture order) of the levels whose stage-1 work can be done as soon as
+/// their frames are in, ordered by their last frame: every level but the one captured last
+/// (what is left to do after the last frame anyway).
+pub fn early_groups(pattern: &PatternDescription, ps: &PhaseShiftPattern) -> Vec<Range<usize>> {
+    let mut groups: Vec<Range<usize>> = plan(pattern, ps)
+        .iter()
+        .flat_map(|a| {
+            a.levels
+                .iter()
+                .map(|l| l.first_frame..l.first_frame + l.sin.len())
+        })
+        .collect();
+    groups.sort_by_key(|g| g.end);
+    groups.pop();
+    groups
+}
+
+/// Stage 1 of the level whose frames are `frames` (capture order `group`, one of
+/// [`early_groups`]): its wrapped phase and modulation.
+pub fn early_level(
+    pattern: &PatternDescription,
+    ps: &PhaseShiftPattern,
+    group: Range<usize>,
+    frames: &[GrayF32],
+) -> Result<EarlyLevel, DecodeError> {
+    pattern.validate()?;
+    check_frames(group.len(), "phase-shift", frames)?;
+    let axes = plan(pattern, ps);
+    let Some(level) = axes
+        .iter()
+        .flat_map(|a| a.levels.iter())
+        .find(|l| l.first_frame == group.start && l.sin.len() == group.len())
+    else {
+        return Err(DecodeError::InvalidOption {
+            option: "early group",
+            reason: format!("frames {group:?} are not one frequency level of the pattern"),
+        });
+    };
+    let size = frames[0].dimensions();
+    let (w, n) = (size.0 as usize, size.0 as usize * size.1 as usize);
+    let raw: Vec<&[f32]> = frames.iter().map(|f| f.as_raw().as_slice()).collect();
+    let mut wrapped = vec![0.0f32; n];
+    let mut modulation = vec![0.0f32; n];
+    let mut planes: Vec<&mut [f32]> = vec![modulation.as_mut_slice(), wrapped.as_mut_slice()];
+    for_each_band(&mut planes, w, |first_row, band| {
+        let (modulation_band, wrapped_band) = band.split_at_mut(1);
+        let rows = modulation_band[0].len() / w;
+        let mut s = vec![0.0f32; w];
+        let mut c = vec![0.0f32; w];
+        for row in 0..rows {
+            let local = row * w..(row + 1) * w;
+            let modulation_row = &mut modulation_band[0][local.clone()];
+            modulation_row.fill(f32::INFINITY);
+            wrapped_phase_row(
+                level,
+                &raw,
+                (first_row + row) * w,
+                &mut s,
+                &mut c,
+                &mut wrapped_band[0][local],
+                modulation_row,
+            );
+        }
+        0
+    });
+    Ok(EarlyLevel {
+        first_frame: group.start,
+        size,
+        wrapped,
+        modulation,
+    })
+}
+
 /// Decodes the frames of a phase-shift pattern (capture order as [`crate::slides`] gives).
 pub fn decode(
     pattern: &PatternDescription,
     ps: &PhaseShiftPattern,
     frames: &[GrayF32],
+    options: &DecodeOptions,
+    observer: &mut dyn StageObserver,
+) -> Result<Decoded, DecodeError> {
+    decode_with_early(pattern, ps, frames, Vec::new(), options, observer)
+}
+
+/// [`decode`], with the levels of `early` ([`early_level`], from these same frames) taken as
+/// they are instead of computed again.
+pub fn decode_with_early(
+    pattern: &PatternDescription,
+    ps: &PhaseShiftPattern,
+    frames: &[GrayF32],
+    early: Vec<EarlyLevel>,
     options: &DecodeOptions,
     observer: &mut dyn StageObserver,
 ) -> Result<Decoded, DecodeError> {
@@ -206,8 +308,43 @@ pub fn decode(
     let axes = plan(pattern, ps);
     let level_count: usize = axes.iter().map(|a| a.levels.len()).sum();
 
-    // Stage 1: wrapped phase of every level, the weakest modulation, the texture.
-    let mut wrapped = vec![vec![0.0f32; n]; level_count];
+    // Stage 1: wrapped phase of every level, the weakest modulation, the texture. Levels
+    // computed early come with their wrapped phase and modulation.
+    let levels: Vec<&Level> = axes.iter().flat_map(|a| a.levels.iter()).collect();
+    let mut wrapped: Vec<Vec<f32>> = Vec::with_capacity(level_count);
+    let mut early_modulation: Vec<Option<Vec<f32>>> = Vec::with_capacity(level_count);
+    let mut early = early;
+    for level in &levels {
+        match early
+            .iter()
+            .position(|e| e.first_frame == level.first_frame)
+        {
+            Some(at) => {
+                let part = early.swap_remove(at);
+                if part.size != (width, height) || part.wrapped.len() != n {
+                    return Err(DecodeError::InvalidOption {
+                        option: "early level",
+                        reason: format!(
+                            "computed from {}x{} frames, the capture is {width}x{height}",
+                            part.size.0, part.size.1
+                        ),
+                    });
+                }
+                wrapped.push(part.wrapped);
+                early_modulation.push(Some(part.modulation));
+            }
+            None => {
+                wrapped.push(vec![0.0f32; n]);
+                early_modulation.push(None);
+            }
+        }
+    }
+    if let Some(part) = early.first() {
+        return Err(DecodeError::InvalidOption {
+            option: "early level",
+            reason: format!("frame {} starts no level of the pattern", part.first_frame),
+        });
+    }
     let mut min_mod = vec![0.0f32; n];
     let mut texture = if ps.white_frame {
         Vec::new()
@@ -215,7 +352,7 @@ pub fn decode(
         vec![0.0f32; n]
     };
     {
-        let levels: Vec<&Level> = axes.iter().flat_map(|a| a.levels.iter()).collect();
+        let early_modulation = &early_modulation;
         let mut planes: Vec<&mut [f32]> = vec![min_mod.as_mut_slice()];
         planes.extend(wrapped.iter_mut().map(|p| p.as_mut_slice()));
         if !ps.white_frame {
@@ -233,16 +370,29 @@ pub fn decode(
                 let start = (first_row + row) * w;
                 let min_row = &mut min_band[0][local.clone()];
                 min_row.fill(f32::INFINITY);
-                for (level, plane) in levels.iter().zip(wrapped_band.iter_mut()) {
-                    wrapped_phase_row(
-                        level,
-                        &raw,
-                        start,
-                        &mut s,
-                        &mut c,
-                        &mut plane[local.clone()],
-                        min_row,
-                    );
+                for ((level, plane), early) in levels
+                    .iter()
+                    .zip(wrapped_band.iter_mut())
+                    .zip(early_modulation)
+                {
+                    match early {
+                        Some(modulation) => {
+                            for (m, &modulation) in
+                                min_row.iter_mut().zip(&modulation[start..start + w])
+                            {
+                                *m = weaker_modulation(*m, modulation);
+                            }
+                        }
+                        None => wrapped_phase_row(
+                            level,
+                            &raw[level.first_frame..],
+                            start,
+                            &mut s,
+                            &mut c,
+                            &mut plane[local.clone()],
+                            min_row,
+                        ),
+                    }
                 }
                 if let Some(texture_plane) = texture_band.first_mut() {
                     let out = &mut texture_plane[local];
@@ -566,9 +716,20 @@ const INTERMEDIATE_NAMES: [AxisNames; 2] = [
     },
 ];
 
+/// `current` lowered to `modulation` where that is weaker; NaN sticks (so the weakest over
+/// several levels does not depend on their order).
+#[inline]
+fn weaker_modulation(current: f32, modulation: f32) -> f32 {
+    if (modulation < current) | modulation.is_nan() {
+        modulation
+    } else {
+        current
+    }
+}
+
 /// Wrapped phase (rad, `[0, 2π)`, offset removed) of one level over one row; lowers
-/// `min_modulation` to this level's modulation where it is weaker (NaN sticks). `s` and `c`
-/// are scratch rows.
+/// `min_modulation` to this level's modulation where it is weaker (NaN sticks). `frames`
+/// start with the level's first frame; `s` and `c` are scratch rows.
 fn wrapped_phase_row(
     level: &Level,
     frames: &[&[f32]],
@@ -582,7 +743,7 @@ fn wrapped_phase_row(
     s.fill(0.0);
     c.fill(0.0);
     for (k, (&sin, &cos)) in level.sin.iter().zip(&level.cos).enumerate() {
-        let row = &frames[level.first_frame + k][start..start + w];
+        let row = &frames[k][start..start + w];
         for ((s, c), &v) in s.iter_mut().zip(c.iter_mut()).zip(row) {
             *s += v * sin;
             *c += v * cos;
@@ -597,11 +758,7 @@ fn wrapped_phase_row(
         .zip(&*c)
     {
         let modulation = scale * (s * s + c * c).sqrt();
-        *m = if (modulation < *m) | modulation.is_nan() {
-            modulation
-        } else {
-            *m
-        };
+        *m = weaker_modulation(*m, modulation);
         *t = wrap_turns(atan2_turns(-s, c) - offset) * std::f32::consts::TAU;
     }
 }
@@ -786,6 +943,76 @@ mod tests {
             f64::from(x)
         });
         assert!(err < 1e-3, "max error {err} px");
+    }
+
+    #[test]
+    fn early_levels_give_the_same_decode_bit_for_bit() {
+        let ps = PhaseShiftPattern::new(vec![
+            PhaseShiftAxis::new(Axis::Columns, 4, &[8.0, 1.0]),
+            PhaseShiftAxis::new(Axis::Rows, 3, &[1.0, 6.0]),
+        ]);
+        let p = pattern(96, 64, ps.clone());
+        // Uneven bias and gain, pseudo-random noise, a few NaN samples.
+        let frames: Vec<GrayF32> = identity_frames(&p, 0.0, 1.0)
+            .into_iter()
+            .enumerate()
+            .map(|(f, mut img)| {
+                for (i, v) in img.pixels_mut().enumerate() {
+                    let hash = (i as u32 ^ (f as u32).wrapping_mul(0x9E37_79B9))
+                        .wrapping_mul(0x85EB_CA6B)
+                        .rotate_left(13);
+                    let noise = (hash % 1000) as f32 / 1000.0 - 0.5;
+                    let gain = 0.2 + 0.6 * (i % 96) as f32 / 96.0;
+                    v[0] = 0.1 + gain * v[0] + 0.01 * noise;
+                    if i % 397 == 5 {
+                        v[0] = f32::NAN;
+                    }
+                }
+                img
+            })
+            .collect();
+        let groups = crate::decode::early_groups(&p);
+        // Every level but the one captured last: columns 8, 1 and rows 1 (frames 0..15).
+        assert_eq!(groups, vec![0..4, 4..8, 8..11]);
+        let opts = DecodeOptions::default();
+        let whole = decode(&p, &frames, &opts, &mut ()).unwrap();
+        let early: Vec<_> = groups
+            .iter()
+            .map(|g| crate::decode::decode_early(&p, g.clone(), &frames[g.clone()]).unwrap())
+            .collect();
+        let parts = crate::decode::decode_with_early(&p, &frames, early, &opts, &mut ()).unwrap();
+        let bits = |img: &GrayF32| img.as_raw().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert!(whole.report.valid_fraction > 0.5);
+        assert_eq!(whole.report, parts.report);
+        for (a, b) in [
+            (&whole.modulation, &parts.modulation),
+            (&whole.mask, &parts.mask),
+            (&whole.texture, &parts.texture),
+            (
+                whole.projector_x.as_ref().unwrap(),
+                parts.projector_x.as_ref().unwrap(),
+            ),
+            (
+                whole.projector_y.as_ref().unwrap(),
+                parts.projector_y.as_ref().unwrap(),
+            ),
+        ] {
+            assert_eq!(bits(a), bits(b));
+        }
+        assert_eq!(whole.intermediates.len(), parts.intermediates.len());
+        for (a, b) in whole.intermediates.iter().zip(&parts.intermediates) {
+            assert_eq!(a.name, b.name);
+            assert_eq!(bits(&a.image), bits(&b.image), "{}", a.name);
+        }
+        // A group that is not a level, and an early level of other frames' size, are refused.
+        assert!(crate::decode::decode_early(&p, 1..5, &frames[1..5]).is_err());
+        let small = pattern(48, 32, ps);
+        let small_frames = identity_frames(&small, 0.0, 1.0);
+        let wrong_size = crate::decode::decode_early(&small, 0..4, &small_frames[0..4]).unwrap();
+        assert!(
+            crate::decode::decode_with_early(&p, &frames, vec![wrong_size], &opts, &mut ())
+                .is_err()
+        );
     }
 
     #[test]
