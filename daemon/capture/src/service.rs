@@ -18,12 +18,14 @@ use crate::outputs::{
     CaptureOutput, FileTiming, FinishedFile, FrameWriters, OutputSet, StageClock, small_outputs,
     write_outputs,
 };
+use rig_fringe::decode::EarlyDecode;
 use rig_fringe::{GrayF32, PatternDescription, StageObserver};
 use rig_hal::{Camera, Clock, DeviceError, DeviceKind, Frame, MonoTime, Projector};
 use rig_recon::output::StageTiming;
-use rig_recon::{Reconstruction, Reconstructor};
+use rig_recon::{EarlyDecoder, Reconstruction, Reconstructor};
 use rig_store::{CaptureId, SessionId, StagedCapture, Store, SubjectId, Timestamp};
 use std::collections::VecDeque;
+use std::ops::Range;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, mpsc};
 use std::thread::JoinHandle;
@@ -424,9 +426,16 @@ impl CaptureService {
             .as_ref()
             .map(|p| slide_images(&p.pattern))
             .unwrap_or_default();
+        let early_decoder = config.reconstructor.early_decoder(&config.pattern);
+        let early_groups = early_decoder.groups();
+        let capture_reader = Arc::new(config.reader.clone());
         let worker = Worker {
             shared: shared.clone(),
             config,
+            early_decoder,
+            early_groups,
+            capture_reader,
+            early: Vec::new(),
             slides,
             preview_slides,
             preview: None,
@@ -603,6 +612,17 @@ struct Worker {
     /// Each kept frame converted to float on the rayon pool as soon as it is kept (while
     /// the next slides are shown and grabbed); taken by the reconstruction.
     float_frames: Vec<Option<mpsc::Receiver<Option<GrayF32>>>>,
+    /// The capture pattern's early decode: every group of frames but the last is decoded
+    /// as far as it can be on its own (a phase-shift level's wrapped phase) while the later
+    /// slides are shown and grabbed.
+    early_decoder: EarlyDecoder,
+    /// Its groups of frames (capture order).
+    early_groups: Vec<Range<usize>>,
+    /// The capture's frame-code reader, for the early decode threads.
+    capture_reader: Arc<FrameCodeReader>,
+    /// The early decodes of the capture in flight, one per group (its frames' range), taken
+    /// by the reconstruction.
+    early: Vec<(Range<usize>, mpsc::Receiver<EarlyResult>)>,
     last_frame: Option<Frame>,
     reconstruction: Option<(
         rig_recon::Reconstruction,
@@ -620,6 +640,15 @@ struct Worker {
     camera_binning: u32,
     /// The preview grabs binned (cleared if the camera refuses its binned mode).
     preview_binned: bool,
+}
+
+/// What an early decode thread hands back: its group's frames (converted, the band masked;
+/// `None` where one was missing) and its part of the decode (`None` if it could not be done:
+/// the reconstruction then does it).
+struct EarlyResult {
+    group: Range<usize>,
+    frames: Vec<Option<GrayF32>>,
+    part: Option<EarlyDecode>,
 }
 
 /// Where a capture's time goes before the reconstruction: summed over its slides (and
@@ -779,6 +808,7 @@ impl Worker {
         self.preview = None;
         self.frames.clear();
         self.float_frames.clear();
+        self.early.clear();
         self.last_frame = None;
         self.shared.previewing.store(false, Ordering::SeqCst);
     }
@@ -817,6 +847,7 @@ impl Worker {
         self.staged = Some(staged);
         self.frames = vec![None; self.config.machine.slide_count];
         self.float_frames = (0..self.config.machine.slide_count).map(|_| None).collect();
+        self.early.clear();
         self.capture = Some((capture, id.clone(), started));
         self.device_times = DeviceTimes::default();
         let _ = reply.send(Ok(id));
@@ -841,6 +872,7 @@ impl Worker {
         self.written.clear();
         self.frames.clear();
         self.float_frames.clear();
+        self.early.clear();
         self.last_frame = None;
         self.reconstruction = None;
         if let Some(staged) = self.staged.take() {
@@ -949,6 +981,9 @@ impl Worker {
                 Err(e) => device_failed(&e),
             }),
             Action::KeepFrame { step } => {
+                // A step kept again invalidates the early decode that used its old frame (the
+                // reconstruction then converts that group's frames itself).
+                self.early.retain(|(group, _)| !group.contains(&step));
                 if let Some(slot) = self.frames.get_mut(step) {
                     *slot = self.last_frame.take();
                     if let (Some(frame), Some(float)) =
@@ -974,6 +1009,9 @@ impl Worker {
                         );
                     }
                 }
+                if self.preview.is_none() {
+                    self.start_early_decode(step);
+                }
                 None
             }
             Action::Blank => {
@@ -987,6 +1025,7 @@ impl Worker {
             Action::Discard => {
                 self.frames.iter_mut().for_each(|f| *f = None);
                 self.float_frames.iter_mut().for_each(|f| *f = None);
+                self.early.clear();
                 self.frame_writers.clear();
                 self.written.clear();
                 self.reconstruction = None;
@@ -1009,14 +1048,83 @@ impl Worker {
         grabbed
     }
 
+    /// Starts the early decode of the group of frames that `step` completes, if any, on a
+    /// thread of its own: it takes the group's float conversions, masks their band and
+    /// decodes them as far as they go on their own.
+    fn start_early_decode(&mut self, step: usize) {
+        let Some(group) = self
+            .early_groups
+            .iter()
+            .find(|g| g.end == step + 1)
+            .cloned()
+        else {
+            return;
+        };
+        let Some(slots) = self.float_frames.get_mut(group.clone()) else {
+            return;
+        };
+        // A missing conversion leaves the group to the reconstruction.
+        let Some(conversions) = slots
+            .iter_mut()
+            .map(Option::take)
+            .collect::<Option<Vec<_>>>()
+        else {
+            return;
+        };
+        let (decoder, reader) = (self.early_decoder.clone(), self.capture_reader.clone());
+        let group_steps = group.clone();
+        let (done, result) = mpsc::sync_channel(1);
+        let spawned = std::thread::Builder::new()
+            .name("rigd-early-decode".into())
+            .spawn(move || {
+                let frames: Vec<Option<GrayF32>> = conversions
+                    .into_iter()
+                    .map(|conversion| {
+                        let mut image = conversion.recv().ok().flatten()?;
+                        reader.mask_band(&mut image);
+                        Some(image)
+                    })
+                    .collect();
+                let all: Option<Vec<GrayF32>> = frames.iter().cloned().collect();
+                let part = all.and_then(|all| decoder.decode(group.clone(), &all).ok());
+                // The capture may be gone (discarded) by now: nobody waits then.
+                let _ = done.send(EarlyResult {
+                    group,
+                    frames,
+                    part,
+                });
+            });
+        // Without the thread the reconstruction converts the group's frames itself.
+        if spawned.is_ok() {
+            self.early.push((group_steps, result));
+        }
+    }
+
     fn reconstruct(&mut self) -> Input {
         let mut clock = StageClock::new(self.shared.clock.as_ref());
-        // The frames in float, converted in the background as they were kept (waiting for
-        // the last ones), the frame-code band masked out.
+        // The early decodes' frames and parts (waiting for them).
+        let mut prepared: Vec<Option<GrayF32>> = vec![None; self.frames.len()];
+        let mut early_parts = Vec::new();
+        for (_, job) in std::mem::take(&mut self.early) {
+            if let Ok(result) = job.recv() {
+                for (i, frame) in result.group.zip(result.frames) {
+                    if let Some(slot) = prepared.get_mut(i) {
+                        *slot = frame;
+                    }
+                }
+                early_parts.extend(result.part);
+            }
+        }
+        // The other frames in float, converted in the background as they were kept
+        // (waiting for the last ones), the frame-code band masked out.
         let mut float_frames = std::mem::take(&mut self.float_frames);
         let reader = self.reader();
         let mut images = Vec::with_capacity(self.frames.len());
         for (i, frame) in self.frames.iter().enumerate() {
+            if let Some(image) = prepared.get_mut(i).and_then(Option::take) {
+                images.push(image);
+                continue;
+            }
             let converted = match float_frames.get_mut(i).and_then(Option::take) {
                 Some(pending) => pending.recv().ok().flatten(),
                 None => frame.as_ref().and_then(Frame::to_gray_f32),
@@ -1045,7 +1153,12 @@ impl Worker {
             };
         }
         let reconstructor = &self.config.reconstructor;
-        let depth = match reconstructor.depth_map(&self.config.pattern, &images, &mut clock) {
+        let depth = match reconstructor.depth_map_with_early(
+            &self.config.pattern,
+            &images,
+            early_parts,
+            &mut clock,
+        ) {
             Ok(depth) => depth,
             Err(e) => return Input::ReconstructFailed(error_chain(&e)),
         };

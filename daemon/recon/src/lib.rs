@@ -24,5 +24,6 @@ pub use fill::{FillOptions, FillReport, fill_small_holes};
 pub use linearise::FrameLineariser;
 pub use mesh::{Mesh, MeshError, MeshOptions, MeshReport, build_mesh};
 pub use pipeline::{
-    DepthMap, ReconError, ReconOptions, ReconReport, Reconstruction, Reconstructor, reconstruct,
+    DepthMap, EarlyDecoder, ReconError, ReconOptions, ReconReport, Reconstruction, Reconstructor,
+    reconstruct,
 };

@@ -14,10 +14,11 @@ use crate::mesh::{Mesh, MeshError, MeshOptions, MeshReport, build_mesh};
 use rig_calibration::{
     Calibration, ResponseCurve, TriangulationError, Triangulator, normals_from_points,
 };
+use rig_fringe::decode::EarlyDecode;
 use rig_fringe::{
     DecodeError, DecodeOptions, DecodeReport, Decoded, GrayF32, PatternDescription, StageObserver,
-    decode,
 };
+use std::sync::Arc;
 
 /// All knobs of the pipeline.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -155,8 +156,42 @@ pub enum ReconError {
 #[derive(Debug, Clone)]
 pub struct Reconstructor {
     triangulator: Triangulator,
-    lineariser: Option<FrameLineariser>,
+    lineariser: Option<Arc<FrameLineariser>>,
     options: ReconOptions,
+}
+
+/// The part of a depth map's decode that can run while a capture's later frames are still
+/// being grabbed ([`rig_fringe::decode::early_groups`]), for one pattern: `Send + 'static`,
+/// so a capture loop can run it on its own thread as each group of frames comes in.
+#[derive(Debug, Clone)]
+pub struct EarlyDecoder {
+    pattern: PatternDescription,
+    lineariser: Option<Arc<FrameLineariser>>,
+}
+
+impl EarlyDecoder {
+    /// The groups of frames (capture order) that can be decoded early, ordered by their last
+    /// frame.
+    pub fn groups(&self) -> Vec<std::ops::Range<usize>> {
+        rig_fringe::decode::early_groups(&self.pattern)
+    }
+
+    /// The early part of the decode of `group`'s frames (as given to
+    /// [`Reconstructor::depth_map_with_early`]: linearised here like there).
+    pub fn decode(
+        &self,
+        group: std::ops::Range<usize>,
+        frames: &[GrayF32],
+    ) -> Result<EarlyDecode, ReconError> {
+        let decoded = match &self.lineariser {
+            Some(lineariser) => {
+                let linear: Vec<GrayF32> = frames.iter().map(|f| lineariser.frame(f)).collect();
+                rig_fringe::decode::decode_early(&self.pattern, group, &linear)
+            }
+            None => rig_fringe::decode::decode_early(&self.pattern, group, frames),
+        };
+        Ok(decoded?)
+    }
 }
 
 impl Reconstructor {
@@ -176,7 +211,10 @@ impl Reconstructor {
     pub fn from_triangulator(triangulator: Triangulator, options: ReconOptions) -> Self {
         Self {
             triangulator,
-            lineariser: options.linearise_with.as_ref().map(FrameLineariser::new),
+            lineariser: options
+                .linearise_with
+                .as_ref()
+                .map(|curve| Arc::new(FrameLineariser::new(curve))),
             options,
         }
     }
@@ -211,6 +249,26 @@ impl Reconstructor {
         frames: &[GrayF32],
         observer: &mut dyn StageObserver,
     ) -> Result<DepthMap, ReconError> {
+        self.depth_map_with_early(pattern, frames, Vec::new(), observer)
+    }
+
+    /// The early decoder of `pattern` with this reconstruction's frame preparation.
+    pub fn early_decoder(&self, pattern: &PatternDescription) -> EarlyDecoder {
+        EarlyDecoder {
+            pattern: pattern.clone(),
+            lineariser: self.lineariser.clone(),
+        }
+    }
+
+    /// [`depth_map`](Self::depth_map), with the parts of the decode in `early` (from
+    /// [`EarlyDecoder::decode`] of these same frames) taken as they are: the same depth map.
+    pub fn depth_map_with_early(
+        &self,
+        pattern: &PatternDescription,
+        frames: &[GrayF32],
+        early: Vec<EarlyDecode>,
+        observer: &mut dyn StageObserver,
+    ) -> Result<DepthMap, ReconError> {
         let (cal_w, cal_h) = self.triangulator.camera_size();
         if let Some(first) = frames.first() {
             let (frame_w, frame_h) = first.dimensions();
@@ -228,9 +286,10 @@ impl Reconstructor {
             observer.stage_done("linearise");
             out
         });
-        let decoded = decode(
+        let decoded = rig_fringe::decode::decode_with_early(
             pattern,
             linearised.as_deref().unwrap_or(frames),
+            early,
             &self.options.decode,
             observer,
         )?;
