@@ -183,7 +183,7 @@ fn face_figures() -> Figures {
 }
 
 /// The issue's face targets that are met: median |Δz| ≤ 0.15 mm and RMS ≤ 0.6 mm over the
-/// reconstructed both-see pixels. Measured: 0.074 mm and 0.329 mm.
+/// reconstructed both-see pixels. Measured: 0.076 mm and 0.342 mm.
 #[test]
 fn face_median_and_rms_meet_the_issue_targets() {
     let f = face_figures();
@@ -196,7 +196,7 @@ fn face_median_and_rms_meet_the_issue_targets() {
 }
 
 /// The issue's face gross-error target: ≤ 0.5 % of the reconstructed both-see pixels off by
-/// more than 2 mm. Measured: 0.288 % (σ 0 DN 0.278 %, σ 5 DN 0.179 %).
+/// more than 2 mm. Measured: 0.340 % (σ 0 DN 0.327 %, σ 5 DN 0.212 %).
 #[test]
 fn face_gross_errors_meet_the_issue_target() {
     let f = face_figures();
@@ -209,7 +209,7 @@ fn face_gross_errors_meet_the_issue_target() {
 
 /// The issue's face coverage target, not met yet: ≥ 97 % of both-see pixels reconstructed.
 #[test]
-#[ignore = "target not met yet: face σ 2 DN coverage 76.47 % of both-see (gross 0.288 %, median 0.074 mm and RMS 0.329 mm are met)"]
+#[ignore = "target not met yet: face σ 2 DN coverage 78.19 % of both-see (gross 0.340 %, median 0.076 mm and RMS 0.342 mm are met)"]
 fn face_coverage_meets_the_issue_target() {
     let f = face_figures();
     assert!(
@@ -254,8 +254,9 @@ fn plane_rms_within_0_15_mm_and_no_gross_errors() {
 /// The issue sets no coverage target for the sphere, only that its limb, where the fringes
 /// compress (camera-grazing) or stretch and dim (projector-grazing), is masked rather than
 /// decoded wrong. What the principled masks keep (modulation, fit error, predicted phase σ ≤
-/// 0.14 rad, i.e. a 2 mm error a > 4σ event): measured 83.49 % of both-see, RMS 0.142 mm, no
-/// pixel off by > 2 mm; the test asks for ≥ 80 %.
+/// 0.14 rad, i.e. a 2 mm error a > 4σ event; then the re-admission after unwrapping):
+/// measured 84.73 % of both-see, RMS 0.148 mm, no pixel off by > 2 mm; the test asks for
+/// ≥ 80 %.
 #[test]
 fn sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
     check_rms_within_0_15_mm_and_no_gross_errors("sphere", Scene::default_sphere(), 0.80);

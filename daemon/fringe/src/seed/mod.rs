@@ -15,11 +15,14 @@
 //! 6. [`residues`]: 2×2-loop residues and greedy Goldstein branch cuts;
 //! 7. [`unwrap`]: flood fill (breadth-first or quality-guided) outwards from the band seeds,
 //!    never across a cut; pixels no seed reaches are masked (their 2π offset is unknown);
+//!    then [`readmit`]: masked pixels whose own phase continues the plane of their unwrapped
+//!    neighbourhood are added, ring by ring;
 //! 8. projector column `x' = Φ λ / 2π` (`cos(2πx/λ)` has phase 0 at column 0).
 //!
 //! [`filter`] holds the image planes and the separable low-pass the Gabor filters are made of.
 //! Masked pixels (no fringe, too little support, a poor local fit, implausible local
-//! frequency, unreachable by unwrapping) are NaN in `projector_x` and 0 in `mask`.
+//! frequency, a predicted phase error ([`confidence`]) too large, unreachable by unwrapping)
+//! are NaN in `projector_x` and 0 in `mask`.
 
 pub mod band;
 pub mod confidence;
@@ -28,6 +31,7 @@ pub mod filter;
 pub mod frequency;
 pub mod gabor;
 pub mod marker;
+pub mod readmit;
 pub mod residues;
 pub mod unwrap;
 
@@ -104,6 +108,17 @@ pub struct SeedTuning {
     /// the pixels whose bias cannot be measured). At 0.045 rad the sphere measured 0.130 mm
     /// but the face at σ 5 DN kept 42.9 % instead of 71.4 %; at 0.06, 69.0 %.
     pub max_phase_sigma: f32,
+    /// Re-admission after unwrapping ([`readmit`]) of pixels with a fitted phase that the
+    /// masks refused but whose phase continues the plane of their unwrapped neighbourhood
+    /// (`None` = off). Default: 9×9 window, ≥ 40 unwrapped neighbours, the neighbourhood a
+    /// plane within 0.05 rad RMS (≈ 0.18 mm), the pixel within 0.1 rad (≈ 0.36 mm) of it, 10
+    /// rings. Measured (face σ 2 DN, coverage / RMS / gross): off 76.47 % / 0.329 mm /
+    /// 0.288 %; 3×3 rings of a 7×7 window (≥ 24) 77.17 / 0.335 / 0.315; 10 rings of 7×7
+    /// 78.21 / 0.346 / 0.360; default 78.19 / 0.342 / 0.340 (sphere RMS 0.142 → 0.148 mm, no
+    /// gross); one ring with ≥ 12 neighbours and 0.1 rad plane RMS 78.74 / 0.360 / 0.430 but
+    /// sphere 0.159 mm; candidates limited to fit error ≤ 1.0, ≥ 12 neighbours, 3 rings:
+    /// 81.7 % but 0.70 % gross (the biased pixels at occlusions agree with a loose plane).
+    pub readmission: Option<readmit::Readmission>,
     /// Iterations of the band-model refit after unwrapping ([`band`]: the added marker band's
     /// half amplitude and offset modelled instead of masked; 0 = off).
     pub band_refit_iterations: usize,
@@ -123,6 +138,13 @@ impl Default for SeedTuning {
             local_frequency_range: (0.3, 2.5),
             max_phase_step_y: 1.0,
             max_phase_sigma: 0.14,
+            readmission: Some(readmit::Readmission {
+                radius: 4,
+                min_neighbours: 40,
+                max_plane_rms: 0.05,
+                tolerance: 0.1,
+                passes: 10,
+            }),
             band_refit_iterations: 2,
         }
     }
@@ -144,6 +166,7 @@ impl SeedTuning {
             local_frequency_range: (f32::NEG_INFINITY, f32::INFINITY),
             max_phase_step_y: f32::INFINITY,
             max_phase_sigma: f32::INFINITY,
+            readmission: None,
             band_refit_iterations: 0,
         }
     }
@@ -433,6 +456,15 @@ pub fn decode_tuned(
     );
     let mut absolute = unwrapped.phase.data.clone();
     observer.stage_done("unwrap");
+    // Masked pixels whose own phase continues the unwrapped surface around them.
+    if let Some(params) = tuning.readmission {
+        let candidate: Vec<bool> = (0..n)
+            .into_par_iter()
+            .map(|i| signal[i] && phase.data[i].is_finite())
+            .collect();
+        readmit::readmit_consistent_pixels(&mut absolute, &phase.data, &candidate, w, params);
+    }
+    observer.stage_done("readmit");
     let reached: Vec<bool> = absolute.iter().map(|p| p.is_finite()).collect();
     let fraction: Vec<f32> = absolute
         .par_iter()

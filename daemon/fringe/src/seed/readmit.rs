@@ -1,0 +1,224 @@
+//! Re-admission after unwrapping: masked pixels whose own wrapped phase agrees with the
+//! unwrapped phase of their neighbourhood.
+//!
+//! The masks before unwrapping (fit error, local frequency, phase steps, predicted phase σ)
+//! must be strict, because a pixel let in there can carry the unwrapping across an occlusion
+//! and put a whole region periods off. After unwrapping the question is a different one: does
+//! this pixel's measured phase continue the surface around it? A least-squares plane
+//! `Φ = α + βx + γy` through the unwrapped pixels of a `(2r+1)²` window predicts `Φ̂`; the
+//! pixel is admitted with `Φ = Φ̂ + wrap(φ − Φ̂)` (its own measurement, the plane only chooses
+//! the period) when the neighbourhood is a plane (residual RMS within a limit), the pixel's
+//! phase lies within a tolerance of it, and enough neighbours support it. Rings are added in
+//! passes, each deciding from the previous pass's state (order-independent). Admitted pixels
+//! support the planes of later rings only: they never carry the flood-fill unwrapping, so
+//! nothing beyond `passes × radius` px of the unwrapped region is reached through them, and
+//! every ring is held to the same plane test.
+
+use super::gabor::wrap;
+use rayon::prelude::*;
+
+/// Parameters of [`readmit_consistent_pixels`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Readmission {
+    /// Half-size of the neighbourhood window (px).
+    pub radius: usize,
+    /// Fewest unwrapped neighbours the plane is fitted to.
+    pub min_neighbours: usize,
+    /// Largest residual RMS of the neighbourhood's plane (rad).
+    pub max_plane_rms: f32,
+    /// Largest |wrap(φ − Φ̂)| (rad).
+    pub tolerance: f32,
+    /// Passes (rings outward from the unwrapped region).
+    pub passes: usize,
+}
+
+/// Re-admits `candidate` pixels not yet in `absolute` (NaN = not unwrapped) whose wrapped
+/// `phase` agrees with the plane of their unwrapped neighbours (module docs); neighbours
+/// admitted by an earlier pass count from the next pass on, but only the original unwrapped
+/// pixels (`absolute` on entry) and earlier admissions, never the same pass's. Returns how
+/// many pixels were admitted.
+pub fn readmit_consistent_pixels(
+    absolute: &mut [f32],
+    phase: &[f32],
+    candidate: &[bool],
+    width: usize,
+    params: Readmission,
+) -> usize {
+    let n = absolute.len();
+    if width == 0 || n == 0 {
+        return 0;
+    }
+    let height = n / width;
+    let r = params.radius as isize;
+    let mut admitted = 0;
+    for _ in 0..params.passes {
+        let current: &[f32] = absolute;
+        let updates: Vec<(usize, f32)> = (0..n)
+            .into_par_iter()
+            .filter(|&i| candidate[i] && current[i].is_nan() && phase[i].is_finite())
+            .filter_map(|i| {
+                let (x, y) = ((i % width) as isize, (i / width) as isize);
+                // Plane fit in coordinates relative to the pixel: normal equations of
+                // [1, dx, dy].
+                let mut m = [0.0f64; 6]; // Σ1 Σdx Σdy Σdx² Σdxdy Σdy²
+                let mut v = [0.0f64; 3]; // ΣΦ ΣΦdx ΣΦdy
+                let mut samples: Vec<(f64, f64, f64)> = Vec::new();
+                for dy in -r..=r {
+                    let yy = y + dy;
+                    if yy < 0 || yy >= height as isize {
+                        continue;
+                    }
+                    for dx in -r..=r {
+                        let xx = x + dx;
+                        if xx < 0 || xx >= width as isize {
+                            continue;
+                        }
+                        let p = current[yy as usize * width + xx as usize];
+                        if !p.is_finite() {
+                            continue;
+                        }
+                        let (fx, fy, fp) = (dx as f64, dy as f64, f64::from(p));
+                        m[0] += 1.0;
+                        m[1] += fx;
+                        m[2] += fy;
+                        m[3] += fx * fx;
+                        m[4] += fx * fy;
+                        m[5] += fy * fy;
+                        v[0] += fp;
+                        v[1] += fp * fx;
+                        v[2] += fp * fy;
+                        samples.push((fx, fy, fp));
+                    }
+                }
+                if samples.len() < params.min_neighbours {
+                    return None;
+                }
+                let [a, b, c, d, e, f] = m;
+                // Symmetric [[a, b, c], [b, d, e], [c, e, f]]: Cramer's rule.
+                let co00 = d * f - e * e;
+                let co01 = c * e - b * f;
+                let co02 = b * e - c * d;
+                let det = a * co00 + b * co01 + c * co02;
+                if det.abs() < 1e-9 * a * a * a {
+                    return None;
+                }
+                let co11 = a * f - c * c;
+                let co12 = b * c - a * e;
+                let co22 = a * d - b * b;
+                let alpha = (co00 * v[0] + co01 * v[1] + co02 * v[2]) / det;
+                let beta = (co01 * v[0] + co11 * v[1] + co12 * v[2]) / det;
+                let gamma = (co02 * v[0] + co12 * v[1] + co22 * v[2]) / det;
+                let rss: f64 = samples
+                    .iter()
+                    .map(|&(fx, fy, fp)| (fp - alpha - beta * fx - gamma * fy).powi(2))
+                    .sum();
+                let rms = (rss / samples.len() as f64).sqrt();
+                if rms > f64::from(params.max_plane_rms) {
+                    return None;
+                }
+                let predicted = alpha as f32;
+                let d = wrap(phase[i] - wrap(predicted));
+                (d.abs() <= params.tolerance).then_some((i, predicted + d))
+            })
+            .collect();
+        if updates.is_empty() {
+            break;
+        }
+        admitted += updates.len();
+        for (i, p) in updates {
+            absolute[i] = p;
+        }
+    }
+    admitted
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PARAMS: Readmission = Readmission {
+        radius: 3,
+        min_neighbours: 12,
+        max_plane_rms: 0.1,
+        tolerance: 0.3,
+        passes: 3,
+    };
+
+    /// A phase ramp `Φ = 0.3x + 0.05y`, wrapped.
+    fn ramp(w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
+        let abs: Vec<f32> = (0..w * h)
+            .map(|i| 0.3 * (i % w) as f32 + 0.05 * (i / w) as f32)
+            .collect();
+        let wrapped = abs.iter().map(|&p| wrap(p)).collect();
+        (abs, wrapped)
+    }
+
+    #[test]
+    fn consistent_pixels_are_readmitted_with_the_right_period() {
+        let (w, h) = (30, 20);
+        let (truth, wrapped) = ramp(w, h);
+        // Unwrapped on the left half only; the right half is candidate.
+        let mut absolute: Vec<f32> = (0..w * h)
+            .map(|i| if i % w < 15 { truth[i] } else { f32::NAN })
+            .collect();
+        let candidate = vec![true; w * h];
+        let n = readmit_consistent_pixels(&mut absolute, &wrapped, &candidate, w, PARAMS);
+        assert!(n >= h, "{n} admitted");
+        for i in 0..w * h {
+            if absolute[i].is_finite() {
+                // Tolerance 1e-3 rad (f32 rounding of the plane and the wrap).
+                assert!((absolute[i] - truth[i]).abs() < 1e-3, "pixel {i}");
+            }
+            // Column 15 is reached in the first pass; no pass reaches farther than the
+            // window's radius.
+            assert_eq!(i % w == 15, i % w == 15 && absolute[i].is_finite());
+            assert!(i % w < 15 + 3 * PARAMS.radius || absolute[i].is_nan());
+        }
+    }
+
+    #[test]
+    fn inconsistent_or_non_candidate_pixels_stay_masked() {
+        let (w, h) = (30, 20);
+        let (truth, mut wrapped) = ramp(w, h);
+        let mut absolute: Vec<f32> = (0..w * h)
+            .map(|i| if i % w < 15 { truth[i] } else { f32::NAN })
+            .collect();
+        // Column 15 biased by 0.5 rad (beyond the tolerance); column 16 not a candidate.
+        for y in 0..h {
+            wrapped[y * w + 15] = wrap(wrapped[y * w + 15] + 0.5);
+        }
+        let candidate: Vec<bool> = (0..w * h).map(|i| i % w != 16).collect();
+        let n = readmit_consistent_pixels(&mut absolute, &wrapped, &candidate, w, PARAMS);
+        assert_eq!(n, 0);
+        assert!((0..w * h).all(|i| (i % w < 15) == absolute[i].is_finite()));
+    }
+
+    #[test]
+    fn a_neighbourhood_that_is_not_a_plane_admits_nothing() {
+        let (w, h) = (30, 20);
+        let (truth, wrapped) = ramp(w, h);
+        // Unwrapped left half with a whole-period step at row 10 (an occlusion).
+        let mut absolute: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let step = if i / w >= 10 {
+                    std::f32::consts::TAU
+                } else {
+                    0.0
+                };
+                if i % w < 15 {
+                    truth[i] + step
+                } else {
+                    f32::NAN
+                }
+            })
+            .collect();
+        let candidate = vec![true; w * h];
+        readmit_consistent_pixels(&mut absolute, &wrapped, &candidate, w, PARAMS);
+        for y in 7..13 {
+            assert!(
+                absolute[y * w + 15].is_nan(),
+                "row {y} admitted across the step"
+            );
+        }
+    }
+}
