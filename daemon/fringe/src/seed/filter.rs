@@ -88,7 +88,12 @@ impl Rect {
     /// Image index (image `image_width` columns wide) of the rectangle's row-major sample `k`.
     #[inline]
     pub fn image_index(&self, k: usize, image_width: usize) -> usize {
-        (self.y0 + k / self.width) * image_width + self.x0 + k % self.width
+        if self.width == image_width {
+            // Whole rows: the same index without a division per pixel.
+            self.y0 * image_width + self.x0 + k
+        } else {
+            (self.y0 + k / self.width) * image_width + self.x0 + k % self.width
+        }
     }
 
     /// The rectangle grown by `margin` on every side, clipped to a `width × height` image.

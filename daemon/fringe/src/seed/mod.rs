@@ -688,11 +688,18 @@ fn refit_band(
     let (mx, my) = (period_px + 2 * reach(fit_window.x), 2 * reach(fit_window.y));
     let (x0, x1) = (x0.saturating_sub(mx), (x1 + mx).min(w - 1));
     let (y0, y1) = (y0.saturating_sub(my), (y1 + my).min(h - 1));
-    let in_box = |i: usize| (x0..=x1).contains(&(i % w)) && (y0..=y1).contains(&(i / w));
-    let candidate: Vec<bool> = (0..n)
-        .into_par_iter()
-        .map(|i| in_box(i) && signal[i] && first.phase.data[i].is_finite())
-        .collect();
+    // Row by row (no division per pixel): only the box's rows and columns can be candidates.
+    let mut candidate = vec![false; n];
+    candidate[y0 * w..(y1 + 1) * w]
+        .par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(k, row)| {
+            let start = (y0 + k) * w;
+            for (x, c) in row.iter_mut().enumerate().take(x1 + 1).skip(x0) {
+                let i = start + x;
+                *c = signal[i] && first.phase.data[i].is_finite();
+            }
+        });
     let no_cuts = vec![false; n];
     let provisional = unwrap::unwrap_from_seeds(&first.phase, &candidate, &no_cuts, seeds, None);
     let fraction: Vec<f32> = provisional
