@@ -7,7 +7,13 @@
 //! Before the criterion runs it prints a per-stage table of wall-clock and process CPU time
 //! (all threads, `CLOCK_PROCESS_CPUTIME_ID`), medians over [`CPU_REPORT_RUNS`] decodes, on the
 //! default rayon pool (both cores) and on a one-thread pool; the machine is shared, so read
-//! the wall times beside the load average it prints.
+//! the wall times beside the load average it prints. `SEED_STAGES_ONLY=1` prints only that
+//! table; `RAYON_NUM_THREADS=1` makes the criterion runs one-threaded too.
+//!
+//! The figure is decode + triangulation; triangulation lives in `rig-recon`, which
+//! depends on this crate, so it is not timed here: `seed_accuracy_table` (rig-tests) prints
+//! the face's decode and triangulation medians side by side. Measured figures and what
+//! changed them: docs/NOTES.md (top, seed decode).
 
 use criterion::{Criterion, criterion_group};
 use rig_fringe::seed::filter::{LowPass, Plane};
