@@ -1,7 +1,8 @@
 //! Figures: wall and CPU time (all threads) of each reconstruction stage as the daemon runs
 //! them (phase-shift booth pattern, simulated face at 1280×1024, column table), plus the
-//! GLB encoding, median over `RECON_STAGE_RUNS` (default 9) runs. Prints, asserts nothing
-//! about time:
+//! GLB encoding, then the depth map again the daemon's way (the early levels, decoded while
+//! the later frames are grabbed, then the rest), median over `RECON_STAGE_RUNS` (default 9)
+//! runs. Prints, asserts nothing about time:
 //! `cargo test --release -p rig-recon --test stage_times -- --ignored --nocapture`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed setup is a failed run
 
@@ -94,10 +95,28 @@ fn reconstruction_stage_times() {
         let texture = rig_recon::export::texture_png(&rec.decoded.texture).unwrap();
         stages.stage_done("texture_png");
         let pieces = rig_recon::export::gltf::glb_pieces(&rec.mesh, &texture).unwrap();
-        let mut glb = Vec::with_capacity(pieces.len());
-        rig_recon::export::gltf::write_glb(&rec.mesh, &texture, &mut glb).unwrap();
-        stages.stage_done("glb (into memory)");
-        std::hint::black_box(&glb);
+        stages.stage_done("glb pieces");
+        // What the daemon then hashes and writes (SHA-256 here, on one thread).
+        let mut hasher = <sha2::Sha256 as sha2::Digest>::new();
+        for piece in pieces.pieces() {
+            sha2::Digest::update(&mut hasher, piece);
+        }
+        std::hint::black_box(sha2::Digest::finalize(hasher));
+        stages.stage_done("glb sha256");
+        // The daemon's way: every level but the last decoded while the later frames are
+        // grabbed, then the depth map from the rest (the same, bit for bit).
+        let early_decoder = reconstructor.early_decoder(&pattern);
+        let early: Vec<_> = early_decoder
+            .groups()
+            .into_iter()
+            .map(|g| early_decoder.decode(g.clone(), &frames[g]).unwrap())
+            .collect();
+        stages.stage_done("early levels (grabs)");
+        let with_early = reconstructor
+            .depth_map_with_early(&pattern, &frames, early, &mut stages)
+            .unwrap();
+        let bits = |img: &GrayF32| img.as_raw().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&with_early.depth_mm), bits(&rec.depth_mm));
         all.push(stages.done);
     }
     all.remove(0); // warm-up

@@ -88,12 +88,14 @@ impl PositionQuantization {
         }
     }
 
-    /// The codes of `position_mm`.
+    /// The codes of `position_mm` (the nearest).
     pub fn quantize(&self, position_mm: [f32; 3]) -> [u16; 3] {
         let scale = U16_TOP / f64::from(self.extent_mm);
-        // `as` saturates (and maps NaN to 0): codes stay in 0..=65535.
+        // Rounded by adding ½ and truncating (no call to `round` per component: these run
+        // over every vertex on the trigger-to-stored path); `as` saturates and maps NaN to 0,
+        // so codes stay in 0..=65535 and a position below the box gives 0.
         std::array::from_fn(|k| {
-            ((f64::from(position_mm[k]) - f64::from(self.origin_mm[k])) * scale).round() as u16
+            ((f64::from(position_mm[k]) - f64::from(self.origin_mm[k])) * scale + 0.5) as u16
         })
     }
 
@@ -111,62 +113,63 @@ pub fn position_error_bound_mm(extent_mm: f32) -> f64 {
     f64::from(extent_mm) / (2.0 * U16_TOP)
 }
 
-/// A unit vector's `i8` normalised codes (`round(127 · v)`; NaN → 0).
+/// A unit vector's `i8` normalised codes (`127 · v` rounded half away from zero by adding
+/// ±½ and truncating; NaN → 0).
 fn quantize_normal(n: [f32; 3]) -> [i8; 3] {
-    n.map(|v| (v.clamp(-1.0, 1.0) * 127.0).round() as i8)
+    n.map(|v| {
+        let scaled = v.clamp(-1.0, 1.0) * 127.0;
+        (scaled + 0.5f32.copysign(scaled)) as i8
+    })
 }
 
-/// A texture coordinate's `u16` normalised codes (`round(65535 · t)`, clamped to `[0, 1]`).
+/// A texture coordinate's `u16` normalised codes (`65535 · t` rounded, `t` clamped to
+/// `[0, 1]`).
 fn quantize_texcoord(t: [f32; 2]) -> [u16; 2] {
-    t.map(|v| (f64::from(v.clamp(0.0, 1.0)) * U16_TOP).round() as u16)
+    t.map(|v| (f64::from(v.clamp(0.0, 1.0)) * U16_TOP + 0.5) as u16)
 }
 
 /// Vertices per parallel work item of the quantisation.
 const QUANTIZE_CHUNK: usize = 1 << 14;
 
-/// `values` encoded by `encode` into `stride` bytes each (little-endian), in parallel.
-fn encode_vertices<T: Sync>(
+/// `values` encoded by `encode` into `S` bytes each (little-endian), in parallel.
+fn encode_vertices<T: Sync, const S: usize>(
     values: &[T],
-    stride: usize,
-    encode: impl Fn(&T, &mut [u8]) + Sync,
+    encode: impl Fn(&T) -> [u8; S] + Sync,
 ) -> Vec<u8> {
-    let mut bytes = vec![0u8; stride * values.len()];
+    let mut bytes = vec![0u8; S * values.len()];
     bytes
-        .par_chunks_mut(stride * QUANTIZE_CHUNK)
+        .par_chunks_mut(S * QUANTIZE_CHUNK)
         .zip(values.par_chunks(QUANTIZE_CHUNK))
         .for_each(|(out, values)| {
-            for (out, v) in out.chunks_exact_mut(stride).zip(values) {
-                encode(v, out);
+            for (out, v) in out.chunks_exact_mut(S).zip(values) {
+                out.copy_from_slice(&encode(v));
             }
         });
     bytes
 }
 
 /// Positions as `u16 × 3` codes plus 2 bytes of padding (vertex attributes are 4-byte
-/// aligned), with the smallest and largest code per axis.
+/// aligned).
 fn position_bytes(positions_mm: &[[f32; 3]], q: &PositionQuantization) -> Vec<u8> {
-    encode_vertices(positions_mm, 8, |p, out| {
-        for (k, code) in q.quantize(*p).into_iter().enumerate() {
-            out[2 * k..2 * k + 2].copy_from_slice(&code.to_le_bytes());
-        }
+    encode_vertices(positions_mm, |p| {
+        let [x, y, z] = q.quantize(*p).map(u16::to_le_bytes);
+        [x[0], x[1], y[0], y[1], z[0], z[1], 0, 0]
     })
 }
 
 /// Normals as `i8 × 3` codes plus 1 byte of padding.
 fn normal_bytes(normals: &[[f32; 3]]) -> Vec<u8> {
-    encode_vertices(normals, 4, |n, out| {
-        for (k, code) in quantize_normal(*n).into_iter().enumerate() {
-            out[k] = code.to_le_bytes()[0];
-        }
+    encode_vertices(normals, |n| {
+        let [x, y, z] = quantize_normal(*n).map(|c| c.to_le_bytes()[0]);
+        [x, y, z, 0]
     })
 }
 
 /// Texture coordinates as `u16 × 2` codes.
 fn texcoord_bytes(texcoords: &[[f32; 2]]) -> Vec<u8> {
-    encode_vertices(texcoords, 4, |t, out| {
-        for (k, code) in quantize_texcoord(*t).into_iter().enumerate() {
-            out[2 * k..2 * k + 2].copy_from_slice(&code.to_le_bytes());
-        }
+    encode_vertices(texcoords, |t| {
+        let [u, v] = quantize_texcoord(*t).map(u16::to_le_bytes);
+        [u[0], u[1], v[0], v[1]]
     })
 }
 
