@@ -34,9 +34,12 @@ pub struct Readmission {
 
 /// Re-admits `candidate` pixels not yet in `absolute` (NaN = not unwrapped) whose wrapped
 /// `phase` agrees with the plane of their unwrapped neighbours (module docs); neighbours
-/// admitted by an earlier pass count from the next pass on, but only the original unwrapped
-/// pixels (`absolute` on entry) and earlier admissions, never the same pass's. Returns how
-/// many pixels were admitted.
+/// admitted by an earlier pass count from the next pass on, never the same pass's. Returns
+/// how many pixels were admitted.
+///
+/// Work: the first pass evaluates the candidates whose window holds enough unwrapped pixels
+/// (a box count); every later pass only those within the window of a pixel the previous
+/// pass admitted (no other pixel's window changed).
 pub fn readmit_consistent_pixels(
     absolute: &mut [f32],
     phase: &[f32],
@@ -49,87 +52,145 @@ pub fn readmit_consistent_pixels(
         return 0;
     }
     let height = n / width;
-    let r = params.radius as isize;
+    let r = params.radius;
+    let open =
+        |absolute: &[f32], i: usize| candidate[i] && absolute[i].is_nan() && phase[i].is_finite();
+    // Unwrapped pixels per window: a separable box count.
+    let unwrapped: Vec<u16> = absolute.iter().map(|p| u16::from(p.is_finite())).collect();
+    let count = box_count(&unwrapped, width, height, r);
+    let mut pending: Vec<usize> = (0..n)
+        .into_par_iter()
+        .filter(|&i| open(absolute, i) && usize::from(count[i]) >= params.min_neighbours)
+        .collect();
+    let mut stamp = vec![0u32; n];
     let mut admitted = 0;
-    for _ in 0..params.passes {
+    for pass in 0..params.passes {
         let current: &[f32] = absolute;
-        let updates: Vec<(usize, f32)> = (0..n)
-            .into_par_iter()
-            .filter(|&i| candidate[i] && current[i].is_nan() && phase[i].is_finite())
-            .filter_map(|i| {
-                let (x, y) = ((i % width) as isize, (i / width) as isize);
-                // Plane fit in coordinates relative to the pixel: normal equations of
-                // [1, dx, dy].
-                let mut m = [0.0f64; 6]; // Σ1 Σdx Σdy Σdx² Σdxdy Σdy²
-                let mut v = [0.0f64; 3]; // ΣΦ ΣΦdx ΣΦdy
-                let mut samples: Vec<(f64, f64, f64)> = Vec::new();
-                for dy in -r..=r {
-                    let yy = y + dy;
-                    if yy < 0 || yy >= height as isize {
-                        continue;
-                    }
-                    for dx in -r..=r {
-                        let xx = x + dx;
-                        if xx < 0 || xx >= width as isize {
-                            continue;
-                        }
-                        let p = current[yy as usize * width + xx as usize];
-                        if !p.is_finite() {
-                            continue;
-                        }
-                        let (fx, fy, fp) = (dx as f64, dy as f64, f64::from(p));
-                        m[0] += 1.0;
-                        m[1] += fx;
-                        m[2] += fy;
-                        m[3] += fx * fx;
-                        m[4] += fx * fy;
-                        m[5] += fy * fy;
-                        v[0] += fp;
-                        v[1] += fp * fx;
-                        v[2] += fp * fy;
-                        samples.push((fx, fy, fp));
-                    }
-                }
-                if samples.len() < params.min_neighbours {
-                    return None;
-                }
-                let [a, b, c, d, e, f] = m;
-                // Symmetric [[a, b, c], [b, d, e], [c, e, f]]: Cramer's rule.
-                let co00 = d * f - e * e;
-                let co01 = c * e - b * f;
-                let co02 = b * e - c * d;
-                let det = a * co00 + b * co01 + c * co02;
-                if det.abs() < 1e-9 * a * a * a {
-                    return None;
-                }
-                let co11 = a * f - c * c;
-                let co12 = b * c - a * e;
-                let co22 = a * d - b * b;
-                let alpha = (co00 * v[0] + co01 * v[1] + co02 * v[2]) / det;
-                let beta = (co01 * v[0] + co11 * v[1] + co12 * v[2]) / det;
-                let gamma = (co02 * v[0] + co12 * v[1] + co22 * v[2]) / det;
-                let rss: f64 = samples
-                    .iter()
-                    .map(|&(fx, fy, fp)| (fp - alpha - beta * fx - gamma * fy).powi(2))
-                    .sum();
-                let rms = (rss / samples.len() as f64).sqrt();
-                if rms > f64::from(params.max_plane_rms) {
-                    return None;
-                }
-                let predicted = alpha as f32;
-                let d = wrap(phase[i] - wrap(predicted));
-                (d.abs() <= params.tolerance).then_some((i, predicted + d))
-            })
+        let updates: Vec<(usize, f32)> = pending
+            .par_iter()
+            .filter_map(|&i| plane_admission(current, phase, width, height, i, params))
             .collect();
         if updates.is_empty() {
             break;
         }
         admitted += updates.len();
-        for (i, p) in updates {
+        for &(i, p) in &updates {
             absolute[i] = p;
+        }
+        // Next: the open pixels whose window gained a pixel.
+        let mark = pass as u32 + 1;
+        pending.clear();
+        for &(i, _) in &updates {
+            let (x, y) = (i % width, i / width);
+            for yy in y.saturating_sub(r)..=(y + r).min(height - 1) {
+                for xx in x.saturating_sub(r)..=(x + r).min(width - 1) {
+                    let j = yy * width + xx;
+                    if stamp[j] != mark && open(absolute, j) {
+                        stamp[j] = mark;
+                        pending.push(j);
+                    }
+                }
+            }
         }
     }
     admitted
+}
+
+/// `Σ values` over the `(2r+1)²` window of every pixel (clipped at the borders).
+fn box_count(values: &[u16], width: usize, height: usize, r: usize) -> Vec<u16> {
+    let mut rows = vec![0u16; values.len()];
+    rows.par_chunks_mut(width)
+        .zip(values.par_chunks(width))
+        .for_each(|(out, row)| {
+            let mut sum: u16 = row[..r.min(width)].iter().sum();
+            for x in 0..width {
+                if x + r < width {
+                    sum += row[x + r];
+                }
+                if x > r {
+                    sum -= row[x - r - 1];
+                }
+                out[x] = sum;
+            }
+        });
+    let mut out = vec![0u16; values.len()];
+    out.par_chunks_mut(width).enumerate().for_each(|(y, o)| {
+        for yy in y.saturating_sub(r)..=(y + r).min(height - 1) {
+            for (v, &c) in o.iter_mut().zip(&rows[yy * width..(yy + 1) * width]) {
+                *v += c;
+            }
+        }
+    });
+    out
+}
+
+/// The admission test of pixel `i` against the plane of its window's unwrapped pixels in
+/// `absolute`: `Some((i, Φ))` when admitted.
+fn plane_admission(
+    absolute: &[f32],
+    phase: &[f32],
+    width: usize,
+    height: usize,
+    i: usize,
+    params: Readmission,
+) -> Option<(usize, f32)> {
+    let r = params.radius;
+    let (x, y) = (i % width, i / width);
+    // Moments of [1, dx, dy] and of Φ − Φ_ref (relative values keep f64 sums exact enough).
+    let mut m = [0.0f64; 6]; // Σ1 Σdx Σdy Σdx² Σdxdy Σdy²
+    let mut v = [0.0f64; 4]; // ΣΦ ΣΦdx ΣΦdy ΣΦ²
+    let mut reference = None;
+    for yy in y.saturating_sub(r)..=(y + r).min(height - 1) {
+        for xx in x.saturating_sub(r)..=(x + r).min(width - 1) {
+            let p = absolute[yy * width + xx];
+            if !p.is_finite() {
+                continue;
+            }
+            let p0 = *reference.get_or_insert(f64::from(p));
+            let (fx, fy, fp) = (
+                xx as f64 - x as f64,
+                yy as f64 - y as f64,
+                f64::from(p) - p0,
+            );
+            m[0] += 1.0;
+            m[1] += fx;
+            m[2] += fy;
+            m[3] += fx * fx;
+            m[4] += fx * fy;
+            m[5] += fy * fy;
+            v[0] += fp;
+            v[1] += fp * fx;
+            v[2] += fp * fy;
+            v[3] += fp * fp;
+        }
+    }
+    let p0 = reference?;
+    if (m[0] as usize) < params.min_neighbours {
+        return None;
+    }
+    let [a, b, c, d, e, f] = m;
+    // Symmetric [[a, b, c], [b, d, e], [c, e, f]]: Cramer's rule.
+    let co00 = d * f - e * e;
+    let co01 = c * e - b * f;
+    let co02 = b * e - c * d;
+    let det = a * co00 + b * co01 + c * co02;
+    if det.abs() < 1e-9 * a * a * a {
+        return None;
+    }
+    let co11 = a * f - c * c;
+    let co12 = b * c - a * e;
+    let co22 = a * d - b * b;
+    let alpha = (co00 * v[0] + co01 * v[1] + co02 * v[2]) / det;
+    let beta = (co01 * v[0] + co11 * v[1] + co12 * v[2]) / det;
+    let gamma = (co02 * v[0] + co12 * v[1] + co22 * v[2]) / det;
+    // Σ residual² = ΣΦ² − θ·(Xᵀ Φ) at the least-squares solution.
+    let rss = (v[3] - (alpha * v[0] + beta * v[1] + gamma * v[2])).max(0.0);
+    if (rss / a).sqrt() > f64::from(params.max_plane_rms) {
+        return None;
+    }
+    let predicted = (p0 + alpha) as f32;
+    let dphi = wrap(phase[i] - wrap(predicted));
+    (dphi.abs() <= params.tolerance).then_some((i, predicted + dphi))
 }
 
 #[cfg(test)]
