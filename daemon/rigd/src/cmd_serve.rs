@@ -84,9 +84,21 @@ pub fn run(args: &Args) -> Result<()> {
             Some(path) => format!("config {}", path.display()),
             None => "settings (no --config)".to_owned(),
         })?;
+    // The capture pipeline's rayon pool is started here, on the main thread, so that its
+    // threads keep the process's scheduling priority; the runtime's threads (HTTP, store
+    // queries, file downloads) lower theirs as they start. A thread inherits its creator's
+    // nice value, so the capture worker, which `serve` spawns from this thread, keeps it too.
+    rayon::ThreadPoolBuilder::new()
+        .thread_name(|i| format!("rigd-rayon-{i}"))
+        .build_global()
+        .context("cannot start the compute thread pool")?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("rigd")
+        .on_thread_start(lower_runtime_thread_priority)
+        // Priority is per thread: fifty clients would otherwise run fifty blocking threads
+        // (store queries, file reads) whose lowered shares add up to more than the capture's.
+        .max_blocking_threads(MAX_BLOCKING_THREADS)
         .build()
         .context("cannot start the async runtime")?;
     let notifier = Notifier::from_env();
@@ -95,6 +107,30 @@ pub fn run(args: &Args) -> Result<()> {
         notifier.status(&format!("failed: {e:#}"));
     }
     result
+}
+
+/// How much the HTTP runtime's threads lower their priority (`nice`): under CPU contention a
+/// thread at +10 gets about a tenth of the share of one at 0, so clients listing and downloading
+/// as fast as they can slow the API more and the capture in progress less. The trade-off on
+/// the 2-core machine (listing p99 against capture slow-down) is measured in docs/NOTES.md.
+pub const RUNTIME_THREAD_NICE: i32 = 10;
+
+/// The runtime's blocking pool (store queries, file reads, archive streams): bounded so that the
+/// runtime's threads, each at [`RUNTIME_THREAD_NICE`], cannot outweigh the capture together.
+pub const MAX_BLOCKING_THREADS: usize = 8;
+
+/// `on_thread_start` hook of the async runtime: lowers the calling thread's priority by
+/// [`RUNTIME_THREAD_NICE`] (Linux's `setpriority` applies to one thread when given its id).
+/// Raising a priority needs a privilege, lowering it never does; a failure is logged and the
+/// thread runs at its inherited priority.
+fn lower_runtime_thread_priority() {
+    let thread = rustix::thread::gettid();
+    let lowered = rustix::process::getpriority_process(Some(thread)).and_then(|nice| {
+        rustix::process::setpriority_process(Some(thread), nice + RUNTIME_THREAD_NICE)
+    });
+    if let Err(e) = lowered {
+        tracing::warn!("cannot lower the priority of an HTTP runtime thread: {e}");
+    }
 }
 
 /// The store's folder: the data folder itself (`captures/`, `quarantine/`, `index.sqlite`,
