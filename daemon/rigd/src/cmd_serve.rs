@@ -110,14 +110,14 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 /// How much the HTTP runtime's threads lower their priority (`nice`): under CPU contention a
-/// thread at +10 gets about a tenth of the share of one at 0, so clients listing and downloading
+/// thread at +15 gets about a thirtieth of the share of one at 0, so clients listing and downloading
 /// as fast as they can slow the API more and the capture in progress less. The trade-off on
 /// the 2-core machine (listing p99 against capture slow-down) is measured in docs/NOTES.md.
-pub const RUNTIME_THREAD_NICE: i32 = 10;
+pub const RUNTIME_THREAD_NICE: i32 = 15;
 
 /// The runtime's blocking pool (store queries, file reads, archive streams): bounded so that the
 /// runtime's threads, each at [`RUNTIME_THREAD_NICE`], cannot outweigh the capture together.
-pub const MAX_BLOCKING_THREADS: usize = 8;
+pub const MAX_BLOCKING_THREADS: usize = 4;
 
 /// `on_thread_start` hook of the async runtime: lowers the calling thread's priority by
 /// [`RUNTIME_THREAD_NICE`] (Linux's `setpriority` applies to one thread when given its id).
