@@ -121,15 +121,19 @@ pub const MAX_BLOCKING_THREADS: usize = 4;
 
 /// `on_thread_start` hook of the async runtime: lowers the calling thread's priority by
 /// [`RUNTIME_THREAD_NICE`] (Linux's `setpriority` applies to one thread when given its id).
-/// Raising a priority needs a privilege, lowering it never does; a failure is logged and the
-/// thread runs at its inherited priority.
+/// Raising a priority needs a privilege, lowering it never does (the unit's system-call filter
+/// lets `setpriority` through for this); a failure is logged once and the threads run at their
+/// inherited priority.
 fn lower_runtime_thread_priority() {
     let thread = rustix::thread::gettid();
     let lowered = rustix::process::getpriority_process(Some(thread)).and_then(|nice| {
         rustix::process::setpriority_process(Some(thread), nice + RUNTIME_THREAD_NICE)
     });
+    static WARNED: std::sync::Once = std::sync::Once::new();
     if let Err(e) = lowered {
-        tracing::warn!("cannot lower the priority of an HTTP runtime thread: {e}");
+        WARNED.call_once(|| {
+            tracing::warn!("cannot lower the priority of the HTTP runtime's threads: {e}");
+        });
     }
 }
 
