@@ -262,6 +262,38 @@ fn sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
     check_rms_within_0_15_mm_and_no_gross_errors("sphere", Scene::default_sphere(), 0.80);
 }
 
+/// The accuracy table's conditions: camera noise σ 0 / 2 / 5 DN, and camera γ 2.2 as
+/// captured and linearised.
+fn table_conditions() -> [(&'static str, Condition); 5] {
+    let d = Condition::default;
+    [
+        (
+            "σ 0 DN",
+            Condition {
+                noise_dn: 0.0,
+                ..d()
+            },
+        ),
+        ("σ 2 DN", d()),
+        (
+            "σ 5 DN",
+            Condition {
+                noise_dn: 5.0,
+                ..d()
+            },
+        ),
+        ("σ 2 DN, camera γ 2.2", Condition { gamma: 2.2, ..d() }),
+        (
+            "σ 2 DN, γ 2.2 linearised",
+            Condition {
+                gamma: 2.2,
+                linearise: true,
+                ..d()
+            },
+        ),
+    ]
+}
+
 #[test]
 fn seed_accuracy_table() {
     let s = Booth::default_booth();
@@ -271,32 +303,7 @@ fn seed_accuracy_table() {
     let d = Condition::default;
     let mut lines = vec![HEADER.to_owned()];
     for (name, g) in [("face", &face), ("plane", &plane), ("sphere", &sphere)] {
-        for (label, c) in [
-            (
-                "σ 0 DN",
-                Condition {
-                    noise_dn: 0.0,
-                    ..d()
-                },
-            ),
-            ("σ 2 DN", d()),
-            (
-                "σ 5 DN",
-                Condition {
-                    noise_dn: 5.0,
-                    ..d()
-                },
-            ),
-            ("σ 2 DN, camera γ 2.2", Condition { gamma: 2.2, ..d() }),
-            (
-                "σ 2 DN, γ 2.2 linearised",
-                Condition {
-                    gamma: 2.2,
-                    linearise: true,
-                    ..d()
-                },
-            ),
-        ] {
+        for (label, c) in table_conditions() {
             lines.push(row(
                 &format!("{name}, {label}"),
                 &measure(&s.rig, g, &s.tri, &c),
@@ -1447,7 +1454,6 @@ fn depth_error_by_predictor() {
 fn scene_rows() {
     let s = Booth::default_booth();
     let scenes = std::env::var("SEED_SCENES").unwrap_or_else(|_| "face,plane,sphere".into());
-    let d = Condition::default;
     println!("{HEADER}");
     for name in scenes.split(',') {
         let scene = match name {
@@ -1456,31 +1462,11 @@ fn scene_rows() {
             _ => Scene::default_face().expect("face"),
         };
         let g = s.trace(&scene);
-        for (label, c) in [
-            (
-                "σ 0 DN",
-                Condition {
-                    noise_dn: 0.0,
-                    ..d()
-                },
-            ),
-            ("σ 2 DN", d()),
-            (
-                "σ 5 DN",
-                Condition {
-                    noise_dn: 5.0,
-                    ..d()
-                },
-            ),
-            (
-                "σ 2 DN, γ 2.2 linearised",
-                Condition {
-                    gamma: 2.2,
-                    linearise: true,
-                    ..d()
-                },
-            ),
-        ] {
+        for (label, c) in table_conditions()
+            .into_iter()
+            // As before this helper: the sweep leaves out the raw (not linearised) γ 2.2 row.
+            .filter(|(_, c)| c.linearise || c.gamma <= 1.0)
+        {
             println!(
                 "{}",
                 row(

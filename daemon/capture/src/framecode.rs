@@ -353,9 +353,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn every_code_round_trips_through_stamp_and_read() {
-        let band = FrameCodeBand {
+    /// A small band on a 100×40 slide: 3 slide bits, 3 counter bits.
+    fn small_band() -> FrameCodeBand {
+        FrameCodeBand {
             top_row: 10,
             height_rows: 8,
             left_column: 4,
@@ -363,7 +363,12 @@ mod tests {
             guard_rows: 2,
             slide_bits: 3,
             counter_bits: 3,
-        };
+        }
+    }
+
+    #[test]
+    fn every_code_round_trips_through_stamp_and_read() {
+        let band = small_band();
         band.validate(100, 40).unwrap();
         let (xs, ys) = identity_map(100, 40);
         let reader = FrameCodeReader::from_projector_map(band, 100, 40, &xs, &ys).unwrap();
@@ -382,15 +387,7 @@ mod tests {
 
     #[test]
     fn restamping_in_place_equals_stamping_a_fresh_copy() {
-        let band = FrameCodeBand {
-            top_row: 10,
-            height_rows: 8,
-            left_column: 4,
-            cell_width: 6,
-            guard_rows: 2,
-            slide_bits: 3,
-            counter_bits: 3,
-        };
+        let band = small_band();
         let pattern = GrayF32::from_fn(100, 40, |x, y| image::Luma([((x + y) % 7) as f32 / 6.0]));
         let mut reused = band.stamp(&pattern, band.code(5, 7));
         for (slide, counter) in [(5usize, 0u64), (0, 7), (3, 2), (7, 5)] {

@@ -92,10 +92,15 @@ pub fn run(args: &Args) -> Result<()> {
         .thread_name(|i| format!("rigd-rayon-{i}"))
         .build_global()
         .context("cannot start the compute thread pool")?;
+    let runtime_nice = rustix::process::getpriority_process(None)
+        .map(|main_nice| (main_nice + RUNTIME_THREAD_NICE).min(19));
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("rigd")
-        .on_thread_start(lower_runtime_thread_priority)
+        // Each runtime thread sets the same nice value: relative to the main thread's, not to
+        // its creator's (a blocking thread started by a worker would otherwise compound the
+        // two lowerings).
+        .on_thread_start(move || set_runtime_thread_priority(runtime_nice))
         // Priority is per thread: fifty clients would otherwise run fifty blocking threads
         // (store queries, file reads) whose lowered shares add up to more than the capture's.
         .max_blocking_threads(MAX_BLOCKING_THREADS)
@@ -119,18 +124,16 @@ pub const RUNTIME_THREAD_NICE: i32 = 15;
 /// runtime's threads, each at [`RUNTIME_THREAD_NICE`], cannot outweigh the capture together.
 pub const MAX_BLOCKING_THREADS: usize = 4;
 
-/// `on_thread_start` hook of the async runtime: lowers the calling thread's priority by
-/// [`RUNTIME_THREAD_NICE`] (Linux's `setpriority` applies to one thread when given its id).
-/// Raising a priority needs a privilege, lowering it never does (the unit's system-call filter
-/// lets `setpriority` through for this); a failure is logged once and the threads run at their
-/// inherited priority.
-fn lower_runtime_thread_priority() {
+/// `on_thread_start` hook of the async runtime: sets the calling thread's nice value to
+/// `nice` (the main thread's plus [`RUNTIME_THREAD_NICE`]; Linux's `setpriority` applies to one
+/// thread when given its id). Raising a priority needs a privilege, lowering it never does (the
+/// unit's system-call filter lets `setpriority` through for this); a failure is logged once
+/// and the threads run at their inherited priority.
+fn set_runtime_thread_priority(nice: rustix::io::Result<i32>) {
     let thread = rustix::thread::gettid();
-    let lowered = rustix::process::getpriority_process(Some(thread)).and_then(|nice| {
-        rustix::process::setpriority_process(Some(thread), nice + RUNTIME_THREAD_NICE)
-    });
+    let set = nice.and_then(|nice| rustix::process::setpriority_process(Some(thread), nice));
     static WARNED: std::sync::Once = std::sync::Once::new();
-    if let Err(e) = lowered {
+    if let Err(e) = set {
         WARNED.call_once(|| {
             tracing::warn!("cannot lower the priority of the HTTP runtime's threads: {e}");
         });
