@@ -71,6 +71,36 @@ fn frames() -> (PatternDescription, SeedPattern, Vec<GrayF32>) {
     (pattern, seed, vec![texture, structure])
 }
 
+/// FNV-1a over the bits of every output plane of a decode (projector columns, modulation,
+/// mask, every intermediate by name) and its report's figures: equal digests mean the same
+/// result bit for bit, which is what a speed change of the decoder must keep. Printed with the
+/// stage table.
+fn output_digest(decoded: &rig_fringe::Decoded) -> u64 {
+    let mut hash = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            hash = (hash ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    let mut eat_image = |name: &str, image: &GrayF32| {
+        eat(name.as_bytes());
+        for v in image.as_raw() {
+            eat(&v.to_bits().to_le_bytes());
+        }
+    };
+    if let Some(px) = &decoded.projector_x {
+        eat_image("projector_x", px);
+    }
+    eat_image("modulation", &decoded.modulation);
+    eat_image("mask", &decoded.mask);
+    for i in &decoded.intermediates {
+        eat_image(i.name, &i.image);
+    }
+    let report = format!("{:?}", decoded.report);
+    eat(report.as_bytes());
+    hash
+}
+
 /// Decodes timed for the per-stage table.
 const CPU_REPORT_RUNS: usize = 15;
 
@@ -117,11 +147,13 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
     let tuning = SeedTuning::default();
     let options = DecodeOptions::default();
     let mut runs: Vec<Vec<(&'static str, Duration, Duration)>> = Vec::new();
+    let mut digests = Vec::new();
     for _ in 0..CPU_REPORT_RUNS {
         let mut clock = StageClock::start();
-        if let Err(e) = decode_tuned(pattern, seed, frames, &options, &tuning, &mut clock) {
+        match decode_tuned(pattern, seed, frames, &options, &tuning, &mut clock) {
+            Ok(decoded) => digests.push(output_digest(&decoded)),
             // Timing a decode that fails would report the cost of giving up.
-            panic!("the synthetic bench pair no longer decodes: {e}");
+            Err(e) => panic!("the synthetic bench pair no longer decodes: {e}"),
         }
         let total = clock
             .stages
@@ -141,6 +173,9 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
             .collect::<Vec<_>>()
             .join(" ")
     );
+    digests.dedup();
+    let digests: Vec<String> = digests.iter().map(|d| format!("{d:016x}")).collect();
+    println!("output digest {}", digests.join(" "));
     println!("| stage | wall ms | CPU ms |");
     let Some(first) = runs.first() else { return };
     for (k, (name, _, _)) in first.iter().enumerate() {

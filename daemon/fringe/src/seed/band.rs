@@ -86,25 +86,27 @@ pub fn refit_with_band_model(
     let (x0, x1) = (x0.saturating_sub(mx), (x1 + mx).min(w - 1));
     let (y0, y1) = (y0.saturating_sub(my), (y1 + my).min(h - 1));
     let (cw, ch) = (x1 - x0 + 1, y1 - y0 + 1);
-    let idx = |k: usize| (y0 + k / cw) * w + x0 + k % cw;
-    // Per crop pixel: (signal, f, g) or None when it does not take part.
-    let inputs: Vec<Option<[f32; 3]>> = (0..cw * ch)
-        .into_par_iter()
-        .map(|k| {
-            let i = idx(k);
-            usable(i).then(|| {
-                let f = fraction[i].clamp(0.0, 1.0);
-                [signal.data[i], f, 1.0 - 0.5 * f]
-            })
-        })
-        .collect();
-    let mut carrier: Vec<[f32; 2]> = (0..cw * ch)
-        .into_par_iter()
-        .map(|k| {
-            let (s, c) = initial_phase.data[idx(k)].sin_cos();
-            if c.is_finite() { [c, s] } else { [1.0, 0.0] }
-        })
-        .collect();
+    // Per crop pixel: (signal, f, g) or None when it does not take part, and the carrier;
+    // row by row (no division per pixel).
+    let mut inputs: Vec<Option<[f32; 3]>> = vec![None; cw * ch];
+    let mut carrier: Vec<[f32; 2]> = vec![[1.0, 0.0]; cw * ch];
+    inputs
+        .par_chunks_mut(cw)
+        .zip(carrier.par_chunks_mut(cw))
+        .enumerate()
+        .for_each(|(row, (inputs, carrier))| {
+            let start = (y0 + row) * w + x0;
+            for ((input, u), i) in inputs.iter_mut().zip(carrier.iter_mut()).zip(start..) {
+                *input = usable(i).then(|| {
+                    let f = fraction[i].clamp(0.0, 1.0);
+                    [signal.data[i], f, 1.0 - 0.5 * f]
+                });
+                let (s, c) = initial_phase.data[i].sin_cos();
+                if c.is_finite() {
+                    *u = [c, s];
+                }
+            }
+        });
     let kernel_y = box_cascade_kernel(envelope.y);
     let mut fits = vec![None::<BandFit>; cw * ch];
     for _ in 0..iterations.max(1) {

@@ -141,32 +141,41 @@ pub fn predicted_phase_sigma_plane(inputs: &PhaseSigmaInputs<'_>) -> Plane {
     let gabor_samples = effective_samples(inputs.gabor_window) as f32;
     let sigma_fit_x = super::filter::cascade_sigma(inputs.fit_window.x) as f32;
     let step = GRADIENT_STEP_PX;
-    let data = (0..w * h)
-        .into_par_iter()
-        .map(|i| {
-            let noise =
-                predicted_phase_sigma(inputs.noise_sigma, modulation.data[i], 1.0, gabor_samples);
-            let Some((offset, amplitude, phase)) = inputs.fit else {
-                return noise;
-            };
-            if !phase.data[i].is_finite() {
-                return f32::NAN;
+    let mut data = vec![0.0f32; w * h];
+    // Row by row (the column without a division per pixel), in parallel over rows.
+    data.par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, out)| {
+            for (x, o) in out.iter_mut().enumerate() {
+                let i = y * w + x;
+                let noise = predicted_phase_sigma(
+                    inputs.noise_sigma,
+                    modulation.data[i],
+                    1.0,
+                    gabor_samples,
+                );
+                let Some((offset, amplitude, phase)) = inputs.fit else {
+                    *o = noise;
+                    continue;
+                };
+                *o = if !phase.data[i].is_finite() {
+                    f32::NAN
+                } else if x < step || x + step >= w {
+                    f32::INFINITY
+                } else {
+                    let (l, r) = (i - step, i + step);
+                    let g = (offset.data[r] - offset.data[l]) / (2 * step) as f32;
+                    let omega =
+                        super::gabor::wrap(phase.data[r] - phase.data[l]) / (2 * step) as f32;
+                    let bias = offset_gradient_phase_bias(g, amplitude.data[i], omega, sigma_fit_x);
+                    if bias.is_finite() {
+                        noise.hypot(bias)
+                    } else {
+                        f32::INFINITY
+                    }
+                };
             }
-            let x = i % w;
-            if x < step || x + step >= w {
-                return f32::INFINITY;
-            }
-            let (l, r) = (i - step, i + step);
-            let g = (offset.data[r] - offset.data[l]) / (2 * step) as f32;
-            let omega = super::gabor::wrap(phase.data[r] - phase.data[l]) / (2 * step) as f32;
-            let bias = offset_gradient_phase_bias(g, amplitude.data[i], omega, sigma_fit_x);
-            if bias.is_finite() {
-                noise.hypot(bias)
-            } else {
-                f32::INFINITY
-            }
-        })
-        .collect();
+        });
     Plane {
         width: w,
         height: h,

@@ -246,29 +246,27 @@ pub fn refine_phase_by_local_fit(
     let (y0, y1) = (y0.saturating_sub(my), (y1 + my).min(h - 1));
     let (cw, ch) = (x1 - x0 + 1, y1 - y0 + 1);
     let n = cw * ch;
-    let idx = |i: usize| (y0 + i / cw) * w + x0 + i % cw;
-
-    let m: Vec<f32> = (0..n)
-        .into_par_iter()
-        .map(|i| if usable(idx(i)) { 1.0 } else { 0.0 })
-        .collect();
-    let s: Vec<f32> = (0..n)
-        .into_par_iter()
-        .map(|i| if m[i] > 0.0 { signal.data[idx(i)] } else { 0.0 })
-        .collect();
-    // Reference carrier u = e^{iΦ̂}; each iteration fits c₀ + Re(b·e^{iΦ̂}) in every window.
-    let mut u: Vec<[f32; 2]> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let p = initial_phase.data[idx(i)];
-            if m[i] > 0.0 {
-                let (sin, cos) = p.sin_cos();
-                [cos, sin]
-            } else {
-                [1.0, 0.0]
+    // The crop's weight m, signal s (0 where m is) and reference carrier u = e^{iΦ̂} (each
+    // iteration fits c₀ + Re(b·e^{iΦ̂}) in every window), row by row (no division per pixel).
+    let mut m = vec![0.0f32; n];
+    let mut s = vec![0.0f32; n];
+    let mut u = vec![[1.0f32, 0.0]; n];
+    m.par_chunks_mut(cw)
+        .zip(s.par_chunks_mut(cw))
+        .zip(u.par_chunks_mut(cw))
+        .enumerate()
+        .for_each(|(row, ((m, s), u))| {
+            let start = (y0 + row) * w + x0;
+            for (k, ((m, s), u)) in m.iter_mut().zip(s.iter_mut()).zip(u.iter_mut()).enumerate() {
+                let i = start + k;
+                if usable(i) {
+                    *m = 1.0;
+                    *s = signal.data[i];
+                    let (sin, cos) = initial_phase.data[i].sin_cos();
+                    *u = [cos, sin];
+                }
             }
-        })
-        .collect();
+        });
     let kernel_y = box_cascade_kernel(envelope.y);
     let mut next: Vec<PixelFit> = vec![PixelFit::default(); n];
     let iterations = iterations.max(1);

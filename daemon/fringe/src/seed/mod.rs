@@ -798,51 +798,67 @@ fn phase_masks_in(
     r: filter::Rect,
 ) -> Vec<bool> {
     let (w, rw, rn) = (phase.width, r.width, r.width * r.height);
-    let image = |k: usize| r.image_index(k, w);
+    if rn == 0 {
+        return Vec::new();
+    }
+    // Image index of the rectangle's row `k`'s first sample.
+    let row_start = |k: usize| (r.y0 + k) * w + r.x0;
     let (flo, fhi) = tuning.local_frequency_range;
     let fmax = (fhi * omega).min(0.8 * std::f32::consts::PI);
-    let fit_ok: Vec<bool> = (0..rn)
-        .into_par_iter()
-        .map(|k| {
-            let i = image(k);
-            signal[i]
+    // Each test row by row (no division per pixel), in parallel over rows.
+    let mut fit_ok = vec![false; rn];
+    fit_ok.par_chunks_mut(rw).enumerate().for_each(|(k, out)| {
+        let start = row_start(k);
+        for (o, i) in out.iter_mut().zip(start..) {
+            *o = signal[i]
                 && phase.data[i].is_finite()
                 && amplitude.data[i].is_finite()
-                && fit_error.data[i] <= tuning.max_fit_error
-        })
-        .collect();
+                && fit_error.data[i] <= tuning.max_fit_error;
+        }
+    });
     let frequency_ok: Vec<bool> = if flo.is_finite() || fhi.is_finite() {
-        (0..rn)
-            .into_par_iter()
-            .map(|k| {
-                let x = k % rw;
-                if !fit_ok[k] || x == 0 || x + 1 >= rw || !fit_ok[k - 1] || !fit_ok[k + 1] {
-                    return fit_ok[k];
+        let mut out = vec![false; rn];
+        out.par_chunks_mut(rw)
+            .zip(fit_ok.par_chunks(rw))
+            .enumerate()
+            .for_each(|(k, (out, fit))| {
+                let start = row_start(k);
+                for (x, o) in out.iter_mut().enumerate() {
+                    *o = if !fit[x] || x == 0 || x + 1 >= rw || !fit[x - 1] || !fit[x + 1] {
+                        fit[x]
+                    } else {
+                        let i = start + x;
+                        let f = 0.5 * wrap(phase.data[i + 1] - phase.data[i - 1]);
+                        f >= flo * omega && f <= fmax
+                    };
                 }
-                let i = image(k);
-                let f = 0.5 * wrap(phase.data[i + 1] - phase.data[i - 1]);
-                f >= flo * omega && f <= fmax
-            })
-            .collect()
+            });
+        out
     } else {
         fit_ok
     };
     if tuning.max_phase_step_y.is_finite() {
         // Occlusion steps (chin over neck, nose over cheek) shift the fringes between two rows
         // without leaving a residue: mask both sides of a large vertical phase step.
-        let step = |k: usize, l: usize| {
-            frequency_ok[k]
-                && frequency_ok[l]
-                && wrap(phase.data[image(l)] - phase.data[image(k)]).abs() > tuning.max_phase_step_y
-        };
-        (0..rn)
-            .into_par_iter()
-            .map(|k| {
-                frequency_ok[k]
-                    && !(k >= rw && step(k - rw, k))
-                    && !(k + rw < rn && step(k, k + rw))
-            })
-            .collect()
+        let rows = rn / rw;
+        let mut out = vec![false; rn];
+        out.par_chunks_mut(rw).enumerate().for_each(|(k, out)| {
+            let here = &frequency_ok[k * rw..(k + 1) * rw];
+            // The step test between rows `upper` and `lower` (adjacent) at column x.
+            let step = |upper: usize, lower: usize, x: usize| {
+                frequency_ok[upper * rw + x]
+                    && frequency_ok[lower * rw + x]
+                    && wrap(phase.data[row_start(lower) + x] - phase.data[row_start(upper) + x])
+                        .abs()
+                        > tuning.max_phase_step_y
+            };
+            for (x, o) in out.iter_mut().enumerate() {
+                *o = here[x]
+                    && !(k > 0 && step(k - 1, k, x))
+                    && !(k + 1 < rows && step(k, k + 1, x));
+            }
+        });
+        out
     } else {
         frequency_ok
     }
