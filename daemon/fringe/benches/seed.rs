@@ -8,7 +8,7 @@
 //! (all threads, `CLOCK_PROCESS_CPUTIME_ID`), medians over [`CPU_REPORT_RUNS`] decodes, on the
 //! default rayon pool (both cores) and on a one-thread pool; the machine is shared, so read
 //! the wall times beside the load average it prints. `SEED_STAGES_ONLY=1` prints only that
-//! table; `RAYON_NUM_THREADS=1` makes the criterion runs one-threaded too.
+//! table (`SEED_STAGE_RUNS=N` decodes N times instead, 1 for a run under callgrind); `RAYON_NUM_THREADS=1` makes the criterion runs one-threaded too.
 //!
 //! The figure is decode + triangulation; triangulation lives in `rig-recon`, which
 //! depends on this crate, so it is not timed here: `seed_accuracy_table` (rig-tests) prints
@@ -148,7 +148,12 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
     let options = DecodeOptions::default();
     let mut runs: Vec<Vec<(&'static str, Duration, Duration)>> = Vec::new();
     let mut digests = Vec::new();
-    for _ in 0..CPU_REPORT_RUNS {
+    // SEED_STAGE_RUNS overrides the count (1 for a run under callgrind).
+    let runs_wanted = std::env::var("SEED_STAGE_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(CPU_REPORT_RUNS);
+    for _ in 0..runs_wanted {
         let mut clock = StageClock::start();
         match decode_tuned(pattern, seed, frames, &options, &tuning, &mut clock) {
             Ok(decoded) => digests.push(output_digest(&decoded)),
@@ -167,7 +172,7 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
     let load = std::fs::read_to_string("/proc/loadavg")
         .unwrap_or_else(|e| format!("unknown (/proc/loadavg: {e})"));
     println!(
-        "seed decode stages, {label}, median of {CPU_REPORT_RUNS} (load average {})",
+        "seed decode stages, {label}, median of {runs_wanted} (load average {})",
         load.split_whitespace()
             .take(3)
             .collect::<Vec<_>>()

@@ -147,29 +147,63 @@ pub fn unwrap_from_seeds(
 ) -> Unwrapped {
     let (w, h) = (wrapped.width, wrapped.height);
     let trav = traversable(valid, cut);
-    let mut phase = Plane::filled(w, h, f32::NAN);
+    // The flood visits pixels in quality order, far from row order: everything it reads or
+    // writes of a pixel is packed into one cell (one cache line per neighbour tested).
+    let scale = quality.map(|q| level_scale(q, &trav));
+    let mut cells: Vec<FloodCell> = vec![FloodCell::default(); w * h];
+    cells
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (c, i) in row.iter_mut().zip(y * w..) {
+                let level = match (quality, scale) {
+                    (Some(q), Some(scale)) => quality_level(q.data[i], scale),
+                    _ => 0,
+                };
+                *c = FloodCell {
+                    wrapped: wrapped.data[i],
+                    phase: f32::NAN,
+                    level: if trav[i] { level } else { NOT_TRAVERSABLE },
+                };
+            }
+        });
     let mut count = 0usize;
-    let mut frontier = Frontier::new(quality, &trav);
+    let mut frontier = match scale {
+        Some(_) => Frontier::Buckets {
+            buckets: vec![Vec::new(); LEVELS],
+            top: 0,
+        },
+        None => Frontier::Fifo(VecDeque::with_capacity(trav.len() / 4)),
+    };
     for &(i, p) in seeds {
         let iu = i as usize;
-        if iu < trav.len() && trav[iu] && !phase.data[iu].is_finite() && p.is_finite() {
-            phase.data[iu] = p;
+        if let Some(c) = cells.get_mut(iu)
+            && c.level != NOT_TRAVERSABLE
+            && !c.phase.is_finite()
+            && p.is_finite()
+        {
+            c.phase = p;
             count += 1;
-            frontier.push(i);
+            frontier.push(i, c.level);
         }
     }
     let (wu, hu) = (w as u32, h as u32);
     while let Some(i) = frontier.pop() {
-        let nb = phase.data[i as usize];
+        let nb = cells[i as usize].phase;
         for j in neighbours(i, wu, hu) {
-            let ju = j as usize;
-            if trav[ju] && !phase.data[ju].is_finite() {
-                phase.data[ju] = nb + wrap(wrapped.data[ju] - nb);
+            let c = &mut cells[j as usize];
+            if c.level != NOT_TRAVERSABLE && !c.phase.is_finite() {
+                c.phase = nb + wrap(c.wrapped - nb);
                 count += 1;
-                frontier.push(j);
+                frontier.push(j, c.level);
             }
         }
     }
+    let mut phase = Plane {
+        width: w,
+        height: h,
+        data: cells.par_iter().map(|c| c.phase).collect(),
+    };
     count += unwrap_cut_pixels(wrapped, valid, cut, quality, &mut phase);
     let seed = seeds
         .first()
@@ -177,59 +211,60 @@ pub fn unwrap_from_seeds(
     Unwrapped { phase, seed, count }
 }
 
-/// The flood's frontier: a FIFO queue (breadth-first) or a radix-bucket priority queue over
-/// [`LEVELS`] quality levels, LIFO within a level.
-enum Frontier<'a> {
-    Fifo(VecDeque<u32>),
-    Buckets {
-        buckets: Vec<Vec<u32>>,
-        top: usize,
-        quality: &'a Plane,
-        scale: f32,
-    },
+/// One pixel as the flood sees it: its wrapped phase, its unwrapped phase (NaN until
+/// reached) and its bucket queue level ([`NOT_TRAVERSABLE`] for a pixel the flood may not
+/// enter).
+#[derive(Debug, Clone, Copy, Default)]
+struct FloodCell {
+    wrapped: f32,
+    phase: f32,
+    level: u32,
 }
 
-impl<'a> Frontier<'a> {
-    fn new(quality: Option<&'a Plane>, trav: &[bool]) -> Self {
-        let Some(quality) = quality else {
-            return Self::Fifo(VecDeque::with_capacity(trav.len() / 4));
-        };
-        // Quality on any non-negative scale, normalised by its maximum over traversable pixels.
-        let qmax = quality
-            .data
-            .par_iter()
-            .zip(trav)
-            .filter(|(q, t)| **t && q.is_finite())
-            .map(|(&q, _)| q)
-            .reduce(|| 0.0f32, f32::max);
-        let scale = if qmax > 0.0 {
-            (LEVELS - 1) as f32 / qmax
-        } else {
-            0.0
-        };
-        Self::Buckets {
-            buckets: vec![Vec::new(); LEVELS],
-            top: 0,
-            quality,
-            scale,
-        }
-    }
+/// [`FloodCell::level`] of a pixel that is masked or on a cut.
+const NOT_TRAVERSABLE: u32 = u32::MAX;
 
-    fn push(&mut self, i: u32) {
+/// The factor that maps quality (any non-negative scale) to a bucket level: `LEVELS − 1` over
+/// its maximum over traversable pixels (0 when that is not positive).
+fn level_scale(quality: &Plane, trav: &[bool]) -> f32 {
+    let qmax = quality
+        .data
+        .par_iter()
+        .zip(trav)
+        .filter(|(q, t)| **t && q.is_finite())
+        .map(|(&q, _)| q)
+        .reduce(|| 0.0f32, f32::max);
+    if qmax > 0.0 {
+        (LEVELS - 1) as f32 / qmax
+    } else {
+        0.0
+    }
+}
+
+/// The bucket level of a pixel of quality `q` (0 for a non-finite quality).
+#[inline]
+fn quality_level(q: f32, scale: f32) -> u32 {
+    if q.is_finite() {
+        ((q * scale) as usize).min(LEVELS - 1) as u32
+    } else {
+        0
+    }
+}
+
+/// The flood's frontier: a FIFO queue (breadth-first) or a radix-bucket priority queue over
+/// [`LEVELS`] quality levels, LIFO within a level.
+enum Frontier {
+    Fifo(VecDeque<u32>),
+    Buckets { buckets: Vec<Vec<u32>>, top: usize },
+}
+
+impl Frontier {
+    /// Adds pixel `i` of bucket level `level` (ignored by the FIFO).
+    fn push(&mut self, i: u32, level: u32) {
         match self {
             Self::Fifo(q) => q.push_back(i),
-            Self::Buckets {
-                buckets,
-                top,
-                quality,
-                scale,
-            } => {
-                let q = quality.data[i as usize];
-                let l = if q.is_finite() {
-                    ((q * *scale) as usize).min(LEVELS - 1)
-                } else {
-                    0
-                };
+            Self::Buckets { buckets, top } => {
+                let l = level as usize;
                 buckets[l].push(i);
                 *top = (*top).max(l);
             }
@@ -239,7 +274,7 @@ impl<'a> Frontier<'a> {
     fn pop(&mut self) -> Option<u32> {
         match self {
             Self::Fifo(q) => q.pop_front(),
-            Self::Buckets { buckets, top, .. } => {
+            Self::Buckets { buckets, top } => {
                 while *top > 0 && buckets[*top].is_empty() {
                     *top -= 1;
                 }
