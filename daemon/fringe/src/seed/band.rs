@@ -247,6 +247,7 @@ fn solve_band_window(mo: &[f32; MOMENTS]) -> Option<BandFit> {
 /// Solves the leading `n × n` block of `a θ = rhs` by Cholesky (f64); the other entries of
 /// `θ` are 0. `None` when a pivot is small against its diagonal entry (near collinear).
 #[allow(clippy::needless_range_loop)] // triangular index arithmetic reads clearer with indices
+#[inline(always)] // each call site has a constant n: the loops unroll (same operations in the same order)
 fn cholesky_solve<const R: usize>(a: &[[f64; R]; R], rhs: &[f64; R], n: usize) -> Option<[f64; R]> {
     let mut l = [[0.0f64; R]; R];
     // The reciprocals of the pivots, so each is divided by once.

@@ -321,7 +321,14 @@ pub fn decode_tuned(
         .map(|(&s, &p)| s && (p.is_nan() || p <= tuning.max_phase_sigma))
         .collect();
     let omega = (TAU / period) as f32;
-    let valid = phase_masks(&trusted, &phase, &amplitude, &fit_error, omega, tuning);
+    let valid = phase_masks(
+        &trusted,
+        &phase,
+        &amplitude,
+        MaskedFitError::plain(&fit_error),
+        omega,
+        tuning,
+    );
     observer.stage_done("masks");
 
     // 4. Marker band seeds: the band gives the absolute phase of its own pixels directly
@@ -338,17 +345,10 @@ pub fn decode_tuned(
             max_fit_error: BAND_SEARCH_MAX_FIT_ERROR,
             ..tuning.clone()
         };
-        let plain_fit_error = support.as_ref().map(|s| Plane {
-            width: w,
-            height: h,
-            data: fit_error
-                .data
-                .par_iter()
-                .zip(&s.data)
-                .map(|(e, s)| e * s)
-                .collect(),
-        });
-        let fit_error = plain_fit_error.as_ref().unwrap_or(&fit_error);
+        let fit_error = MaskedFitError {
+            error: &fit_error,
+            times: support.as_ref(),
+        };
         phase_masks(&trusted, &phase, &amplitude, fit_error, omega, &loose)
     });
     let band_valid: &[bool] = loose_valid.as_deref().unwrap_or(&valid);
@@ -444,24 +444,54 @@ pub fn decode_tuned(
             })
             .collect(),
     };
-    let unwrapped = unwrap::unwrap_from_seeds(
-        &phase,
-        &valid,
-        &cuts.cut,
-        &band.seeds,
-        match options.unwrap_order {
-            UnwrapOrder::CentreFlood => None,
-            UnwrapOrder::QualityGuided => Some(&quality),
+    // The flood fill is serial: the outputs that do not depend on it are made beside it.
+    let (unwrapped, (residue_labels, wrapped_out, candidate)) = rayon::join(
+        || {
+            unwrap::unwrap_from_seeds(
+                &phase,
+                &valid,
+                &cuts.cut,
+                &band.seeds,
+                match options.unwrap_order {
+                    UnwrapOrder::CentreFlood => None,
+                    UnwrapOrder::QualityGuided => Some(&quality),
+                },
+            )
+        },
+        || {
+            let mut residue_labels = Plane::filled(w, h, 0.0);
+            for (l, &c) in residue_labels.data.iter_mut().zip(&cuts.cut) {
+                if c {
+                    *l = 0.5;
+                }
+            }
+            for r in &residues {
+                residue_labels.data[r.y as usize * w + r.x as usize] = f32::from(r.charge);
+            }
+            let wrapped_out = Plane {
+                data: phase
+                    .data
+                    .par_iter()
+                    .zip(&valid)
+                    .map(|(&p, &v)| if v { p } else { f32::NAN })
+                    .collect(),
+                width: w,
+                height: h,
+            };
+            // The readmission's candidates: fringe signal and a fitted phase.
+            let candidate: Vec<bool> = tuning.readmission.map_or_else(Vec::new, |_| {
+                (0..n)
+                    .into_par_iter()
+                    .map(|i| signal[i] && phase.data[i].is_finite())
+                    .collect()
+            });
+            (residue_labels, wrapped_out, candidate)
         },
     );
     let mut absolute = unwrapped.phase.data.clone();
     observer.stage_done("unwrap");
     // Masked pixels whose own phase continues the unwrapped surface around them.
     if let Some(params) = tuning.readmission {
-        let candidate: Vec<bool> = (0..n)
-            .into_par_iter()
-            .map(|i| signal[i] && phase.data[i].is_finite())
-            .collect();
         readmit::readmit_consistent_pixels(&mut absolute, &phase.data, &candidate, w, params);
     }
     observer.stage_done("readmit");
@@ -534,25 +564,6 @@ pub fn decode_tuned(
         .collect();
     let decoded_count = mask.iter().filter(|&&m| m > 0.0).count();
 
-    let mut residue_labels = Plane::filled(w, h, 0.0);
-    for (l, &c) in residue_labels.data.iter_mut().zip(&cuts.cut) {
-        if c {
-            *l = 0.5;
-        }
-    }
-    for r in &residues {
-        residue_labels.data[r.y as usize * w + r.x as usize] = f32::from(r.charge);
-    }
-    let wrapped_out = Plane {
-        data: phase
-            .data
-            .par_iter()
-            .zip(&valid)
-            .map(|(&p, &v)| if v { p } else { f32::NAN })
-            .collect(),
-        width: w,
-        height: h,
-    };
     let intermediate = |name, kind, p: Plane| Intermediate {
         name,
         kind,
@@ -745,7 +756,15 @@ fn refit_band(
         }
     }
     let (changed, outer) = (r.grown(2, w, h), r.grown(4, w, h));
-    let masks = phase_masks_in(trusted, &phase, amplitude, &fit_error, omega, tuning, outer);
+    let masks = phase_masks_in(
+        trusted,
+        &phase,
+        amplitude,
+        MaskedFitError::plain(&fit_error),
+        omega,
+        tuning,
+        outer,
+    );
     for (k, &m) in masks.iter().enumerate() {
         let (x, y) = (outer.x0 + k % outer.width, outer.y0 + k / outer.width);
         if (changed.x0..changed.x0 + changed.width).contains(&x)
@@ -763,6 +782,31 @@ fn refit_band(
     (phase, fit_error, valid)
 }
 
+/// The fit error the masks test at a pixel: a plane's value, or its product with a second
+/// plane's (the support-weighted fit error times the support is the error the band search
+/// was validated with), formed as it is tested instead of as a plane of its own.
+#[derive(Clone, Copy)]
+struct MaskedFitError<'a> {
+    error: &'a Plane,
+    times: Option<&'a Plane>,
+}
+
+impl<'a> MaskedFitError<'a> {
+    /// The plane's own values.
+    fn plain(error: &'a Plane) -> Self {
+        Self { error, times: None }
+    }
+
+    /// The fit error of pixel `i`.
+    #[inline]
+    fn at(&self, i: usize) -> f32 {
+        match self.times {
+            Some(t) => self.error.data[i] * t.data[i],
+            None => self.error.data[i],
+        }
+    }
+}
+
 /// The pixels whose phase is trusted: fringe signal, a finite phase and amplitude, a local
 /// fit error within [`SeedTuning::max_fit_error`], a plausible local frequency (`omega` is the
 /// global `2π/λ_cam`) and no large vertical phase step to a neighbour.
@@ -770,7 +814,7 @@ fn phase_masks(
     signal: &[bool],
     phase: &Plane,
     amplitude: &Plane,
-    fit_error: &Plane,
+    fit_error: MaskedFitError<'_>,
     omega: f32,
     tuning: &SeedTuning,
 ) -> Vec<bool> {
@@ -792,7 +836,7 @@ fn phase_masks_in(
     signal: &[bool],
     phase: &Plane,
     amplitude: &Plane,
-    fit_error: &Plane,
+    fit_error: MaskedFitError<'_>,
     omega: f32,
     tuning: &SeedTuning,
     r: filter::Rect,
@@ -813,7 +857,7 @@ fn phase_masks_in(
             *o = signal[i]
                 && phase.data[i].is_finite()
                 && amplitude.data[i].is_finite()
-                && fit_error.data[i] <= tuning.max_fit_error;
+                && fit_error.at(i) <= tuning.max_fit_error;
         }
     });
     let frequency_ok: Vec<bool> = if flo.is_finite() || fhi.is_finite() {
@@ -958,7 +1002,8 @@ mod tests {
         let fit_error = plane(&|i| (hash(i + 1) % 100.0) / 150.0);
         let signal: Vec<bool> = (0..w * h).map(|i| hash(i + 2) % 13.0 >= 1.0).collect();
         let tuning = SeedTuning::default();
-        let whole = phase_masks(&signal, &phase, &amplitude, &fit_error, 0.3, &tuning);
+        let fit_error = MaskedFitError::plain(&fit_error);
+        let whole = phase_masks(&signal, &phase, &amplitude, fit_error, 0.3, &tuning);
         for r in [
             filter::Rect {
                 x0: 10,
@@ -979,7 +1024,7 @@ mod tests {
                 height: 28,
             },
         ] {
-            let local = phase_masks_in(&signal, &phase, &amplitude, &fit_error, 0.3, &tuning, r);
+            let local = phase_masks_in(&signal, &phase, &amplitude, fit_error, 0.3, &tuning, r);
             for (k, &m) in local.iter().enumerate() {
                 let (x, y) = (r.x0 + k % r.width, r.y0 + k / r.width);
                 let inside_x =
