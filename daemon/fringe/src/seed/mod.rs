@@ -699,37 +699,53 @@ fn refit_band(
     let (mx, my) = (period_px + 2 * reach(fit_window.x), 2 * reach(fit_window.y));
     let (x0, x1) = (x0.saturating_sub(mx), (x1 + mx).min(w - 1));
     let (y0, y1) = (y0.saturating_sub(my), (y1 + my).min(h - 1));
-    // Row by row (no division per pixel): only the box's rows and columns can be candidates.
-    let mut candidate = vec![false; n];
-    candidate[y0 * w..(y1 + 1) * w]
-        .par_chunks_mut(w)
+    // Only the box's pixels can be candidates, so the provisional flood never leaves it: it
+    // runs on the box alone (the same pixels reached from the same seeds in the same order),
+    // row by row without a division per pixel.
+    let (bw, bh) = (x1 - x0 + 1, y1 - y0 + 1);
+    let mut box_phase = vec![0.0f32; bw * bh];
+    let mut candidate = vec![false; bw * bh];
+    box_phase
+        .par_chunks_mut(bw)
+        .zip(candidate.par_chunks_mut(bw))
         .enumerate()
-        .for_each(|(k, row)| {
-            let start = (y0 + k) * w;
-            for (x, c) in row.iter_mut().enumerate().take(x1 + 1).skip(x0) {
-                let i = start + x;
+        .for_each(|(k, (phase, candidate))| {
+            let start = (y0 + k) * w + x0;
+            for ((p, c), i) in phase.iter_mut().zip(candidate.iter_mut()).zip(start..) {
+                *p = first.phase.data[i];
                 *c = signal[i] && first.phase.data[i].is_finite();
             }
         });
-    let no_cuts = vec![false; n];
-    let provisional = unwrap::unwrap_from_seeds(&first.phase, &candidate, &no_cuts, seeds, None);
-    let fraction: Vec<f32> = provisional
-        .phase
-        .data
-        .par_iter()
-        .map(|&p| {
-            if p.is_finite() {
-                marker::band_fraction(
-                    f64::from(p),
-                    band_phase.centre,
-                    band_phase.half_width,
-                    band_phase.per_px,
-                )
-            } else {
-                f32::NAN
-            }
+    let box_phase = Plane {
+        width: bw,
+        height: bh,
+        data: box_phase,
+    };
+    let box_seeds: Vec<(u32, f32)> = seeds
+        .iter()
+        .map(|&(i, p)| {
+            let (x, y) = (i as usize % w, i as usize / w);
+            (((y - y0) * bw + x - x0) as u32, p)
         })
         .collect();
+    let no_cuts = vec![false; bw * bh];
+    let provisional = unwrap::unwrap_from_seeds(&box_phase, &candidate, &no_cuts, &box_seeds, None);
+    let mut fraction = vec![f32::NAN; n];
+    fraction[y0 * w..(y1 + 1) * w]
+        .par_chunks_mut(w)
+        .zip(provisional.phase.data.par_chunks(bw))
+        .for_each(|(row, provisional)| {
+            for (f, &p) in row[x0..=x1].iter_mut().zip(provisional) {
+                if p.is_finite() {
+                    *f = marker::band_fraction(
+                        f64::from(p),
+                        band_phase.centre,
+                        band_phase.half_width,
+                        band_phase.per_px,
+                    );
+                }
+            }
+        });
     let weight: Vec<bool> = fraction.par_iter().map(|f| f.is_finite()).collect();
     let refit = band::refit_with_band_model(
         normalised,
