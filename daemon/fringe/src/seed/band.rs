@@ -90,23 +90,22 @@ pub fn refit_with_band_model(
     // row by row (no division per pixel).
     let mut inputs: Vec<Option<[f32; 3]>> = vec![None; cw * ch];
     let mut carrier: Vec<[f32; 2]> = vec![[1.0, 0.0]; cw * ch];
-    inputs
-        .par_chunks_mut(cw)
-        .zip(carrier.par_chunks_mut(cw))
-        .enumerate()
-        .for_each(|(row, (inputs, carrier))| {
-            let start = (y0 + row) * w + x0;
-            for ((input, u), i) in inputs.iter_mut().zip(carrier.iter_mut()).zip(start..) {
-                *input = usable(i).then(|| {
-                    let f = fraction[i].clamp(0.0, 1.0);
-                    [signal.data[i], f, 1.0 - 0.5 * f]
-                });
-                let (s, c) = initial_phase.data[i].sin_cos();
-                if c.is_finite() {
-                    *u = [c, s];
-                }
-            }
+    let crop = Rect {
+        x0,
+        y0,
+        width: cw,
+        height: ch,
+    };
+    super::filter::fill_rect_pair(crop, w, &mut inputs, &mut carrier, |i, input, u| {
+        *input = usable(i).then(|| {
+            let f = fraction[i].clamp(0.0, 1.0);
+            [signal.data[i], f, 1.0 - 0.5 * f]
         });
+        let (s, c) = initial_phase.data[i].sin_cos();
+        if c.is_finite() {
+            *u = [c, s];
+        }
+    });
     let kernel_y = box_cascade_kernel(envelope.y);
     let mut fits = vec![None::<BandFit>; cw * ch];
     for _ in 0..iterations.max(1) {
@@ -152,12 +151,7 @@ pub fn refit_with_band_model(
             }
         });
     }
-    out.rect = Rect {
-        x0,
-        y0,
-        width: cw,
-        height: ch,
-    };
+    out.rect = crop;
     (out.phase, out.fit_error) = fits
         .par_iter()
         .zip(&carrier)

@@ -113,6 +113,30 @@ impl Rect {
     }
 }
 
+/// Fills two row-major buffers of the rectangle `r` of an `image_width`-column image:
+/// `fill(image index, a, b)` for each of its samples, in parallel over rows, without a
+/// division per pixel.
+pub fn fill_rect_pair<A: Send, B: Send>(
+    r: Rect,
+    image_width: usize,
+    a: &mut [A],
+    b: &mut [B],
+    fill: impl Fn(usize, &mut A, &mut B) + Sync,
+) {
+    if r.width == 0 {
+        return;
+    }
+    a.par_chunks_mut(r.width)
+        .zip(b.par_chunks_mut(r.width))
+        .enumerate()
+        .for_each(|(k, (a, b))| {
+            let start = (r.y0 + k) * image_width + r.x0;
+            for ((a, b), i) in a.iter_mut().zip(b.iter_mut()).zip(start..) {
+                fill(i, a, b);
+            }
+        });
+}
+
 /// The bounding box of the pixels of a `width × height` image for which `inside(index)` holds,
 /// or `None` when there are none. Parallel over rows.
 pub fn bounding_box(

@@ -705,17 +705,22 @@ fn refit_band(
     let (bw, bh) = (x1 - x0 + 1, y1 - y0 + 1);
     let mut box_phase = vec![0.0f32; bw * bh];
     let mut candidate = vec![false; bw * bh];
-    box_phase
-        .par_chunks_mut(bw)
-        .zip(candidate.par_chunks_mut(bw))
-        .enumerate()
-        .for_each(|(k, (phase, candidate))| {
-            let start = (y0 + k) * w + x0;
-            for ((p, c), i) in phase.iter_mut().zip(candidate.iter_mut()).zip(start..) {
-                *p = first.phase.data[i];
-                *c = signal[i] && first.phase.data[i].is_finite();
-            }
-        });
+    let candidate_box = filter::Rect {
+        x0,
+        y0,
+        width: bw,
+        height: bh,
+    };
+    filter::fill_rect_pair(
+        candidate_box,
+        w,
+        &mut box_phase,
+        &mut candidate,
+        |i, p, c| {
+            *p = first.phase.data[i];
+            *c = signal[i] && first.phase.data[i].is_finite();
+        },
+    );
     let box_phase = Plane {
         width: bw,
         height: bh,
