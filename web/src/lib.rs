@@ -44,6 +44,7 @@ mod dto;
 mod error;
 mod events;
 mod files;
+mod listing_cache;
 mod metrics;
 mod routes;
 mod server;

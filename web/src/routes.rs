@@ -26,6 +26,7 @@ use utoipa_axum::routes;
 use crate::auth::{Authenticator, Caller};
 use crate::dto;
 use crate::error::{ApiError, ErrorBody};
+use crate::listing_cache::ListingCache;
 use crate::metrics::Metrics;
 use crate::server::ListenError;
 use crate::settings::HttpSettings;
@@ -59,6 +60,8 @@ pub struct AppState {
     /// Password checks allowed at once: a flood of logins queues instead of taking every core
     /// from capture (each argon2 check is tens of milliseconds of CPU).
     login_slots: Arc<tokio::sync::Semaphore>,
+    /// Capture listings as sent, while the index is unchanged.
+    listings: Arc<ListingCache>,
     /// The simulated booth's fault switches (`/api/v1/sim/faults`); `None` on a real booth.
     sim_faults: Option<SimFaults>,
 }
@@ -145,6 +148,7 @@ impl AppState {
             metrics,
             openapi: Arc::new(OnceLock::new()),
             login_slots: Arc::new(tokio::sync::Semaphore::new(LOGIN_CONCURRENCY)),
+            listings: Arc::default(),
             sim_faults: None,
         }
     }
@@ -589,13 +593,34 @@ impl ListParams {
 async fn list_captures(
     State(state): State<AppState>,
     params: Result<Query<ListParams>, QueryRejection>,
-) -> Result<Json<dto::CapturePage>, ApiError> {
+) -> Result<Response, ApiError> {
     let Query(params) =
         params.map_err(|e| ApiError::bad_request("invalid_query", e.body_text()))?;
     let (filter, request) = params.into_request()?;
-    let store = state.store.clone();
-    let page = blocking(move || Ok(store.list(&filter, &request)?)).await?;
-    Ok(Json(dto::CapturePage::from(&page)))
+    // The parsed query, so that equivalent spellings share one kept answer.
+    let query = format!("{filter:?} {request:?}");
+    // Read before the query: an answer is kept under the generation it may be older than.
+    let generation = state.store.index_generation();
+    let body = match state.listings.get(generation, &query) {
+        Some(body) => body,
+        None => {
+            let store = state.store.clone();
+            let page = blocking(move || Ok(store.list(&filter, &request)?)).await?;
+            let body = Bytes::from(
+                serde_json::to_vec(&dto::CapturePage::from(&page)).map_err(ApiError::internal)?,
+            );
+            state.listings.put(generation, query, body.clone());
+            body
+        }
+    };
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static(mime::APPLICATION_JSON.as_ref()),
+        )],
+        body,
+    )
+        .into_response())
 }
 
 /// One capture with its files.

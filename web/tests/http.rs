@@ -462,6 +462,37 @@ async fn listing_pages_and_filters_by_subject_session_and_date() {
     assert!(none["items"].as_array().unwrap().is_empty());
 }
 
+/// Listings are kept as sent while the index is unchanged; every capture stored or deleted
+/// shows in the next listing at once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_listing_shows_every_change_to_the_store_at_once() {
+    let api = start(OPEN).await;
+    let first = put_capture(&api.store, "S-1", "v", DEC_1_MS).to_string();
+    let path = "/api/v1/captures?subject=S-1&limit=10";
+    let page = api.json(path).await;
+    assert_eq!(ids(&page), std::slice::from_ref(&first));
+    // The same query spelt otherwise gets the same answer.
+    assert_eq!(
+        api.json("/api/v1/captures?limit=10&subject=S-1").await,
+        page
+    );
+    let second = put_capture(&api.store, "S-1", "v", DEC_1_MS + DAY_MS).to_string();
+    assert_eq!(ids(&api.json(path).await), [second.clone(), first.clone()]);
+    let resp = api
+        .client
+        .delete(api.url(&format!("/api/v1/captures/{second}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), 204);
+    assert_eq!(ids(&api.json(path).await), [first]);
+    let resp = api.get(path).await;
+    assert_eq!(
+        resp.headers()[reqwest::header::CONTENT_TYPE],
+        "application/json"
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_capture_exports_as_one_tar_and_deletes() {
     let api = start(OPEN).await;

@@ -114,11 +114,13 @@ pub fn run(args: &Args) -> Result<()> {
     result
 }
 
-/// How much the HTTP runtime's threads lower their priority (`nice`): under CPU contention a
-/// thread at +15 gets about a thirtieth of the share of one at 0, so clients listing and downloading
-/// as fast as they can slow the API more and the capture in progress less. The trade-off on
-/// the 2-core machine (listing p99 against capture slow-down) is measured in docs/NOTES.md.
-pub const RUNTIME_THREAD_NICE: i32 = 15;
+/// How much the HTTP runtime's threads lower their priority (`nice`) below the main thread's
+/// (the unit starts the daemon at `Nice=-5`, so they run at +9): under CPU contention a thread
+/// 14 steps lower gets about a twenty-fourth of the share, so clients listing and downloading
+/// as fast as they can slow the API more and the capture in progress less. The trade-off on the
+/// 2-core machine (listing p99 against capture slow-down, 12 / 14 / 15 steps) is measured in
+/// docs/NOTES.md.
+pub const RUNTIME_THREAD_NICE: i32 = 14;
 
 /// The runtime's blocking pool (store queries, file reads, archive streams): bounded so that the
 /// runtime's threads, each at [`RUNTIME_THREAD_NICE`], cannot outweigh the capture together.

@@ -142,7 +142,17 @@ impl Daemon {
         let data = dir.join("data");
         let config_path = dir.join("rigd.toml");
         std::fs::write(&config_path, config).unwrap();
-        let child = Command::new(env!("CARGO_BIN_EXE_rigd"))
+        // `RIGD_FIGURES_NICE=N` starts the daemon as a unit with `Nice=N` would (`nice` execs
+        // it: the child's pid is the daemon's).
+        let mut command = match std::env::var("RIGD_FIGURES_NICE") {
+            Ok(nice) => {
+                let mut c = Command::new("nice");
+                c.args(["-n", &nice]).arg(env!("CARGO_BIN_EXE_rigd"));
+                c
+            }
+            Err(_) => Command::new(env!("CARGO_BIN_EXE_rigd")),
+        };
+        let child = command
             .args(["serve", "--simulate", "--listen", &addr.to_string()])
             .arg("--config")
             .arg(&config_path)

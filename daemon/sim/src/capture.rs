@@ -47,6 +47,17 @@ impl EmittedLight {
     }
 }
 
+/// The noise-free camera signal under one slide's light (irradiance, PSF and response, as a
+/// fraction of full scale, not yet clipped): computed once per slide and quantised with fresh
+/// noise for every frame grabbed under it ([`GeometryBuffer::capture_raw_signal`]). A frame made
+/// this way is the same, pixel for pixel, as [`GeometryBuffer::capture_raw_lit`]'s.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraSignal {
+    width: u32,
+    height: u32,
+    values: Vec<f32>,
+}
+
 /// Output bit depth of the simulated camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BitDepth {
@@ -107,6 +118,42 @@ impl GeometryBuffer {
     pub fn capture_raw_lit(&self, light: &EmittedLight, noise_seed: u64) -> RawFrame {
         let signal = camera_signal(self, light, &self.camera, self.projector.gain);
         quantise(self, &signal, noise_seed, &self.camera, None)
+    }
+
+    /// The noise-free signal under `light` with this buffer's settings: the costly,
+    /// slide-dependent half of a frame (lit subsamples, PSF, response).
+    pub fn signal_lit(&self, light: &EmittedLight) -> CameraSignal {
+        CameraSignal {
+            width: self.width,
+            height: self.height,
+            values: camera_signal(self, light, &self.camera, self.projector.gain),
+        }
+    }
+
+    /// A frame from a signal made by a buffer of this size ([`signal_lit`](Self::signal_lit)):
+    /// noise seeded by `noise_seed`, rounding and clipping only. A signal of another size is
+    /// refused.
+    pub fn capture_raw_signal(
+        &self,
+        signal: &CameraSignal,
+        noise_seed: u64,
+    ) -> Result<RawFrame, SimError> {
+        if (signal.width, signal.height) != (self.width, self.height) {
+            return Err(SimError::Invalid {
+                field: "signal",
+                reason: format!(
+                    "{}×{} signal for a {}×{} camera",
+                    signal.width, signal.height, self.width, self.height
+                ),
+            });
+        }
+        Ok(quantise(
+            self,
+            &signal.values,
+            noise_seed,
+            &self.camera,
+            None,
+        ))
     }
 
     /// Captures with other camera or projector settings over the same geometry (the
@@ -373,6 +420,39 @@ mod tests {
         assert_eq!(bilinear(&img, w, h, [7.5, 1.0]), 0.0);
         // Inside the half-pixel border the edge pixel extends.
         assert!((bilinear(&img, w, h, [-0.4, 0.0]) - 0.0).abs() < 1e-7);
+    }
+
+    #[test]
+    fn a_frame_from_a_kept_signal_equals_a_frame_rendered_whole() {
+        let mut rig = crate::SimRig::default_booth();
+        rig.camera.supersampling = 1;
+        let geometry = rig.trace(&crate::Scene::default_plane()).unwrap();
+        let slide = GrayF32::from_fn(1280, 1024, |x, _| {
+            image::Luma([0.5 + 0.5 * (x as f32 * 0.3).sin()])
+        });
+        let light = EmittedLight::new(&slide, &rig.projector);
+        let signal = geometry.signal_lit(&light);
+        for seed in [1, 2] {
+            assert_eq!(
+                geometry.capture_raw_signal(&signal, seed).unwrap(),
+                geometry.capture_raw_lit(&light, seed)
+            );
+        }
+        assert_ne!(
+            geometry.capture_raw_signal(&signal, 1).unwrap(),
+            geometry.capture_raw_signal(&signal, 2).unwrap(),
+            "noise differs between frames"
+        );
+        rig.calibration.camera.width = 640;
+        rig.calibration.camera.height = 512;
+        let other = rig.trace(&crate::Scene::default_plane()).unwrap();
+        assert!(matches!(
+            other.capture_raw_signal(&signal, 1),
+            Err(SimError::Invalid {
+                field: "signal",
+                ..
+            })
+        ));
     }
 
     #[test]

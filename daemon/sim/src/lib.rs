@@ -28,7 +28,7 @@ pub mod rig;
 pub mod scene;
 pub mod trace;
 
-pub use capture::{BitDepth, EmittedLight, RawFrame, SimFrame};
+pub use capture::{BitDepth, CameraSignal, EmittedLight, RawFrame, SimFrame};
 pub use face::FaceMesh;
 pub use rig::{CameraSettings, ProjectorSettings, SimRig, default_booth};
 pub use scene::{Albedo, Board, FaceAlbedo, Scene};

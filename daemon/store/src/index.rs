@@ -5,6 +5,8 @@
 use std::fs;
 use std::io;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use rusqlite::types::Value;
 use rusqlite::{Connection, OpenFlags, params};
@@ -52,6 +54,8 @@ pub enum IndexState {
 /// The index's connection.
 pub(crate) struct Index {
     conn: Connection,
+    /// Counts the changes made through this index (see [`Index::changes`]).
+    changes: Arc<AtomicU64>,
 }
 
 fn index_files(path: &Path) -> [PathBuf; 3] {
@@ -113,7 +117,7 @@ impl Index {
             Ok(Ok(()))
         };
         match check() {
-            Ok(Ok(())) => Ok(Self { conn }),
+            Ok(Ok(())) => Ok(Self::with(conn)),
             Ok(Err(reason)) => Err(reason),
             Err(e) => Err(e.to_string()),
         }
@@ -126,12 +130,32 @@ impl Index {
             "BEGIN; {SCHEMA} PRAGMA application_id = {APPLICATION_ID}; \
              PRAGMA user_version = {INDEX_SCHEMA_VERSION}; COMMIT;"
         ))?;
-        Ok(Self { conn })
+        Ok(Self::with(conn))
+    }
+
+    fn with(conn: Connection) -> Self {
+        Self {
+            conn,
+            changes: Arc::new(AtomicU64::new(0)),
+        }
+    }
+
+    /// A counter bumped after every change to the rows (upsert, apply, remove), readable
+    /// without the index's lock: a reader that loads it before a query and finds it unchanged
+    /// afterwards knows its result is still current.
+    pub(crate) fn changes(&self) -> Arc<AtomicU64> {
+        self.changes.clone()
+    }
+
+    fn changed(&self) {
+        self.changes.fetch_add(1, Ordering::Release);
     }
 
     /// Inserts or replaces the row for `record`.
     pub(crate) fn upsert(&self, record: &CaptureRecord) -> rusqlite::Result<()> {
-        upsert_on(&self.conn, record)
+        let done = upsert_on(&self.conn, record);
+        self.changed();
+        done
     }
 
     /// Applies many changes in one transaction.
@@ -147,14 +171,19 @@ impl Index {
         for record in upserts {
             upsert_on(&tx, record)?;
         }
-        tx.commit()
+        let done = tx.commit();
+        self.changed();
+        done
     }
 
     /// Removes the row of `id`.
     pub(crate) fn remove(&self, id: &CaptureId) -> rusqlite::Result<()> {
-        self.conn
+        let done = self
+            .conn
             .execute("DELETE FROM captures WHERE id = ?1", [id.as_str()])
-            .map(|_| ())
+            .map(|_| ());
+        self.changed();
+        done
     }
 
     /// Every row.

@@ -125,6 +125,8 @@ struct Inner {
     captures_dir: PathBuf,
     quarantine_dir: PathBuf,
     index: Mutex<Index>,
+    /// The index's change counter ([`Store::index_generation`]).
+    index_changes: Arc<AtomicU64>,
     /// Serializes changes to what is visible: commit's rename and index row, delete, reconcile.
     writer: Mutex<()>,
     min_free_bytes: AtomicU64,
@@ -168,6 +170,7 @@ impl Store {
             root,
             captures_dir,
             quarantine_dir,
+            index_changes: index.changes(),
             index: Mutex::new(index),
             writer: Mutex::new(()),
             min_free_bytes: AtomicU64::new(config.min_free_bytes),
@@ -333,6 +336,14 @@ impl Store {
             None
         };
         Ok(Page { items, next })
+    }
+
+    /// A number that changes whenever the index does (a capture committed, deleted,
+    /// quarantined or reconciled). Read it before a query: while it stays the same, the
+    /// query's result stays current, so a caller may keep what it made of it (the HTTP layer
+    /// keeps its serialised listings).
+    pub fn index_generation(&self) -> u64 {
+        self.inner.index_changes.load(Ordering::Acquire)
     }
 
     /// Every capture id matching `filter`, newest first (walks all pages).

@@ -262,6 +262,31 @@ fn store_capture_commits_named_buffers() {
 }
 
 #[test]
+fn index_generation_changes_with_every_change_to_the_listing_and_only_then() {
+    let (dir, store) = fresh();
+    let g0 = store.index_generation();
+    let first = commit_one(&store, "anna", "v", T0);
+    let g1 = store.index_generation();
+    assert_ne!(g1, g0, "a commit changes it");
+    // Reads leave it alone.
+    all_ids(&store);
+    store.get(&first).unwrap();
+    store.verify(&first).unwrap();
+    assert_eq!(store.index_generation(), g1);
+    let second = commit_one(&store, "anna", "v", T0 + 1000);
+    let g2 = store.index_generation();
+    assert_ne!(g2, g1);
+    store.delete(&second).unwrap();
+    let g3 = store.index_generation();
+    assert_ne!(g3, g2, "a deletion changes it");
+    // A capture removed behind the store's back is unlisted by reconciliation: a change.
+    fs::remove_dir_all(dir.path().join("captures").join(first.as_str())).unwrap();
+    store.reconcile(Verification::Sizes).unwrap();
+    assert_ne!(store.index_generation(), g3);
+    assert!(all_ids(&store).is_empty());
+}
+
+#[test]
 fn delete_removes_folder_and_row() {
     let (dir, store) = fresh();
     let keep = commit_one(&store, "anna", "v", T0);

@@ -1,12 +1,11 @@
 //! The simulated camera and projector, sharing one "screen" (what the projector shows and what
 //! the camera can see of it), and the fault switches.
 
-use super::world::SimWorld;
+use super::world::{SimWorld, WorldSignal};
 use crate::clock::Clock;
 use crate::device::{Camera, DeviceError, DeviceKind, Projector, ShownSlide};
 use crate::frame::{Frame, FrameFormat};
 use rig_fringe::GrayF32;
-use rig_sim::EmittedLight;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -293,9 +292,10 @@ pub struct SimCamera {
     binned: Vec<(u32, Arc<SimWorld>)>,
     /// The binning in use (1: `world`).
     binning: u32,
-    /// The projector light of the slides seen last (the current and the previous one), so
-    /// that it is computed once per slide rather than once per grab.
-    lights: Vec<(Arc<GrayF32>, Arc<EmittedLight>)>,
+    /// The noise-free signal of the slides seen last (the current and the previous one) in
+    /// the binning they were seen with, so that a slide is lit and blurred once, not once per
+    /// grab: a grab only adds its own noise.
+    signals: Vec<(Arc<GrayF32>, u32, Arc<WorldSignal>)>,
     screen: Arc<Mutex<Screen>>,
     faults: SimFaults,
     clock: Arc<dyn Clock>,
@@ -344,7 +344,7 @@ pub fn sim_devices(
             world,
             binned: Vec::new(),
             binning: 1,
-            lights: Vec::new(),
+            signals: Vec::new(),
             screen: screen.clone(),
             faults: faults.clone(),
             clock: clock.clone(),
@@ -371,18 +371,24 @@ impl SimCamera {
         self.binned.push((k, world));
     }
 
-    /// The projector's light for `slide` (the same slide object as a recent grab's: reused).
-    fn light(&mut self, slide: &Arc<GrayF32>) -> Arc<EmittedLight> {
-        if let Some((_, light)) = self.lights.iter().find(|(s, _)| Arc::ptr_eq(s, slide)) {
-            return light.clone();
+    /// The signal of `slide` in the current mode (the same slide object as a recent grab's:
+    /// reused; a slide is never changed while this holds it, see `Arc::make_mut`).
+    fn signal(&mut self, slide: &Arc<GrayF32>) -> Arc<WorldSignal> {
+        let binning = self.binning;
+        if let Some((_, _, signal)) = self
+            .signals
+            .iter()
+            .find(|(s, b, _)| Arc::ptr_eq(s, slide) && *b == binning)
+        {
+            return signal.clone();
         }
-        // Every world of this camera shares the rig's projector settings.
-        let light = Arc::new(self.world.light(slide));
-        if self.lights.len() >= 2 {
-            self.lights.remove(0);
+        let world = self.active_world();
+        let signal = Arc::new(world.signal(&world.light(slide)));
+        if self.signals.len() >= 2 {
+            self.signals.remove(0);
         }
-        self.lights.push((slide.clone(), light.clone()));
-        light
+        self.signals.push((slide.clone(), binning, signal.clone()));
+        signal
     }
 
     /// The world rendered in the current mode.
@@ -434,10 +440,14 @@ impl Camera for SimCamera {
             std::thread::sleep(self.config.exposure);
         }
         self.sequence += 1;
-        let light = self.light(&slide);
+        let signal = self.signal(&slide);
         let pixels = self
             .active_world()
-            .render_lit(&light, self.seed.wrapping_mul(1_000_003) ^ self.sequence);
+            .render_signal(&signal, self.seed.wrapping_mul(1_000_003) ^ self.sequence)
+            .map_err(|e| DeviceError::Failed {
+                device: DeviceKind::Camera,
+                message: format!("simulated frame: {e}"),
+            })?;
         let format = self.format();
         Ok(Frame {
             pixels,

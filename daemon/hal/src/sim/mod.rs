@@ -14,4 +14,4 @@ pub use devices::{
     SimCamera, SimDeviceConfig, SimDevices, SimFault, SimFaultState, SimFaults, SimProjector,
     UnknownSimFault, sim_devices,
 };
-pub use world::{Backdrop, SimWorld};
+pub use world::{Backdrop, SimWorld, WorldSignal};

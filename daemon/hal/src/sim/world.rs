@@ -11,7 +11,9 @@
 use crate::frame::{PixelFormat, Pixels};
 use rig_fringe::GrayF32;
 use rig_sim::capture::RawFrame;
-use rig_sim::{BitDepth, EmittedLight, GeometryBuffer, GroundTruth, Scene, SimError, SimRig};
+use rig_sim::{
+    BitDepth, CameraSignal, EmittedLight, GeometryBuffer, GroundTruth, Scene, SimError, SimRig,
+};
 
 /// A backdrop behind the object.
 #[derive(Debug, Clone, PartialEq)]
@@ -137,13 +139,39 @@ impl SimWorld {
     /// [`render`](Self::render) under a slide's light computed once ([`SimWorld::light`]),
     /// for the many frames grabbed under one slide.
     pub fn render_lit(&self, light: &EmittedLight, seed: u64) -> Pixels {
-        let object = self.object.capture_raw_lit(light, seed);
-        let Some(backdrop) = &self.backdrop else {
-            return raw_pixels(object);
+        match self.render_signal(&self.signal(light), seed) {
+            Ok(pixels) => pixels,
+            // The signal was made by this world: its sizes and backdrop are this world's.
+            Err(e) => unreachable!("a world's own signal: {e}"),
+        }
+    }
+
+    /// The noise-free signal of the object (and backdrop) under `light`: the costly half of a
+    /// frame, the same for every frame grabbed under one slide.
+    pub fn signal(&self, light: &EmittedLight) -> WorldSignal {
+        WorldSignal {
+            object: self.object.signal_lit(light),
+            backdrop: self.backdrop.as_ref().map(|b| b.signal_lit(light)),
+        }
+    }
+
+    /// One frame from a signal of this world ([`SimWorld::signal`]) with noise seed `seed`:
+    /// the same pixels as [`render_lit`](Self::render_lit) under the signal's light. A signal
+    /// of another world (another size, or without this world's backdrop) is refused.
+    pub fn render_signal(&self, signal: &WorldSignal, seed: u64) -> Result<Pixels, SimError> {
+        let object = self.object.capture_raw_signal(&signal.object, seed)?;
+        let (Some(backdrop), Some(back_signal)) = (&self.backdrop, &signal.backdrop) else {
+            if self.backdrop.is_some() != signal.backdrop.is_some() {
+                return Err(SimError::Invalid {
+                    field: "signal",
+                    reason: "the signal's backdrop does not match the world's".into(),
+                });
+            }
+            return Ok(raw_pixels(object));
         };
-        let back = backdrop.capture_raw_lit(light, seed ^ 0x9e37_79b9_7f4a_7c15);
+        let back = backdrop.capture_raw_signal(back_signal, seed ^ 0x9e37_79b9_7f4a_7c15)?;
         let shows = &self.shows_backdrop;
-        match (raw_pixels(object), raw_pixels(back)) {
+        Ok(match (raw_pixels(object), raw_pixels(back)) {
             (Pixels::Gray8(mut o), Pixels::Gray8(b)) => {
                 compose(&mut o, &b, shows);
                 Pixels::Gray8(o)
@@ -154,8 +182,15 @@ impl SimWorld {
             }
             // Both traces share the rig's bit depth, so the formats always agree.
             (o, _) => o,
-        }
+        })
     }
+}
+
+/// The noise-free signal of a [`SimWorld`] under one slide (object and backdrop).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorldSignal {
+    object: CameraSignal,
+    backdrop: Option<CameraSignal>,
 }
 
 fn compose<T: Copy>(object: &mut [T], backdrop: &[T], shows_backdrop: &[bool]) {
