@@ -1063,14 +1063,12 @@ impl Worker {
         let Some(slots) = self.float_frames.get_mut(group.clone()) else {
             return;
         };
-        // A missing conversion leaves the group to the reconstruction.
-        let Some(conversions) = slots
-            .iter_mut()
-            .map(Option::take)
-            .collect::<Option<Vec<_>>>()
-        else {
+        // A missing conversion leaves the whole group to the reconstruction (checked before
+        // any is taken: a taken one would be lost to it).
+        if slots.iter().any(Option::is_none) {
             return;
-        };
+        }
+        let conversions: Vec<_> = slots.iter_mut().filter_map(Option::take).collect();
         let (decoder, reader) = (self.early_decoder.clone(), self.capture_reader.clone());
         let group_steps = group.clone();
         let (done, result) = mpsc::sync_channel(1);
@@ -1085,8 +1083,20 @@ impl Worker {
                         Some(image)
                     })
                     .collect();
-                let all: Option<Vec<GrayF32>> = frames.iter().cloned().collect();
-                let part = all.and_then(|all| decoder.decode(group.clone(), &all).ok());
+                let (frames, part) = if frames.iter().all(Option::is_some) {
+                    let all: Vec<GrayF32> = frames.into_iter().flatten().collect();
+                    let part = match decoder.decode(group.clone(), &all) {
+                        Ok(part) => Some(part),
+                        Err(e) => {
+                            // The reconstruction decodes these steps again and reports why.
+                            tracing::debug!("early decode of steps {group:?} failed: {e}");
+                            None
+                        }
+                    };
+                    (all.into_iter().map(Some).collect(), part)
+                } else {
+                    (frames, None)
+                };
                 // The capture may be gone (discarded) by now: nobody waits then.
                 let _ = done.send(EarlyResult {
                     group,
