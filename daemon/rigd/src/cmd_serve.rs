@@ -92,15 +92,11 @@ pub fn run(args: &Args) -> Result<()> {
         .thread_name(|i| format!("rigd-rayon-{i}"))
         .build_global()
         .context("cannot start the compute thread pool")?;
-    let runtime_nice = rustix::process::getpriority_process(None)
-        .map(|main_nice| (main_nice + RUNTIME_THREAD_NICE).min(19));
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("rigd")
-        // Each runtime thread sets the same nice value: relative to the main thread's, not to
-        // its creator's (a blocking thread started by a worker would otherwise compound the
-        // two lowerings).
-        .on_thread_start(move || set_runtime_thread_priority(runtime_nice))
+        // Every runtime thread, worker or blocking, sets the same absolute nice value.
+        .on_thread_start(set_runtime_thread_priority)
         // Priority is per thread: fifty clients would otherwise run fifty blocking threads
         // (store queries, file reads) whose lowered shares add up to more than the capture's.
         .max_blocking_threads(MAX_BLOCKING_THREADS)
@@ -114,26 +110,29 @@ pub fn run(args: &Args) -> Result<()> {
     result
 }
 
-/// How much the HTTP runtime's threads lower their priority (`nice`) below the main thread's
-/// (the unit starts the daemon at `Nice=-5`, so they run at +9): under CPU contention a thread
-/// 14 steps lower gets about a twenty-fourth of the share, so clients listing and downloading
-/// as fast as they can slow the API more and the capture in progress less. The trade-off on the
-/// 2-core machine (listing p99 against capture slow-down, 12 / 14 / 15 steps) is measured in
-/// docs/NOTES.md.
-pub const RUNTIME_THREAD_NICE: i32 = 14;
+/// The nice value of the HTTP runtime's threads: 19, the lowest priority of Linux's normal
+/// scheduling class, whatever the main thread's (the unit starts the daemon at `Nice=-5`).
+/// Fifty clients listing and downloading as fast as they can then take the CPU the capture
+/// leaves, not a share of the CPU it needs; the capture's threads (the rayon pool, the capture
+/// worker) keep the main thread's priority. The trade-off between the listing's tail latency
+/// and the capture's slow-down (absolute 17 and 19, relative +9 and +14, `SCHED_IDLE`) is
+/// measured in docs/NOTES.md: at +9 a waking runtime thread still held a core the capture's
+/// rayon threads were queued for (they waited 37 % of their time), under `SCHED_IDLE` it never
+/// did but listings waited out whole parallel phases.
+pub const RUNTIME_THREAD_NICE: i32 = 19;
 
-/// The runtime's blocking pool (store queries, file reads, archive streams): bounded so that the
-/// runtime's threads, each at [`RUNTIME_THREAD_NICE`], cannot outweigh the capture together.
+/// The runtime's blocking pool (store queries, file reads, archive streams): bounded so that
+/// fifty clients cannot start fifty threads that each compete for the CPU.
 pub const MAX_BLOCKING_THREADS: usize = 4;
 
 /// `on_thread_start` hook of the async runtime: sets the calling thread's nice value to
-/// `nice` (the main thread's plus [`RUNTIME_THREAD_NICE`]; Linux's `setpriority` applies to one
-/// thread when given its id). Raising a priority needs a privilege, lowering it never does (the
-/// unit's system-call filter lets `setpriority` through for this); a failure is logged once
-/// and the threads run at their inherited priority.
-fn set_runtime_thread_priority(nice: rustix::io::Result<i32>) {
+/// [`RUNTIME_THREAD_NICE`] (Linux's `setpriority` applies to one thread when given its id).
+/// Raising a priority needs a privilege, lowering it never does (the unit's system-call filter
+/// lets `setpriority` through for this); a failure is logged once and the threads run at their
+/// inherited priority.
+fn set_runtime_thread_priority() {
     let thread = rustix::thread::gettid();
-    let set = nice.and_then(|nice| rustix::process::setpriority_process(Some(thread), nice));
+    let set = rustix::process::setpriority_process(Some(thread), RUNTIME_THREAD_NICE);
     static WARNED: std::sync::Once = std::sync::Once::new();
     if let Err(e) = set {
         WARNED.call_once(|| {
