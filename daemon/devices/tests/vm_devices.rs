@@ -1,10 +1,11 @@
-//! Tests against real kernel drivers: vivid (V4L2 capture + output with loopback) and a KMS
-//! card with a `Virtual-1` connector (qemu's bochs-display). `.ci/vm-devices` runs them in a
+//! Tests against real kernel drivers: vivid (V4L2 capture + output with loopback; its scaled
+//! smaller modes for [`HalCamera`]'s binning) and a KMS card with a `Virtual-1` connector (qemu's bochs-display). `.ci/vm-devices` runs them in a
 //! VM with `RIGD_VM=1`, where a missing device is a failure; elsewhere they are skipped when
 //! the devices are absent.
 //!
 //! Device paths: `RIGD_VM_CAMERA` (default `/dev/video0`), `RIGD_VM_OUTPUT` (`/dev/video1`),
-//! `RIGD_VM_DRI` (`/dev/dri`).
+//! `RIGD_VM_SCALING_CAMERA` (`/dev/video2`: a second vivid capture node with the scaler alone,
+//! no crop or compose), `RIGD_VM_DRI` (`/dev/dri`).
 
 // Test helpers outside #[test] functions: a panic is the failure report.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -12,9 +13,9 @@
 use rig_devices::camera::{
     Adjustment, CameraError, CaptureRequest, SourceFormat, TimestampClock, V4l2Camera,
 };
-use rig_devices::hal::kernel_monotonic_now;
+use rig_devices::hal::{HalCamera, kernel_monotonic_now};
 use rig_devices::projector::{KmsProjector, ModeRequest, ProjectorError};
-use rig_hal::Pixels;
+use rig_hal::{Camera, DeviceError, FrameFormat, PixelFormat, Pixels};
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -281,6 +282,126 @@ fn vivid_y16_and_yuyv_frames() {
         // vivid's test pattern, not a constant buffer.
         assert!(distinct > 4, "{format:?}: {distinct} distinct values");
     }
+}
+
+/// How many columns of two profiles agree within 4 grey levels.
+fn same_columns(a: &[f64], b: &[f64]) -> usize {
+    a.iter()
+        .zip(b)
+        .filter(|(a, b)| (*a - *b).abs() <= 4.0)
+        .count()
+}
+
+/// Mean grey level of each column over the middle half of the rows (vivid's colour bars are
+/// vertical, so this profile shows where they are).
+fn column_profile(frame: &rig_hal::Frame) -> Vec<f64> {
+    let Pixels::Gray8(px) = &frame.pixels else {
+        panic!("GREY frame came back 16-bit");
+    };
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    assert_eq!(px.len(), w * h);
+    let rows = h / 4..3 * h / 4;
+    let n = rows.len() as f64;
+    (0..w)
+        .map(|x| rows.clone().map(|y| f64::from(px[y * w + x])).sum::<f64>() / n)
+        .collect()
+}
+
+/// Binning on a scaling camera: vivid's capture node with the scaler alone (no crop or
+/// compose), where the frame size alone sets a scaled view of the whole source, as on a
+/// camera whose smaller modes bin or scale. (On a node that also composes, such as
+/// `/dev/video0`, `VIDIOC_S_FMT` back to the full size keeps the smaller compose rectangle:
+/// only 160 of 1280 columns matched the first frame — `HalCamera` cannot restore the view on
+/// such drivers, see its docs.)
+#[test]
+fn vivid_binning_switches_the_frame_size_and_back_with_the_same_field_of_view() {
+    let Some(cap) = device("RIGD_VM_SCALING_CAMERA", "/dev/video2") else {
+        return;
+    };
+    let mut camera = HalCamera::new(V4l2Camera::open(&cap).unwrap(), None);
+    assert_eq!(camera.camera_mut().info().driver, "vivid");
+    // Before any configure there is no mode to bin.
+    assert!(camera.set_binning(2).is_err());
+    let full = FrameFormat {
+        width: W,
+        height: H,
+        pixel_format: PixelFormat::Gray8,
+    };
+    assert_eq!(camera.configure(full).unwrap(), full);
+    // "OSD Text Mode" 2: no text over the test pattern.
+    assert_eq!(camera.camera_mut().set_control("0x00f0f001", 2).unwrap(), 2);
+    let timeout = Duration::from_secs(5);
+    let grab = |camera: &mut HalCamera| {
+        let frame = camera.grab(timeout).unwrap();
+        assert_eq!(frame.pixels.len(), (frame.width * frame.height) as usize);
+        frame
+    };
+    let first = grab(&mut camera);
+    assert_eq!((first.width, first.height), (W, H));
+    let pf = column_profile(&first);
+    // Full-resolution frames after a switch back show what the first one showed (the test
+    // pattern does not move): at least 95 % of the columns within 4 grey levels.
+    let check_full = |camera: &mut HalCamera, after: &str| {
+        assert_eq!(camera.binning(), Some(1), "{after}");
+        let frame = grab(camera);
+        assert_eq!((frame.width, frame.height), (W, H), "{after}");
+        let same = same_columns(&column_profile(&frame), &pf);
+        eprintln!("{after}: {same} of {W} columns as in the first frame");
+        assert!(same * 100 >= pf.len() * 95, "{after}: {same} of {W}");
+    };
+
+    camera.set_binning(2).unwrap();
+    assert_eq!(camera.binning(), Some(2));
+    let binned = grab(&mut camera);
+    assert_eq!((binned.width, binned.height), (W / 2, H / 2));
+    let negotiation = camera.camera_mut().negotiation().unwrap().clone();
+    assert_eq!(
+        negotiation.got.fourcc,
+        rig_devices::camera::SourceFormat::Grey.fourcc(),
+        "{negotiation}"
+    );
+    // The same field of view, scaled: binned column x shows what full columns 2x and 2x + 1
+    // show. Columns next to a colour-bar edge may blend; at least 90 % agree within 4 grey
+    // levels. A crop would show the left half of the full frame at full scale instead.
+    let pb = column_profile(&binned);
+    let halved: Vec<f64> = (0..pb.len())
+        .map(|x| (pf[2 * x] + pf[2 * x + 1]) / 2.0)
+        .collect();
+    let agree = same_columns(&pb, &halved);
+    let cropped = same_columns(&pb, &pf[..pb.len()]);
+    eprintln!(
+        "binned 2: {agree} of {} columns agree with the full frame's, {cropped} with its left half",
+        pb.len()
+    );
+    assert!(agree * 10 >= pb.len() * 9, "{agree} of {}", pb.len());
+    assert!(cropped < agree, "{cropped} vs {agree}");
+    camera.set_binning(1).unwrap();
+    check_full(&mut camera, "back from binning 2");
+
+    // A binning that does not divide 1280x720 is refused (full resolution kept).
+    camera.set_binning(2).unwrap();
+    let err = camera.set_binning(3).unwrap_err();
+    assert!(
+        matches!(&err, DeviceError::Unsupported { what, .. } if what.contains("binning by 3")),
+        "{err:?}"
+    );
+    check_full(&mut camera, "after refusing binning 3");
+
+    // 1280x720 / 80 = 16x9, below vivid's smallest height: the driver adjusts the size, the
+    // switch is refused naming what the driver set, and full resolution is restored.
+    let err = camera.set_binning(80).unwrap_err();
+    eprintln!("binning by 80: {err}");
+    assert!(
+        matches!(&err, DeviceError::Unsupported { what, .. } if what.contains("asked for GREY 16x9") && what.contains("driver offered")),
+        "{err:?}"
+    );
+    check_full(&mut camera, "after refusing binning 80");
+
+    // And binning works again afterwards.
+    camera.set_binning(2).unwrap();
+    let binned = grab(&mut camera);
+    assert_eq!((binned.width, binned.height), (W / 2, H / 2));
+    assert!(same_columns(&column_profile(&binned), &halved) * 10 >= pb.len() * 9);
 }
 
 #[test]
