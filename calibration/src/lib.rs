@@ -2,8 +2,10 @@
 //!
 //! This crate is pure: no I/O, no clock. It holds
 //! - [`model`]: the pinhole + skew + Brown–Conrady lens model shared by camera and projector
-//!   (projection, distortion, undistortion, pixel rays),
-//! - [`Calibration`]: a calibrated camera–projector pair with `projector_from_camera`,
+//!   (projection, distortion, undistortion, pixel rays, the same device binned:
+//!   [`Intrinsics::binned`]),
+//! - [`Calibration`]: a calibrated camera–projector pair with `projector_from_camera` (and
+//!   its camera binned for a reduced-resolution mode: [`Calibration::with_binned_camera`]),
 //! - [`validate`]: checks of a calibration with typed errors naming the field,
 //! - [`file`](mod@file): the rigd calibration file (JSON, versioned) with its metadata,
 //! - [`response`]: the radiometric response curve,
@@ -26,7 +28,7 @@ pub use file::{CalibrationFile, ReprojectionErrors};
 pub use opencv::{ImportHint, Naming, TextFormat, export_xml, export_yaml, load_calibration_text};
 pub use response::ResponseCurve;
 
-pub use model::{Distortion, Intrinsics, RigidTransform};
+pub use model::{BinningError, Distortion, Intrinsics, RigidTransform};
 pub use triangulate::{
     COLUMN_TABLE_TOLERANCE_MM, ColumnTableReport, TriangulationError, Triangulator,
     normals_from_points,
@@ -44,4 +46,15 @@ pub struct Calibration {
     pub projector: Intrinsics,
     /// Maps points from camera coordinates to projector coordinates (mm).
     pub projector_from_camera: RigidTransform,
+}
+
+impl Calibration {
+    /// The same rig with its camera binned by `k` ([`Intrinsics::binned`]: same field of view,
+    /// each side divided by `k`); projector and pose are unchanged.
+    pub fn with_binned_camera(&self, k: u32) -> Result<Calibration, BinningError> {
+        Ok(Calibration {
+            camera: self.camera.binned(k)?,
+            ..self.clone()
+        })
+    }
 }

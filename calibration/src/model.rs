@@ -186,6 +186,64 @@ impl Intrinsics {
             && px.x < f64::from(self.width) - 0.5
             && px.y < f64::from(self.height) - 0.5
     }
+
+    /// The same device binned by `k` (each side divided by `k`, same field of view): binned
+    /// pixel `i` covers the full pixels `k·i ..= k·i + k − 1`. With pixel centres at integer
+    /// coordinates, a full-resolution coordinate `u` is `(u + 0.5) / k − 0.5` in the binned
+    /// image, so focal lengths and skew are divided by `k` and the principal point becomes
+    /// `(c + 0.5) / k − 0.5`; distortion acts on normalised coordinates and is unchanged. Every
+    /// point then projects, in the binned model, to its full-resolution projection mapped
+    /// through that formula.
+    ///
+    /// The size is rounded down when `k` does not divide it: the last `width mod k` columns
+    /// (`height mod k` rows), which no binned pixel covers, are dropped; the geometry of the
+    /// binned pixels stays exact. Callers that need the whole image check divisibility.
+    /// `k = 1` returns the model unchanged.
+    pub fn binned(&self, k: u32) -> Result<Intrinsics, BinningError> {
+        if k == 0 {
+            return Err(BinningError::Zero);
+        }
+        if k > self.width || k > self.height {
+            return Err(BinningError::LargerThanImage {
+                binning: k,
+                width: self.width,
+                height: self.height,
+            });
+        }
+        if k == 1 {
+            // Exactly the same model ((c + 0.5) − 0.5 may differ from c in the last bit).
+            return Ok(*self);
+        }
+        let f = f64::from(k);
+        Ok(Intrinsics {
+            width: self.width / k,
+            height: self.height / k,
+            fx: self.fx / f,
+            fy: self.fy / f,
+            cx: (self.cx + 0.5) / f - 0.5,
+            cy: (self.cy + 0.5) / f - 0.5,
+            skew: self.skew / f,
+            distortion: self.distortion,
+        })
+    }
+}
+
+/// Why [`Intrinsics::binned`] cannot bin a device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum BinningError {
+    /// A binning factor of zero.
+    #[error("binning by 0: the factor must be at least 1")]
+    Zero,
+    /// The factor exceeds a side of the image (the binned image would be empty).
+    #[error("binning by {binning} leaves nothing of a {width}x{height} image")]
+    LargerThanImage {
+        /// The factor asked for.
+        binning: u32,
+        /// Image width (px).
+        width: u32,
+        /// Image height (px).
+        height: u32,
+    },
 }
 
 /// A rigid transform `X_to = rotation · X_from + translation_mm`.
@@ -333,6 +391,79 @@ mod tests {
         let scaled = ray * p.z;
         assert!((scaled - p.coords).norm() < 1e-7);
         assert!(cam.project(&Point3::new(0.0, 0.0, -1.0)).is_none());
+    }
+
+    /// Full-resolution pixel coordinate → binned one, with pixel centres at integer
+    /// coordinates (binned pixel `i` covers full pixels `k·i ..= k·i + k − 1`).
+    fn to_binned(u: f64, k: u32) -> f64 {
+        (u + 0.5) / f64::from(k) - 0.5
+    }
+
+    #[test]
+    fn a_binned_model_projects_where_the_full_one_does_to_1e_9_px() {
+        let cam = lens();
+        for k in [1, 2, 3, 4, 8] {
+            let binned = cam.binned(k).expect("k fits the image");
+            assert_eq!(
+                (binned.width, binned.height),
+                (1280 / k, 1024 / k),
+                "binning {k}"
+            );
+            for z in [300.0, 600.0, 1500.0] {
+                for y in (-200..=200).step_by(50) {
+                    for x in (-250..=250).step_by(50) {
+                        let p = Point3::new(f64::from(x), f64::from(y), z);
+                        let full = cam.project(&p).expect("in front");
+                        let got = binned.project(&p).expect("in front");
+                        let want = Point2::new(to_binned(full.x, k), to_binned(full.y, k));
+                        assert!(
+                            (got - want).norm() < 1e-9,
+                            "k {k}, {p}: binned {got}, full {full} -> {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_binned_pixel_centre_sees_the_centre_of_its_full_pixels() {
+        // Binned pixel (0, 0) of a 2-binning covers full pixels 0..=1: its ray is the one
+        // through full coordinate (0.5, 0.5); the image corner (-0.5, -0.5) stays the corner.
+        let cam = lens();
+        let binned = cam.binned(2).expect("k fits the image");
+        let centre = binned.ray(Point2::new(0.0, 0.0)).expect("converges");
+        let full = cam.ray(Point2::new(0.5, 0.5)).expect("converges");
+        assert!((centre - full).norm() * cam.fx < 1e-9, "{centre} vs {full}");
+        let corner = binned.ray(Point2::new(-0.5, -0.5)).expect("converges");
+        let full_corner = cam.ray(Point2::new(-0.5, -0.5)).expect("converges");
+        assert!((corner - full_corner).norm() * cam.fx < 1e-9);
+        // The far corner, 1280×1024 full pixels = 640×512 binned ones.
+        let far = binned.ray(Point2::new(639.5, 511.5)).expect("converges");
+        let full_far = cam.ray(Point2::new(1279.5, 1023.5)).expect("converges");
+        assert!((far - full_far).norm() * cam.fx < 1e-9);
+    }
+
+    #[test]
+    fn binning_refuses_zero_and_factors_beyond_the_image_and_drops_uncovered_columns() {
+        let cam = lens();
+        assert_eq!(cam.binned(0), Err(BinningError::Zero));
+        assert_eq!(
+            cam.binned(1025),
+            Err(BinningError::LargerThanImage {
+                binning: 1025,
+                width: 1280,
+                height: 1024
+            })
+        );
+        assert_eq!(cam.binned(1), Ok(cam));
+        // 1280 / 3 = 426 r 2: the last two full columns (1278, 1279) are not covered; the
+        // last binned column still sees full columns 1275..=1277, centred on 1276.
+        let third = cam.binned(3).expect("k fits the image");
+        assert_eq!((third.width, third.height), (426, 341));
+        let last = third.ray(Point2::new(425.0, 340.0)).expect("converges");
+        let full = cam.ray(Point2::new(1276.0, 1021.0)).expect("converges");
+        assert!((last - full).norm() * cam.fx < 1e-9, "{last} vs {full}");
     }
 
     #[test]

@@ -20,6 +20,6 @@ pub use machine::{
     State, StepPhase, StepStats, SyncReport,
 };
 pub use service::{
-    CaptureService, PreviewCamera, PreviewConfig, ServiceConfig, ServiceEvent, ServiceStatus,
-    StartError, StoreSpace, TriggerError,
+    BinnedMode, CaptureService, PreviewCamera, PreviewConfig, ServiceConfig, ServiceEvent,
+    ServiceStatus, StartError, StoreSpace, TriggerError,
 };

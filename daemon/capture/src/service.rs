@@ -94,6 +94,19 @@ pub struct PreviewCamera {
     pub reader: FrameCodeReader,
 }
 
+/// A binned camera mode of a booth (what the live preview captures with): the binning, the
+/// calibration of the binned camera ([`rig_calibration::Calibration::with_binned_camera`]) and
+/// its frame-code reader. [`PreviewCamera`] adds the reconstructor built from it.
+#[derive(Debug, Clone)]
+pub struct BinnedMode {
+    /// Each side of the camera divided by this.
+    pub binning: u32,
+    /// The booth's calibration with the binned camera (same projector and pose).
+    pub calibration: rig_calibration::Calibration,
+    /// Reads the frame code from binned frames.
+    pub reader: FrameCodeReader,
+}
+
 /// What the service tells subscribers.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 #[serde(tag = "type", rename_all = "snake_case")]

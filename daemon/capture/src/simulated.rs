@@ -4,6 +4,7 @@
 
 use crate::framecode::{FrameCodeBand, FrameCodeError, FrameCodeReader};
 use crate::machine::MachineConfig;
+use crate::service::BinnedMode;
 use rig_fringe::{PatternDescription, PatternError, ProjectorSize};
 use rig_hal::Clock;
 use rig_hal::sim::{Backdrop, SimDeviceConfig, SimDevices, SimWorld, sim_devices};
@@ -98,6 +99,9 @@ pub enum SimBoothError {
     /// The pattern is invalid.
     #[error("pattern: {0}")]
     Pattern(#[from] PatternError),
+    /// The booth camera cannot be binned that far.
+    #[error("camera binning: {0}")]
+    Binning(#[from] rig_calibration::BinningError),
     /// The pattern is for another projector.
     #[error(
         "the pattern is for a {pattern_width}x{pattern_height} projector, the booth's is \
@@ -135,21 +139,6 @@ fn lowered(scene: Scene) -> Scene {
     }
 }
 
-/// Divides a camera's resolution by `k` keeping its field of view: size and focal lengths
-/// divided by `k`, the principal point moved with the pixel-centre convention (pixel `(0, 0)`'s
-/// centre at the origin, so `c' = (c + 0.5) / k − 0.5`). Distortion (normalised coordinates)
-/// is unchanged.
-fn bin_camera(camera: &mut rig_calibration::Intrinsics, k: u32) {
-    let f = f64::from(k);
-    camera.width /= k;
-    camera.height /= k;
-    camera.fx /= f;
-    camera.fy /= f;
-    camera.cx = (camera.cx + 0.5) / f - 0.5;
-    camera.cy = (camera.cy + 0.5) / f - 0.5;
-    camera.skew /= f;
-}
-
 /// The world of `options` traced with the booth's camera binned by `binning` (on top of
 /// [`SimOptions::camera_binning`]), and the frame-code reader learned from it.
 fn trace_world(
@@ -158,9 +147,7 @@ fn trace_world(
 ) -> Result<(SimWorld, FrameCodeReader), SimBoothError> {
     let mut rig = SimRig::default_booth();
     let k = options.camera_binning.max(1) * binning.max(1);
-    if k > 1 {
-        bin_camera(&mut rig.calibration.camera, k);
-    }
+    rig.calibration.camera = rig.calibration.camera.binned(k)?;
     let object = match options.object {
         SimObject::Face => lowered(Scene::default_face()?),
         SimObject::Sphere => Scene::default_sphere(),
@@ -225,18 +212,6 @@ pub fn build_sim_booth(
         machine,
         pattern,
     })
-}
-
-/// A binned camera mode of a booth (what the live preview captures with): the binning, the
-/// calibration of the binned camera and its frame-code reader.
-#[derive(Debug, Clone)]
-pub struct BinnedMode {
-    /// Each side of the camera divided by this.
-    pub binning: u32,
-    /// The booth's calibration with the binned camera (same projector and pose).
-    pub calibration: rig_calibration::Calibration,
-    /// Reads the frame code from binned frames.
-    pub reader: FrameCodeReader,
 }
 
 impl SimBooth {

@@ -10,8 +10,8 @@ use crate::config::{
 use anyhow::{Context, Result, bail};
 use nalgebra::{Point2, Point3};
 use rig_calibration::{Calibration, ImportHint};
-use rig_capture::simulated::{BinnedMode, SimObject, SimOptions, booth_pattern, build_sim_booth};
-use rig_capture::{FrameCodeBand, FrameCodeReader, MachineConfig};
+use rig_capture::simulated::{SimObject, SimOptions, booth_pattern, build_sim_booth};
+use rig_capture::{BinnedMode, FrameCodeBand, FrameCodeReader, MachineConfig};
 use rig_devices::camera::{FrameInterval, V4l2Camera};
 use rig_devices::hal::{HalCamera, HalProjector, KernelClock};
 use rig_devices::projector::{KmsProjector, ModeRequest};
@@ -48,8 +48,9 @@ pub struct Booth {
 }
 
 /// Live-preview depth maps are the camera's size divided by this (320×256 at 1280×1024): the
-/// preview grabs binned by as much of it as the camera allows and shrinks the decoded map by
-/// the rest.
+/// preview grabs binned by as much of it as the camera allows (the simulated camera: up to
+/// this; a real one: `[devices.camera] preview_binning`) and shrinks the decoded map by the
+/// rest (rounded down, at least 1).
 pub const PREVIEW_REDUCTION: u32 = 4;
 
 /// Builds the booth of `settings` (blocking: traces the simulated scene, opens devices).
@@ -187,7 +188,7 @@ fn build_real(
         None => booth_pattern().context("the booth's default pattern")?,
     };
 
-    let camera = open_camera(camera_settings)?;
+    let mut camera = open_camera(camera_settings)?;
     let projector = open_projector(projector_settings, settings)?;
     let (pw, ph) = projector.size();
     if (pw, ph) != (cal.projector.width, cal.projector.height) {
@@ -235,6 +236,18 @@ fn build_real(
             settings.capture.backdrop_distance_mm
         )
     })?;
+    let preview_binning = camera_settings.preview_binning();
+    let preview_mode = if settings.capture.preview && preview_binning > 1 {
+        Some(real_preview_mode(
+            &mut camera,
+            camera_settings,
+            &cal,
+            band,
+            settings.capture.backdrop_distance_mm,
+        )?)
+    } else {
+        None
+    };
     let mut metadata = serde_json::Map::new();
     metadata.insert("simulated".into(), false.into());
     metadata.insert("calibration_id".into(), calibration.id.clone().into());
@@ -248,8 +261,62 @@ fn build_real(
         calibration,
         metadata,
         sim_faults: None,
-        // The V4L2 backend has no binned mode yet: the preview grabs at full resolution.
-        preview_mode: None,
+        preview_mode,
+    })
+}
+
+/// The real camera's binned mode for the preview (`[devices.camera] preview_binning`): checks
+/// once, now, that the driver sets exactly the binned size and then the full one again (so a
+/// camera without that mode fails the start, not the first preview), and builds the binned
+/// calibration and its frame-code reader (the band seen on the backdrop, as for full frames).
+fn real_preview_mode(
+    camera: &mut HalCamera,
+    camera_settings: &CameraTable,
+    cal: &Calibration,
+    band: FrameCodeBand,
+    backdrop_distance_mm: f64,
+) -> Result<BinnedMode> {
+    let k = camera_settings.preview_binning();
+    let device = camera_settings.device.display();
+    camera.set_binning(k).with_context(|| {
+        format!(
+            "camera {device}: devices.camera.preview_binning = {k} needs a {}x{} mode in the              same pixel format",
+            camera_settings.width / k,
+            camera_settings.height / k
+        )
+    })?;
+    camera.set_binning(1).with_context(|| {
+        format!(
+            "camera {device}: back to {}x{} after checking devices.camera.preview_binning",
+            camera_settings.width, camera_settings.height
+        )
+    })?;
+    let binned = cal
+        .with_binned_camera(k)
+        .with_context(|| format!("devices.camera.preview_binning = {k}"))?;
+    let (px, py) = projector_map_on_plane(&binned, backdrop_distance_mm);
+    let reader = FrameCodeReader::from_projector_map(
+        band,
+        binned.camera.width,
+        binned.camera.height,
+        &px,
+        &py,
+    )
+    .with_context(|| {
+        format!(
+            "the frame-code band cannot be read in the camera's frames binned by {k}              (devices.camera.preview_binning) on a backdrop {backdrop_distance_mm} mm away"
+        )
+    })?;
+    tracing::info!(
+        binning = k,
+        width = binned.camera.width,
+        height = binned.camera.height,
+        "the preview grabs binned"
+    );
+    Ok(BinnedMode {
+        binning: k,
+        calibration: binned,
+        reader,
     })
 }
 

@@ -232,8 +232,9 @@ async fn serve(settings: Settings, notifier: Notifier) -> Result<()> {
             Some(rig_capture::PreviewConfig {
                 pattern: rig_capture::simulated::preview_pattern()
                     .context("the preview pattern")?,
-                shrink: crate::booth::PREVIEW_REDUCTION
-                    / preview_camera.as_ref().map_or(1, |c| c.binning),
+                shrink: (crate::booth::PREVIEW_REDUCTION
+                    / preview_camera.as_ref().map_or(1, |c| c.binning))
+                .max(1),
                 camera: preview_camera,
             })
         } else {

@@ -26,6 +26,7 @@
 //! fps = 30
 //! exposure_us = 16667             # manual exposure; absent: the driver's
 //! gain = 0
+//! preview_binning = 1             # 2..=8: the preview grabs width/K x height/K (see below)
 //!
 //! [devices.projector]
 //! connector = "HDMI-A-1"
@@ -54,6 +55,16 @@
 //! ```
 //!
 //! Unknown keys are errors (`deny_unknown_fields`), reported with their key path.
+//!
+//! `[devices.camera] preview_binning = K` (1..=8, dividing `width` and `height`; default 1)
+//! makes the live preview (`[capture] preview`) grab in the camera's `width/K × height/K` mode
+//! (same pixel format) and decode it with the calibration binned by `K`. Setting it asserts
+//! that this smaller mode bins or scales the whole sensor, keeping the field of view (many
+//! UVC cameras do); a mode that crops would give wrong depth, and the driver cannot tell us
+//! which it does. It also asserts that the format alone sets the camera's mode (as on UVC
+//! cameras): a driver that keeps a crop/compose selection across format changes (e.g. vivid)
+//! would keep the smaller view after the switch back. The daemon checks at start that the
+//! driver sets exactly the binned size and then the full one again.
 
 use anyhow::{Context, Result, bail};
 use rig_capture::outputs::{CaptureOutput, OutputSet};
@@ -175,6 +186,22 @@ pub struct CameraTable {
     pub exposure_us: Option<u32>,
     /// Analogue gain (absent: the driver's).
     pub gain: Option<i64>,
+    /// The live preview grabs in the camera's mode of `width / K × height / K` (1..=8,
+    /// dividing both; absent: 1, full resolution) and decodes with the calibration binned by
+    /// `K`. The operator asserts that this mode bins or scales the sensor with the same field
+    /// of view (many UVC cameras do; a mode that crops would give wrong depth) — the driver
+    /// cannot tell us.
+    pub preview_binning: Option<u32>,
+}
+
+/// Largest `[devices.camera] preview_binning`.
+pub const MAX_PREVIEW_BINNING: u32 = 8;
+
+impl CameraTable {
+    /// `preview_binning`, 1 when absent.
+    pub fn preview_binning(&self) -> u32 {
+        self.preview_binning.unwrap_or(1)
+    }
 }
 
 /// `[devices.projector]`.
@@ -379,6 +406,17 @@ impl ConfigFile {
             if camera.fps == Some(0) {
                 bail!("devices.camera.fps: must be positive");
             }
+            let k = camera.preview_binning();
+            if !(1..=MAX_PREVIEW_BINNING).contains(&k) {
+                bail!("devices.camera.preview_binning: {k} is outside 1..={MAX_PREVIEW_BINNING}");
+            }
+            if !camera.width.is_multiple_of(k) || !camera.height.is_multiple_of(k) {
+                bail!(
+                    "devices.camera.preview_binning: {k} does not divide the camera's {}x{}",
+                    camera.width,
+                    camera.height
+                );
+            }
             if projector.width.is_some() != projector.height.is_some() {
                 bail!("devices.projector: give both width and height, or neither");
             }
@@ -560,6 +598,55 @@ mod tests {
             .settings(&Overrides::default())
             .unwrap_err();
         assert!(err.to_string().contains("exclusive"), "{err}");
+    }
+
+    #[test]
+    fn preview_binning_is_checked_against_its_range_and_the_camera_size() {
+        let settings = |binning: &str| {
+            ConfigFile::parse(&format!(
+                "[devices.camera]\ndevice = \"/dev/video0\"\nwidth = 1280\nheight = 1024\n\
+                 {binning}[devices.projector]\nconnector = \"HDMI-A-1\"\n"
+            ))
+            .and_then(|f| f.settings(&Overrides::default()))
+        };
+        let binning = |s: Settings| match s.devices {
+            DeviceSettings::Real { camera, .. } => camera.preview_binning(),
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(binning(settings("").unwrap()), 1);
+        for k in [1, 2, 4, 8] {
+            let s = settings(&format!("preview_binning = {k}\n")).unwrap();
+            assert_eq!(binning(s), k);
+        }
+        for (k, says) in [
+            (0, "outside 1..=8"),
+            (16, "outside 1..=8"),
+            (3, "does not divide the camera's 1280x1024"),
+            (5, "does not divide"),
+        ] {
+            let err = settings(&format!("preview_binning = {k}\n")).unwrap_err();
+            let text = err.to_string();
+            assert!(
+                text.starts_with("devices.camera.preview_binning") && text.contains(says),
+                "{k}: {text}"
+            );
+        }
+        // 1280x1020: 4 divides it, 8 does not.
+        let tall = |k: u32| {
+            ConfigFile::parse(&format!(
+                "[devices.camera]\ndevice = \"/dev/video0\"\nwidth = 1280\nheight = 1020\n\
+                 preview_binning = {k}\n[devices.projector]\nconnector = \"HDMI-A-1\"\n"
+            ))
+            .unwrap()
+            .settings(&Overrides::default())
+        };
+        assert!(tall(4).is_ok());
+        assert!(tall(8).is_err());
+        let err = settings("preview_binning = -2\n").unwrap_err();
+        assert!(
+            format!("{err:#}").contains("devices.camera.preview_binning"),
+            "{err:#}"
+        );
     }
 
     #[test]
