@@ -185,6 +185,13 @@ fn switch_binning(
                 other => other,
             }),
         ),
+        Err(DeviceError::Unsupported { device, what }) => {
+            let failure = DeviceError::Unsupported {
+                device,
+                what: format!("binning by {k} ({what})"),
+            };
+            restore_full(camera, full, failure)
+        }
         Err(e) => restore_full(camera, full, e),
     }
 }
@@ -583,10 +590,13 @@ mod tests {
         let (now, r) = switch_binning(&mut driver, &full(), Some(1), 2);
         assert_eq!(now, Some(1));
         match r {
-            Err(DeviceError::Unsupported { what, .. }) => {
+            Err(e @ DeviceError::Unsupported { .. }) => {
+                let text = e.to_string();
                 assert!(
-                    what.contains("asked for GREY 640x512") && what.contains("GREY 640x480"),
-                    "{what}"
+                    text.starts_with(
+                        "camera does not support binning by 2 (asked for GREY 640x512"
+                    ) && text.contains("the driver offered GREY 640x480"),
+                    "{text}"
                 );
             }
             other => panic!("{other:?}"),
