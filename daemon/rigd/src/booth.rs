@@ -280,7 +280,7 @@ fn real_preview_mode(
     let device = camera_settings.device.display();
     camera.set_binning(k).with_context(|| {
         format!(
-            "camera {device}: devices.camera.preview_binning = {k} needs a {}x{} mode in the              same pixel format",
+            "camera {device}: devices.camera.preview_binning = {k} needs a {}x{} mode in the same pixel format",
             camera_settings.width / k,
             camera_settings.height / k
         )
@@ -304,7 +304,7 @@ fn real_preview_mode(
     )
     .with_context(|| {
         format!(
-            "the frame-code band cannot be read in the camera's frames binned by {k}              (devices.camera.preview_binning) on a backdrop {backdrop_distance_mm} mm away"
+            "the frame-code band cannot be read in the camera's frames binned by {k} (devices.camera.preview_binning) on a backdrop {backdrop_distance_mm} mm away"
         )
     })?;
     tracing::info!(
