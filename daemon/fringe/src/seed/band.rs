@@ -115,7 +115,7 @@ pub fn refit_with_band_model(
             &kernel_y,
             &mut fits,
             cw,
-            |y, row: &mut [[f32; MOMENTS]]| {
+            |y, row: &mut [[f32; MOMENTS]], scratch: &mut Vec<[f32; MOMENTS]>| {
                 let (inputs, carrier) = (
                     &inputs[y * cw..(y + 1) * cw],
                     &carrier[y * cw..(y + 1) * cw],
@@ -126,7 +126,7 @@ pub fn refit_with_band_model(
                         None => [0.0; MOMENTS],
                     };
                 }
-                box_cascade_row(row, &mut Vec::new(), envelope.x);
+                box_cascade_row(row, scratch, envelope.x);
             },
             |y, moments, out| {
                 let inputs = &inputs[y * cw..(y + 1) * cw];

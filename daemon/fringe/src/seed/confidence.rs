@@ -169,7 +169,11 @@ pub fn predicted_phase_sigma_plane(inputs: &PhaseSigmaInputs<'_>) -> Plane {
                         super::gabor::wrap(phase.data[r] - phase.data[l]) / (2 * step) as f32;
                     let bias = offset_gradient_phase_bias(g, amplitude.data[i], omega, sigma_fit_x);
                     if bias.is_finite() {
-                        noise.hypot(bias)
+                        // `hypot` in f64, rounded once: what glibc's `hypotf` computes (the
+                        // squares of f32 values cannot overflow f64; an infinite or NaN
+                        // `noise` propagates), inlined instead of a library call per pixel.
+                        let (a, b) = (f64::from(noise), f64::from(bias));
+                        (a * a + b * b).sqrt() as f32
                     } else {
                         f32::INFINITY
                     }

@@ -487,14 +487,16 @@ pub fn vertical_fir_band<const K: usize>(
 
 /// Runs [`vertical_fir_band`] over all rows in parallel bands. `outputs` is split into the
 /// bands' rows (`per_row` elements per image row) and handed to `consume(y, filtered, out_row)`
-/// as the slice of output row `y`.
-pub fn separable_filter<const K: usize, T: Send>(
+/// as the slice of output row `y`. `produce(y, row, scratch)` gets one scratch value per band
+/// (`S::default()` at the band's start, then reused row after row: the row filters' buffers
+/// are allocated once per band, not once per row).
+pub fn separable_filter<const K: usize, T: Send, S: Default>(
     width: usize,
     height: usize,
     kernel: &[f32],
     outputs: &mut [T],
     per_row: usize,
-    produce: impl Fn(usize, &mut [[f32; K]]) + Sync,
+    produce: impl Fn(usize, &mut [[f32; K]], &mut S) + Sync,
     consume: impl Fn(usize, &[[f32; K]], &mut [T]) + Sync,
 ) {
     if width == 0 || height == 0 || per_row == 0 {
@@ -507,12 +509,13 @@ pub fn separable_filter<const K: usize, T: Send>(
         .for_each(|(b, chunk)| {
             let y0 = b * band;
             let y1 = (y0 + chunk.len() / per_row).min(height);
+            let mut scratch = S::default();
             vertical_fir_band(
                 width,
                 height,
                 kernel,
                 y0..y1,
-                &mut |y, row| produce(y, row),
+                &mut |y, row| produce(y, row, &mut scratch),
                 &mut |y, row| {
                     let k = y - y0;
                     consume(y, row, &mut chunk[k * per_row..(k + 1) * per_row]);
@@ -761,7 +764,8 @@ impl RowFir {
             }
             let pair = c + 1 < end;
             let buffer = &mut buffers.buffer;
-            buffer.fill(zero);
+            // The row's samples overwrite the head; only the padding needs clearing.
+            buffer[row.len().min(self.n)..].fill(zero);
             for (b, v) in buffer.iter_mut().zip(row.iter()) {
                 *b = Complex32::new(v[c], if pair { v[c + 1] } else { 0.0 });
             }
@@ -879,9 +883,9 @@ mod tests {
             &kernel,
             &mut fused,
             w,
-            |y, row: &mut [[f32; 2]]| {
+            |y, row: &mut [[f32; 2]], scratch: &mut Vec<[f32; 2]>| {
                 row.copy_from_slice(&data[y * w..(y + 1) * w]);
-                box_cascade_row(row, &mut Vec::new(), lp.x);
+                box_cascade_row(row, scratch, lp.x);
             },
             |_, filtered, out| out.copy_from_slice(filtered),
         );

@@ -90,11 +90,11 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
         &kernel_y,
         &mut mean,
         w,
-        |y, row: &mut [[f32; 2]]| {
+        |y, row: &mut [[f32; 2]], scratch: &mut Vec<[f32; 2]>| {
             for (r, &v) in row.iter_mut().zip(&signal.data[y * w..(y + 1) * w]) {
                 *r = if v.is_finite() { [1.0, v] } else { [0.0, 0.0] };
             }
-            box_cascade_row(row, &mut Vec::new(), envelope.x);
+            box_cascade_row(row, scratch, envelope.x);
         },
         |_, filtered, out| {
             for (o, f) in out.iter_mut().zip(filtered) {
@@ -116,7 +116,7 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
         &kernel_y,
         &mut out,
         w,
-        |y, row: &mut [[f32; 3]]| {
+        |y, row: &mut [[f32; 3]], buffers: &mut RowFirBuffers| {
             let signal_row = &signal.data[y * w..(y + 1) * w];
             let mean_row = &mean[y * w..(y + 1) * w];
             let mut complete = true;
@@ -131,14 +131,13 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
                     [0.0; 3]
                 };
             }
-            let mut buffers = RowFirBuffers::default();
             if complete {
-                fir.apply(row, 0..2, &mut buffers);
+                fir.apply(row, 0..2, buffers);
                 for (r, f) in row.iter_mut().zip(&full_support) {
                     r[2] = f[0];
                 }
             } else {
-                fir.apply(row, 0..3, &mut buffers);
+                fir.apply(row, 0..3, buffers);
             }
         },
         |y, filtered, out| {
@@ -344,7 +343,7 @@ fn fit_iteration<const K: usize>(crop: &Crop<'_>, u: &[[f32; 2]], next: &mut [Pi
         crop.kernel_y,
         next,
         cw,
-        |y, row: &mut [[f32; K]]| {
+        |y, row: &mut [[f32; K]], scratch: &mut Vec<[f32; K]>| {
             let (mr, sr, ur) = (
                 &m[y * cw..(y + 1) * cw],
                 &s[y * cw..(y + 1) * cw],
@@ -371,7 +370,7 @@ fn fit_iteration<const K: usize>(crop: &Crop<'_>, u: &[[f32; 2]], next: &mut [Pi
                 ];
                 mo.copy_from_slice(&all[..K]);
             }
-            box_cascade_row(row, &mut Vec::new(), crop.envelope.x);
+            box_cascade_row(row, scratch, crop.envelope.x);
         },
         |y, moments, out| {
             let (mr, ur) = (&m[y * cw..(y + 1) * cw], &u[y * cw..(y + 1) * cw]);
