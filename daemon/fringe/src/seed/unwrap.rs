@@ -148,25 +148,38 @@ pub fn unwrap_from_seeds(
     let (w, h) = (wrapped.width, wrapped.height);
     let trav = traversable(valid, cut);
     // The flood visits pixels in quality order, far from row order: everything it reads or
-    // writes of a pixel is packed into one cell (one cache line per neighbour tested).
+    // writes of a pixel is packed into one cell (one cache line per neighbour tested). The
+    // cells form the image with a one-cell border that is not traversable, so a pixel's four
+    // neighbours are `i ∓ 1` and `i ∓ pw` without a division or a bounds test per pixel
+    // (the border cells are skipped exactly as the missing neighbours were).
     let scale = quality.map(|q| level_scale(q, &trav));
-    let mut cells: Vec<FloodCell> = vec![FloodCell::default(); w * h];
-    cells
-        .par_chunks_mut(w.max(1))
-        .enumerate()
-        .for_each(|(y, row)| {
-            for (c, i) in row.iter_mut().zip(y * w..) {
-                let level = match (quality, scale) {
-                    (Some(q), Some(scale)) => quality_level(q.data[i], scale),
-                    _ => 0,
-                };
-                *c = FloodCell {
-                    wrapped: wrapped.data[i],
-                    phase: f32::NAN,
-                    level: if trav[i] { level } else { NOT_TRAVERSABLE },
-                };
-            }
-        });
+    let (pw, ph) = (w + 2, h + 2);
+    let border = FloodCell {
+        wrapped: f32::NAN,
+        phase: f32::NAN,
+        level: NOT_TRAVERSABLE,
+    };
+    let mut cells: Vec<FloodCell> = vec![border; pw * ph];
+    if w > 0 {
+        cells[pw..(h + 1) * pw]
+            .par_chunks_mut(pw)
+            .enumerate()
+            .for_each(|(y, row)| {
+                for (c, i) in row[1..=w].iter_mut().zip(y * w..) {
+                    let level = match (quality, scale) {
+                        (Some(q), Some(scale)) => quality_level(q.data[i], scale),
+                        _ => 0,
+                    };
+                    *c = FloodCell {
+                        wrapped: wrapped.data[i],
+                        phase: f32::NAN,
+                        level: if trav[i] { level } else { NOT_TRAVERSABLE },
+                    };
+                }
+            });
+    }
+    // Image index → cell index.
+    let cell_of = |i: usize| (i / w + 1) * pw + i % w + 1;
     let mut count = 0usize;
     let mut frontier = match scale {
         Some(_) => Frontier::Buckets {
@@ -177,20 +190,22 @@ pub fn unwrap_from_seeds(
     };
     for &(i, p) in seeds {
         let iu = i as usize;
-        if let Some(c) = cells.get_mut(iu)
-            && c.level != NOT_TRAVERSABLE
-            && !c.phase.is_finite()
-            && p.is_finite()
-        {
+        if iu >= w * h {
+            continue;
+        }
+        let k = cell_of(iu);
+        let c = &mut cells[k];
+        if c.level != NOT_TRAVERSABLE && !c.phase.is_finite() && p.is_finite() {
             c.phase = p;
             count += 1;
-            frontier.push(i, c.level);
+            frontier.push(k as u32, c.level);
         }
     }
-    let (wu, hu) = (w as u32, h as u32);
+    let pwu = pw as u32;
     while let Some(i) = frontier.pop() {
         let nb = cells[i as usize].phase;
-        for j in neighbours(i, wu, hu) {
+        // Left, right, up, down: the order of `neighbours`.
+        for j in [i - 1, i + 1, i - pwu, i + pwu] {
             let c = &mut cells[j as usize];
             if c.level != NOT_TRAVERSABLE && !c.phase.is_finite() {
                 c.phase = nb + wrap(c.wrapped - nb);
@@ -202,8 +217,20 @@ pub fn unwrap_from_seeds(
     let mut phase = Plane {
         width: w,
         height: h,
-        data: cells.par_iter().map(|c| c.phase).collect(),
+        data: vec![f32::NAN; w * h],
     };
+    if w > 0 {
+        phase
+            .data
+            .par_chunks_mut(w)
+            .zip(cells[pw..(h + 1) * pw].par_chunks(pw))
+            .for_each(|(out, row)| {
+                for (o, c) in out.iter_mut().zip(&row[1..=w]) {
+                    *o = c.phase;
+                }
+            });
+    }
+    let wu = w as u32;
     count += unwrap_cut_pixels(wrapped, valid, cut, quality, &mut phase);
     let seed = seeds
         .first()
