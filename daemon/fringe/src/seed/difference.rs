@@ -17,8 +17,15 @@ use rayon::prelude::*;
 
 /// `structure − texture`, NaN where either is NaN.
 pub fn difference_image(texture: &Plane, structure: &Plane) -> Plane {
+    difference_of_samples(texture, &structure.data)
+}
+
+/// [`difference_image`] with the structure frame's samples borrowed (row-major, the texture
+/// plane's size), so the decoder need not copy the frame into a plane first. Serial: on the
+/// default pool a parallel pass measured slower (3.8 instead of 1.0 ms CPU: two threads
+/// faulting in one fresh buffer).
+pub fn difference_of_samples(texture: &Plane, structure: &[f32]) -> Plane {
     let data = structure
-        .data
         .iter()
         .zip(&texture.data)
         .map(|(&s, &t)| s - t)

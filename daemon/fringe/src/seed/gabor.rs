@@ -281,12 +281,13 @@ pub fn refine_phase_by_local_fit(
         // Only the last iteration needs Σws² (the fit error): 8 moments before it, 9 then.
         if k + 1 < iterations {
             fit_iteration::<8>(&crop, &u, &mut next);
+            u.par_iter_mut()
+                .zip(next.par_iter())
+                .for_each(|(u, p)| *u = p.u);
         } else {
+            // The last iteration's carriers are read from `next` by the scatter below.
             fit_iteration::<9>(&crop, &u, &mut next);
         }
-        u.par_iter_mut()
-            .zip(next.par_iter())
-            .for_each(|(u, p)| *u = p.u);
     }
     // Scatter the crop's results into the image-sized planes, row by row.
     let rows = y0 * w..(y1 + 1) * w;

@@ -212,12 +212,12 @@ pub fn decode_tuned(
 ) -> Result<Decoded, DecodeError> {
     crate::decode::check_frames(2, "seed", frames)?;
     let texture = Plane::from_gray(&frames[0]);
-    let structure = Plane::from_gray(&frames[1]);
     let (w, h) = (texture.width, texture.height);
     let n = w * h;
 
     // 1. Difference image.
-    let diff = difference::difference_image(&texture, &structure);
+    // check_frames made both frames the same size; the structure frame is only read here.
+    let diff = difference::difference_of_samples(&texture, frames[1].as_raw());
     observer.stage_done("difference");
 
     // 2. Camera fringe period.
