@@ -10,7 +10,6 @@
 
 use super::filter::Plane;
 use crate::DecodeError;
-use rayon::prelude::*;
 use rustfft::{FftPlanner, num_complex::Complex32};
 
 /// Shortest fringe period searched for, in camera pixels.
@@ -42,52 +41,45 @@ pub fn fringe_period_from_row_spectrum(difference: &Plane) -> Result<f64, Decode
         })
         .collect();
     let half = n / 2;
-    let power = rows
-        .par_iter()
-        .fold(
-            || {
-                (
-                    vec![0.0f32; half],
-                    vec![Complex32::new(0.0, 0.0); n],
-                    0usize,
-                )
-            },
-            |(mut acc, mut buf, mut used), &y| {
-                let row = &difference.data[y * w..(y + 1) * w];
-                let (sum, count) = row
-                    .iter()
-                    .filter(|v| v.is_finite())
-                    .fold((0.0f64, 0usize), |(s, c), &v| (s + f64::from(v), c + 1));
-                if count < w / 2 {
-                    return (acc, buf, used);
-                }
-                let mean = (sum / count as f64) as f32;
-                for (i, b) in buf.iter_mut().enumerate() {
-                    *b = if i < w && row[i].is_finite() {
-                        Complex32::new((row[i] - mean) * hann[i], 0.0)
-                    } else {
-                        Complex32::new(0.0, 0.0)
-                    };
-                }
-                fft.process(&mut buf);
-                for (a, b) in acc.iter_mut().zip(&buf) {
-                    *a += b.norm_sqr();
-                }
-                used += 1;
-                (acc, buf, used)
-            },
-        )
-        .map(|(acc, _, used)| (acc, used))
-        .reduce(
-            || (vec![0.0f32; half], 0usize),
-            |(mut a, ua), (b, ub)| {
-                for (x, y) in a.iter_mut().zip(&b) {
-                    *x += y;
-                }
-                (a, ua + ub)
-            },
-        );
-    let (spectrum, used) = power;
+    // The rows' power spectra summed in a fixed order: two halves, each in row order, then
+    // added (a fold over the pool's work-stealing splits summed in an order that varied from
+    // run to run on two threads, and so did the fringe period's last bits and every output).
+    let accumulate = |rows: &[usize]| {
+        let mut acc = vec![0.0f32; half];
+        let mut buf = vec![Complex32::new(0.0, 0.0); n];
+        let mut used = 0usize;
+        for &y in rows {
+            let row = &difference.data[y * w..(y + 1) * w];
+            let (sum, count) = row
+                .iter()
+                .filter(|v| v.is_finite())
+                .fold((0.0f64, 0usize), |(s, c), &v| (s + f64::from(v), c + 1));
+            if count < w / 2 {
+                continue;
+            }
+            let mean = (sum / count as f64) as f32;
+            for (i, b) in buf.iter_mut().enumerate() {
+                *b = if i < w && row[i].is_finite() {
+                    Complex32::new((row[i] - mean) * hann[i], 0.0)
+                } else {
+                    Complex32::new(0.0, 0.0)
+                };
+            }
+            fft.process(&mut buf);
+            for (a, b) in acc.iter_mut().zip(&buf) {
+                *a += b.norm_sqr();
+            }
+            used += 1;
+        }
+        (acc, used)
+    };
+    let (first, second) = rows.split_at(rows.len() / 2);
+    let ((mut spectrum, used_first), (rest, used_second)) =
+        rayon::join(|| accumulate(first), || accumulate(second));
+    for (a, b) in spectrum.iter_mut().zip(&rest) {
+        *a += b;
+    }
+    let used = used_first + used_second;
     if used == 0 {
         return Err(DecodeError::NoFringeSignal(
             "no row has enough finite samples".into(),
