@@ -109,13 +109,19 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
     );
     let mut full_support = vec![[1.0f32]; w];
     fir.apply(&mut full_support, 0..1, &mut RowFirBuffers::default());
-    let mut out = vec![(f32::NAN, f32::NAN); w * h];
+    // The outputs go straight into the two planes, one row of each per image row.
+    let mut phase = vec![f32::NAN; w * h];
+    let mut modulation = vec![f32::NAN; w * h];
+    let mut out: Vec<(&mut [f32], &mut [f32])> = phase
+        .chunks_mut(w.max(1))
+        .zip(modulation.chunks_mut(w.max(1)))
+        .collect();
     separable_filter(
         w,
         h,
         &kernel_y,
         &mut out,
-        w,
+        1,
         |y, row: &mut [[f32; 3]], buffers: &mut RowFirBuffers| {
             let signal_row = &signal.data[y * w..(y + 1) * w];
             let mean_row = &mean[y * w..(y + 1) * w];
@@ -142,7 +148,13 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
         },
         |y, filtered, out| {
             let signal_row = &signal.data[y * w..(y + 1) * w];
-            for (x, (o, f)) in out.iter_mut().zip(filtered).enumerate() {
+            let (phase_row, modulation_row) = &mut out[0];
+            for (x, ((p, m), f)) in phase_row
+                .iter_mut()
+                .zip(modulation_row.iter_mut())
+                .zip(filtered)
+                .enumerate()
+            {
                 let support = f[2];
                 if support < MIN_SUPPORT || !signal_row[x].is_finite() {
                     continue;
@@ -151,11 +163,12 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
                 let (c, s) = carrier[x];
                 // arg(B · e^{iωx})
                 let (pr, pi) = (br * c - bi * s, br * s + bi * c);
-                *o = (fast_atan2(pi, pr), 2.0 * (br * br + bi * bi).sqrt());
+                *p = fast_atan2(pi, pr);
+                *m = 2.0 * (br * br + bi * bi).sqrt();
             }
         },
     );
-    let (phase, modulation): (Vec<f32>, Vec<f32>) = out.into_par_iter().unzip();
+    drop(out);
     GaborPhase {
         phase: Plane {
             width: w,
