@@ -151,6 +151,31 @@ mod tests {
         }
     }
 
+    /// The period is the same to the last bit whatever the thread pool (the spectra are
+    /// summed in a fixed order): the decoder's outputs must not depend on work stealing.
+    #[test]
+    fn period_is_bit_identical_on_any_thread_pool() {
+        // Row-dependent noise so the rows' spectra differ and their summation order shows.
+        let mut p = sinusoid(640, 512, 17.3, 0.4);
+        for (i, v) in p.data.iter_mut().enumerate() {
+            *v += ((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) as f32 / 2e8;
+        }
+        let mut periods = Vec::new();
+        for threads in [1, 2, 3, 4] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            for _ in 0..5 {
+                periods.push(pool.install(|| fringe_period_from_row_spectrum(&p).unwrap()));
+            }
+        }
+        assert!(
+            periods.iter().all(|q| q.to_bits() == periods[0].to_bits()),
+            "periods {periods:?}"
+        );
+    }
+
     #[test]
     fn constant_and_nan_images_have_no_fringe_signal() {
         let c = Plane::filled(64, 64, 0.4);
