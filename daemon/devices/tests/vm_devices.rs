@@ -83,7 +83,12 @@ impl OutputFeeder {
         let thread = std::thread::spawn(move || {
             while !s.load(Ordering::Relaxed) {
                 let frame = c.lock().unwrap().clone();
-                file.write_all(&frame)?;
+                // Said at once: the test's own failure (no matching frame) comes first, and
+                // the thread's result is only read when the feeder is dropped.
+                if let Err(e) = file.write_all(&frame) {
+                    eprintln!("vivid output feeder: write to the output node failed: {e}");
+                    return Err(e);
+                }
             }
             Ok(())
         });
