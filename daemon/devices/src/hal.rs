@@ -239,8 +239,8 @@ pub struct HalCamera {
     /// The full-resolution mode the last successful [`Camera::configure`] set (what binned
     /// modes divide and `set_binning(1)` restores).
     full: Option<CaptureRequest>,
-    /// The binning now (1: the full mode); `None` when a switch failed and the full mode
-    /// could not be restored either.
+    /// The binning now (1: the full mode); `None` when a configure failed, or a switch failed
+    /// and the full mode could not be restored either.
     binning: Option<u32>,
 }
 
@@ -257,9 +257,9 @@ impl HalCamera {
         }
     }
 
-    /// The binning the camera is in (1: full resolution; `None`: unknown after a failed
-    /// switch whose restore failed too — the next [`Camera::set_binning`] or
-    /// [`Camera::probe`] sets the full mode again).
+    /// The binning the camera is in (1: full resolution; `None`: unknown, after a failed
+    /// [`Camera::configure`] or a failed switch whose restore failed too — after the latter
+    /// the next [`Camera::set_binning`] or [`Camera::probe`] sets the full mode again).
     pub fn binning(&self) -> Option<u32> {
         self.binning
     }
@@ -306,8 +306,10 @@ impl Camera for HalCamera {
             height: requested.height,
             interval: self.interval,
         };
+        // Until the driver has set the new mode, neither the old full mode nor any binning
+        // describes the camera: `set_binning` then refuses (not configured).
         self.full = None;
-        self.binning = Some(1);
+        self.binning = None;
         let negotiated = self.camera.configure(request);
         let negotiated = self.track(negotiated)?;
         let source = negotiated.source_format().unwrap_or(format);
@@ -317,6 +319,7 @@ impl Camera for HalCamera {
             height: negotiated.got.height,
             interval: self.interval,
         });
+        self.binning = Some(1);
         Ok(FrameFormat {
             width: negotiated.got.width,
             height: negotiated.got.height,
