@@ -219,6 +219,36 @@ fn face_coverage_meets_the_issue_target() {
     );
 }
 
+/// A camera with a γ 2.2 response and no calibrated response curve (frames decoded as
+/// captured): the fringe period is found despite the silhouette's pedestal in ΔI, and the
+/// marker cluster the gamma-distorted fringe fakes on the nose (3 periods off the band) is
+/// dropped by the clusters' cross-check, so no region takes a wrong cycle. Before both, the
+/// decode failed ("marker band not found"; with the period alone fixed, 19 % of the
+/// reconstructed pixels were whole periods off). Measured: median 0.089 mm, RMS 0.668 mm,
+/// 79.18 % of both-see, 0.484 % off by > 2 mm. Asked: median ≤ 0.15 mm and ≤ 0.6 % off by
+/// > 2 mm (the issue sets no targets for raw γ 2.2, only that its figures be reported).
+#[test]
+fn raw_gamma_face_decodes_without_a_wrong_band_cycle() {
+    let s = Booth::default_booth();
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
+    let raw_gamma = Condition {
+        gamma: 2.2,
+        ..Condition::default()
+    };
+    let f = measure(&s.rig, &face, &s.tri, &raw_gamma).expect("raw γ 2.2 face decodes");
+    println!("{HEADER}\n{}", row("face, σ 2 DN, camera γ 2.2", &Ok(f)));
+    assert!(
+        f.median_mm <= 0.15,
+        "raw γ 2.2 face median |Δz| {:.3} mm > 0.15 mm",
+        f.median_mm
+    );
+    assert!(
+        f.gross_fraction <= 0.006,
+        "raw γ 2.2 face: {:.3} % of reconstructed pixels off by > 2 mm (asked ≤ 0.6 %)",
+        100.0 * f.gross_fraction
+    );
+}
+
 /// Decodes `scene` under the default condition and checks the issue's plane/sphere targets:
 /// RMS ≤ 0.15 mm, no pixel off by > 2 mm (the sphere's limb included), and at least
 /// `min_coverage` of both-see reconstructed.
@@ -815,13 +845,21 @@ fn diagnostic_capture() -> DiagnosticCapture {
         _ => Scene::default_face().expect("face"),
     };
     let traced = s.trace(&scene);
-    let pattern = pattern(TextureSlide::Black, MarkerMode::Added);
+    let texture = match std::env::var("SEED_TEXTURE").as_deref() {
+        Ok("white") => TextureSlide::White,
+        _ => TextureSlide::Black,
+    };
+    let pattern = pattern(texture, MarkerMode::Added);
     let noise_dn: f64 = std::env::var("SEED_NOISE")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(2.0);
     let camera = CameraSettings {
         noise_dn,
+        response_gamma: std::env::var("SEED_GAMMA")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(1.0),
         ..s.rig.camera
     };
     let frames = capture(&s.rig, &traced, &pattern, &camera).expect("capture");
@@ -1043,6 +1081,49 @@ fn face_error_breakdown() {
             quartiles(&mut bf),
             quartiles(&mut gm),
             quartiles(&mut bm)
+        );
+    }
+    // Missing pixels by their true local fringe frequency (projector columns per camera
+    // column along x, relative to the median over both-see): the Gabor filter and the local
+    // fit are tuned to the global frequency.
+    let dxp_dx = |i: usize| -> f64 {
+        let x = i % w;
+        if x == 0 || x + 1 >= w || !gt.both_see[i - 1] || !gt.both_see[i + 1] {
+            return f64::NAN;
+        }
+        0.5 * (gt.projector_x[i + 1] - gt.projector_x[i - 1])
+    };
+    let mut slopes: Vec<f64> = (0..w * h)
+        .filter(|&i| gt.both_see[i])
+        .map(dxp_dx)
+        .filter(|v| v.is_finite())
+        .collect();
+    slopes.sort_by(f64::total_cmp);
+    let median_slope = slopes.get(slopes.len() / 2).copied().unwrap_or(f64::NAN);
+    let edges = [0.0, 0.3, 0.5, 0.7, 1.4, 2.0, 3.0];
+    // Per bin (and a last one for pixels without a slope): [both-see, missing].
+    let mut by_frequency = vec![[0usize; 2]; edges.len() + 1];
+    for i in 0..w * h {
+        if gt.both_see[i] {
+            let r = (dxp_dx(i) / median_slope).abs();
+            let b = if r.is_finite() {
+                edges.iter().rposition(|&e| r >= e).unwrap_or(0)
+            } else {
+                edges.len()
+            };
+            by_frequency[b][0] += 1;
+            by_frequency[b][1] += usize::from(!depth[i].is_finite());
+        }
+    }
+    for (b, [n, missing]) in by_frequency.iter().enumerate() {
+        let label = match (edges.get(b), edges.get(b + 1)) {
+            (Some(lo), Some(hi)) => format!("{lo}–{hi}"),
+            (Some(lo), None) => format!("≥ {lo}"),
+            _ => "no slope".into(),
+        };
+        println!(
+            "local/global fringe frequency {label}: both-see {n}, missing {missing} ({:.2} % of both-see)",
+            100.0 * *missing as f64 / seen as f64
         );
     }
     println!("missing by reason [low modulation, fit error, other masks, unreached]: {why:?}");

@@ -2,7 +2,9 @@
 //!
 //! Each row (a subset when the image is tall) has its mean removed, is Hann-windowed and
 //! zero-padded to a power of two at least twice its length, and Fourier transformed (rustfft);
-//! the power spectra are averaged. The peak bin is refined by a parabola through the logarithms
+//! the power spectra are averaged. The peak bin is found in the whitened spectrum `k²·P(k)`
+//! (an object's silhouette puts a box spectrum into P, strongest at the longest periods) and
+//! refined by a parabola through the logarithms
 //! of the three bins around it (exact for a Gaussian peak, close for the Hann window's).
 //!
 //! On a face the camera period varies across the image; this global value only seeds the Gabor
@@ -16,6 +18,9 @@ use rustfft::{FftPlanner, num_complex::Complex32};
 pub const MIN_PERIOD_PX: f64 = 2.5;
 /// The spectral peak must exceed the median power of the searched band by this factor.
 const MIN_PEAK_TO_MEDIAN: f32 = 8.0;
+/// P's peak is taken within this relative distance of the whitened spectrum's peak
+/// frequency.
+const PEAK_WINDOW: f64 = 0.15;
 /// At most this many rows are transformed (evenly spaced).
 const MAX_ROWS: usize = 256;
 
@@ -93,20 +98,36 @@ pub fn fringe_period_from_row_spectrum(difference: &Plane) -> Result<f64, Decode
             "image too narrow for a spectrum".into(),
         ));
     }
-    let band = &spectrum[k_min..=k_max];
+    // The peak is searched in the whitened spectrum k²·P(k) (the first difference's): an
+    // object's silhouette in ΔI (a pedestal per row, which a non-linear camera response
+    // raises: ΔI then has a positive mean over the object) has the spectrum of a box, whose
+    // power falls as 1/k² and peaks at the longest periods; the fringe's peak stands out of
+    // the whitened spectrum all the same. The period is then P's own peak within
+    // ±PEAK_WINDOW of that frequency, refined, so a spectrum whose peak was already the
+    // fringe's gives the same period to the last bit.
+    let band: Vec<f32> = (k_min..=k_max)
+        .map(|k| (k * k) as f32 * spectrum[k])
+        .collect();
     let (peak_offset, &peak) = band
         .iter()
         .enumerate()
         .max_by(|a, b| a.1.total_cmp(b.1))
         .ok_or_else(|| DecodeError::NoFringeSignal("empty spectrum".into()))?;
-    let mut sorted = band.to_vec();
+    let mut sorted = band.clone();
     let median = super::difference::median(&mut sorted).unwrap_or(0.0);
     if !(peak.is_finite() && peak > 0.0 && peak > MIN_PEAK_TO_MEDIAN * median) {
         return Err(DecodeError::NoFringeSignal(format!(
             "no spectral peak (peak {peak:.3e}, median {median:.3e})"
         )));
     }
-    let k = k_min + peak_offset;
+    // P's own peak near the whitened one (the whitening tilts a broad peak, such as a face's
+    // range of periods, towards the short periods).
+    let k_whitened = k_min + peak_offset;
+    let near = ((k_whitened as f64 * (1.0 - PEAK_WINDOW)).floor() as usize).max(k_min)
+        ..=((k_whitened as f64 * (1.0 + PEAK_WINDOW)).ceil() as usize).min(k_max);
+    let k = near
+        .max_by(|&a, &b| spectrum[a].total_cmp(&spectrum[b]))
+        .unwrap_or(k_whitened);
     let (pm, p0, pp) = (spectrum[k - 1], spectrum[k], spectrum[k + 1]);
     let offset = if pm > 0.0 && pp > 0.0 {
         let (lm, l0, lp) = (f64::from(pm).ln(), f64::from(p0).ln(), f64::from(pp).ln());
@@ -153,6 +174,32 @@ mod tests {
 
     /// The period is the same to the last bit whatever the thread pool (the spectra are
     /// summed in a fixed order): the decoder's outputs must not depend on work stealing.
+    /// A fringe riding on a pedestal (the object's silhouette in ΔI, as a non-linear camera
+    /// response raises it) is found, not the pedestal: 8 times the fringe's amplitude, the
+    /// pedestal's power at the longest periods searched is about 10 times the fringe's peak
+    /// (the unwhitened search found 334 px). The box's spectrum still tilts the peak's
+    /// refinement: 0.08 px off at the strongest pedestal, harmless for a period that only seeds
+    /// the Gabor filters.
+    #[test]
+    fn period_of_a_fringe_on_a_pedestal_within_a_tenth_px() {
+        let (w, h, period) = (1280, 64, 22.6);
+        for (level, amplitude) in [(0.4, 0.05), (0.3, 0.1), (0.1, 0.1)] {
+            let mut p = Plane::filled(w, h, 0.0);
+            for y in 0..h {
+                for x in 300..800 {
+                    let fringe = (std::f64::consts::TAU * x as f64 / period).cos();
+                    p.data[y * w + x] = (level + amplitude * fringe) as f32;
+                }
+            }
+            let found = fringe_period_from_row_spectrum(&p).unwrap();
+            assert!(
+                (found - period).abs() < 0.1,
+                "pedestal {level}, fringe amplitude {amplitude}: period {period} px found as \
+                 {found} px (tolerance 0.1 px)"
+            );
+        }
+    }
+
     #[test]
     fn period_is_bit_identical_on_any_thread_pool() {
         // Row-dependent noise so the rows' spectra differ and their summation order shows.

@@ -7,7 +7,9 @@
 //! 3. [`gabor`]: sine/cosine Gabor phase and modulation, then a local fit `c + a cos Φ` that
 //!    removes the fixed-frequency Gabor's bias (chirp, albedo and mask edges);
 //! 4. [`marker`]: marker-band energy and the band's own pixels, whose absolute phase the band
-//!    gives directly (seeds); optionally the marker grating's subtraction before a final fit;
+//!    gives directly (seeds), their clusters cross-checked against each other
+//!    ([`band_check`]: a cluster whole periods off its neighbours is dropped); optionally the
+//!    marker grating's subtraction before a final fit;
 //! 5. [`band`]: from the seeds' absolute phase the added marker band's position is known
 //!    around them; the pixels whose fit windows reach it are refitted with the band's half
 //!    amplitude and offset modelled (instead of masked for their fit error or biased by the
@@ -25,6 +27,7 @@
 //! are NaN in `projector_x` and 0 in `mask`.
 
 pub mod band;
+pub mod band_check;
 pub mod confidence;
 pub mod difference;
 pub mod filter;
@@ -384,6 +387,16 @@ pub fn decode_tuned(
         centre_phase,
         marker_period_cam,
     );
+    // Seed clusters whole periods off their neighbours are spurious (band_check).
+    let keep = band_check::consistent_clusters(
+        &phase,
+        band_valid,
+        &band.seeds,
+        &band.cluster_of_seed,
+        band.clusters,
+        period,
+    );
+    band_check::retain_clusters(&mut band, &keep);
     observer.stage_done("band_seeds");
     if band.seeds.is_empty() {
         return Err(DecodeError::MarkerNotFound(format!(
