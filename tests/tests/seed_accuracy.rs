@@ -249,6 +249,52 @@ fn raw_gamma_face_decodes_without_a_wrong_band_cycle() {
     );
 }
 
+/// A replacing marker band (the band shows only the marker grating) is found by its edges
+/// (`seed::band_edges`): before, no scene decoded with it ("marker band not found"). Measured
+/// (σ 2 DN): plane RMS 0.107 mm, 95.64 % of both-see, none > 2 mm; face median 0.072 mm, RMS
+/// 0.574 mm, 70.08 %, 0.202 % > 2 mm (the added band's 78.19 % is why it stays the default:
+/// the replacing band and its fit windows' reach are masked). Asked: the plane's targets (RMS
+/// ≤ 0.15 mm, no gross errors, ≥ 90 %), and on the face median ≤ 0.15 mm and ≤ 0.5 % > 2 mm.
+#[test]
+fn replaced_marker_band_decodes_plane_and_face() {
+    let s = Booth::default_booth();
+    let replaced = Condition {
+        marker: MarkerMode::Replaced,
+        ..Condition::default()
+    };
+    let plane = s.trace(&Scene::default_plane());
+    let f = measure(&s.rig, &plane, &s.tri, &replaced).expect("plane decodes");
+    println!("{HEADER}\n{}", row("plane, replaced marker", &Ok(f)));
+    assert!(
+        f.rms_mm <= 0.15,
+        "plane RMS |Δz| {:.3} mm > 0.15 mm",
+        f.rms_mm
+    );
+    assert!(
+        f.gross_fraction == 0.0,
+        "plane: {:.4} % of reconstructed pixels off by > 2 mm (want none)",
+        100.0 * f.gross_fraction
+    );
+    assert!(
+        f.coverage >= 0.9,
+        "plane coverage {:.2} % < 90 %",
+        100.0 * f.coverage
+    );
+    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
+    let f = measure(&s.rig, &face, &s.tri, &replaced).expect("face decodes");
+    println!("{}", row("face, replaced marker", &Ok(f)));
+    assert!(
+        f.median_mm <= 0.15,
+        "face median |Δz| {:.3} mm > 0.15 mm",
+        f.median_mm
+    );
+    assert!(
+        f.gross_fraction <= 0.005,
+        "face: {:.3} % of reconstructed pixels off by > 2 mm (limit 0.5 %)",
+        100.0 * f.gross_fraction
+    );
+}
+
 /// Decodes `scene` under the default condition and checks the plane/sphere targets:
 /// RMS ≤ 0.15 mm, no pixel off by > 2 mm (the sphere's limb included), and at least
 /// `min_coverage` of both-see reconstructed.
@@ -836,7 +882,9 @@ fn print_stage_times() {
 }
 
 /// The diagnostics' capture: the scene named by `SEED_SCENE` (`sphere`, `plane`; the face by
-/// default) with the default seed pattern, at the camera noise `SEED_NOISE` in DN (2 by default).
+/// default) with the default seed pattern (`SEED_TEXTURE=white` for the white texture slide,
+/// `SEED_MARKER=replaced` for a replacing band), at the camera noise `SEED_NOISE` in DN (2 by
+/// default) and the camera response γ `SEED_GAMMA` (1 by default, frames as captured).
 fn diagnostic_capture() -> DiagnosticCapture {
     let s = Booth::default_booth();
     let scene = match std::env::var("SEED_SCENE").as_deref() {
@@ -849,7 +897,11 @@ fn diagnostic_capture() -> DiagnosticCapture {
         Ok("white") => TextureSlide::White,
         _ => TextureSlide::Black,
     };
-    let pattern = pattern(texture, MarkerMode::Added);
+    let marker = match std::env::var("SEED_MARKER").as_deref() {
+        Ok("replaced") => MarkerMode::Replaced,
+        _ => MarkerMode::Added,
+    };
+    let pattern = pattern(texture, marker);
     let noise_dn: f64 = std::env::var("SEED_NOISE")
         .ok()
         .and_then(|v| v.parse().ok())

@@ -7,7 +7,8 @@
 //! 3. [`gabor`]: sine/cosine Gabor phase and modulation, then a local fit `c + a cos Φ` that
 //!    removes the fixed-frequency Gabor's bias (chirp, albedo and mask edges);
 //! 4. [`marker`]: marker-band energy and the band's own pixels, whose absolute phase the band
-//!    gives directly (seeds), their clusters cross-checked against each other
+//!    gives directly (seeds; a replacing band, which has no main phase, gives them at its
+//!    edges: [`band_edges`]), their clusters cross-checked against each other
 //!    ([`band_check`]: a cluster whole periods off its neighbours is dropped); optionally the
 //!    marker grating's subtraction before a final fit;
 //! 5. [`band`]: from the seeds' absolute phase the added marker band's position is known
@@ -28,6 +29,7 @@
 
 pub mod band;
 pub mod band_check;
+pub mod band_edges;
 pub mod confidence;
 pub mod difference;
 pub mod filter;
@@ -371,22 +373,42 @@ pub fn decode_tuned(
     };
     let subtract_marker =
         tuning.marker_subtraction_iterations > 0 && seed.marker.mode == MarkerMode::Added;
-    let energy = marker::marker_energy(
-        &carrier_residual,
-        band_valid,
-        &amplitude,
-        marker_period_cam,
-        subtract_marker,
-    );
-    observer.stage_done("marker_energy");
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
-    let mut band = marker::band_seeds(
-        &phase,
-        band_valid,
-        &energy.relative_amplitude,
-        centre_phase,
-        marker_period_cam,
-    );
+    let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
+    let (energy, mut band) = if seed.marker.mode == MarkerMode::Replaced {
+        // No main grating inside a replacing band: its edges give the seeds (band_edges).
+        let replaced = band_edges::replaced_band_seeds(
+            &normalised,
+            &valid,
+            &phase,
+            &amplitude,
+            band_edges::ReplacedBand {
+                centre_phase,
+                half_width_phase,
+                period_px: period,
+                marker_period_px: marker_period_cam,
+            },
+        );
+        observer.stage_done("marker_energy");
+        (replaced.energy, replaced.seeds)
+    } else {
+        let energy = marker::marker_energy(
+            &carrier_residual,
+            band_valid,
+            &amplitude,
+            marker_period_cam,
+            subtract_marker,
+        );
+        observer.stage_done("marker_energy");
+        let band = marker::band_seeds(
+            &phase,
+            band_valid,
+            &energy.relative_amplitude,
+            centre_phase,
+            marker_period_cam,
+        );
+        (energy, band)
+    };
     // Seed clusters whole periods off their neighbours are spurious (band_check).
     let keep = band_check::consistent_clusters(
         &phase,
@@ -404,7 +426,6 @@ pub fn decode_tuned(
             band.rejected.len()
         )));
     }
-    let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
     let phase_per_px = f64::from(omega);
     // 5. The band refit, from the seeds' absolute phase.
     let (phase, fit_error, valid) = if band_refit {
