@@ -229,23 +229,39 @@ fn face_coverage_meets_the_issue_target() {
 /// > 2 mm (the issue sets no targets for raw γ 2.2, only that its figures be reported).
 #[test]
 fn raw_gamma_face_decodes_without_a_wrong_band_cycle() {
-    let s = Booth::default_booth();
-    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
     let raw_gamma = Condition {
         gamma: 2.2,
         ..Condition::default()
     };
-    let f = measure(&s.rig, &face, &s.tri, &raw_gamma).expect("raw γ 2.2 face decodes");
-    println!("{HEADER}\n{}", row("face, σ 2 DN, camera γ 2.2", &Ok(f)));
+    check_face_median_and_gross("face, σ 2 DN, camera γ 2.2", &raw_gamma, 0.006);
+}
+
+/// Decodes `scene` on the default booth under `condition`, prints its row and returns its
+/// figures.
+fn measure_scene(name: &str, scene: &Scene, condition: &Condition) -> Figures {
+    let s = Booth::default_booth();
+    let traced = s.trace(scene);
+    let f = measure(&s.rig, &traced, &s.tri, condition)
+        .unwrap_or_else(|e| panic!("{name}: decode failed: {e}"));
+    println!("{HEADER}\n{}", row(name, &Ok(f)));
+    f
+}
+
+/// Decodes the face under `condition` and checks median |Δz| ≤ 0.15 mm and at most
+/// `max_gross` of the reconstructed both-see pixels off by > 2 mm.
+fn check_face_median_and_gross(name: &str, condition: &Condition, max_gross: f64) {
+    let face = Scene::default_face().expect("embedded face mesh");
+    let f = measure_scene(name, &face, condition);
     assert!(
         f.median_mm <= 0.15,
-        "raw γ 2.2 face median |Δz| {:.3} mm > 0.15 mm",
+        "{name}: median |Δz| {:.3} mm > 0.15 mm",
         f.median_mm
     );
     assert!(
-        f.gross_fraction <= 0.006,
-        "raw γ 2.2 face: {:.3} % of reconstructed pixels off by > 2 mm (asked ≤ 0.6 %)",
-        100.0 * f.gross_fraction
+        f.gross_fraction <= max_gross,
+        "{name}: {:.3} % of reconstructed pixels off by > 2 mm (asked ≤ {:.1} %)",
+        100.0 * f.gross_fraction,
+        100.0 * max_gross
     );
 }
 
@@ -257,52 +273,29 @@ fn raw_gamma_face_decodes_without_a_wrong_band_cycle() {
 /// ≤ 0.15 mm, no gross errors, ≥ 90 %), and on the face median ≤ 0.15 mm and ≤ 0.5 % > 2 mm.
 #[test]
 fn replaced_marker_band_decodes_plane_and_face() {
-    let s = Booth::default_booth();
     let replaced = Condition {
         marker: MarkerMode::Replaced,
         ..Condition::default()
     };
-    let plane = s.trace(&Scene::default_plane());
-    let f = measure(&s.rig, &plane, &s.tri, &replaced).expect("plane decodes");
-    println!("{HEADER}\n{}", row("plane, replaced marker", &Ok(f)));
-    assert!(
-        f.rms_mm <= 0.15,
-        "plane RMS |Δz| {:.3} mm > 0.15 mm",
-        f.rms_mm
+    check_rms_within_0_15_mm_and_no_gross_errors(
+        "plane, replaced marker",
+        Scene::default_plane(),
+        &replaced,
+        0.9,
     );
-    assert!(
-        f.gross_fraction == 0.0,
-        "plane: {:.4} % of reconstructed pixels off by > 2 mm (want none)",
-        100.0 * f.gross_fraction
-    );
-    assert!(
-        f.coverage >= 0.9,
-        "plane coverage {:.2} % < 90 %",
-        100.0 * f.coverage
-    );
-    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
-    let f = measure(&s.rig, &face, &s.tri, &replaced).expect("face decodes");
-    println!("{}", row("face, replaced marker", &Ok(f)));
-    assert!(
-        f.median_mm <= 0.15,
-        "face median |Δz| {:.3} mm > 0.15 mm",
-        f.median_mm
-    );
-    assert!(
-        f.gross_fraction <= 0.005,
-        "face: {:.3} % of reconstructed pixels off by > 2 mm (limit 0.5 %)",
-        100.0 * f.gross_fraction
-    );
+    check_face_median_and_gross("face, replaced marker", &replaced, 0.005);
 }
 
-/// Decodes `scene` under the default condition and checks the issue's plane/sphere targets:
+/// Decodes `scene` under `condition` and checks the issue's plane/sphere targets:
 /// RMS ≤ 0.15 mm, no pixel off by > 2 mm (the sphere's limb included), and at least
 /// `min_coverage` of both-see reconstructed.
-fn check_rms_within_0_15_mm_and_no_gross_errors(name: &str, scene: Scene, min_coverage: f64) {
-    let s = Booth::default_booth();
-    let g = s.trace(&scene);
-    let f = measure(&s.rig, &g, &s.tri, &Condition::default()).expect("scene decodes");
-    println!("{HEADER}\n{}", row(name, &Ok(f)));
+fn check_rms_within_0_15_mm_and_no_gross_errors(
+    name: &str,
+    scene: Scene,
+    condition: &Condition,
+    min_coverage: f64,
+) {
+    let f = measure_scene(name, &scene, condition);
     assert!(
         f.rms_mm <= 0.15,
         "{name} RMS |Δz| {:.3} mm > 0.15 mm",
@@ -324,7 +317,12 @@ fn check_rms_within_0_15_mm_and_no_gross_errors(name: &str, scene: Scene, min_co
 /// Measured: RMS 0.095 mm, 99.53 % coverage, no gross errors.
 #[test]
 fn plane_rms_within_0_15_mm_and_no_gross_errors() {
-    check_rms_within_0_15_mm_and_no_gross_errors("plane", Scene::default_plane(), 0.95);
+    check_rms_within_0_15_mm_and_no_gross_errors(
+        "plane",
+        Scene::default_plane(),
+        &Condition::default(),
+        0.95,
+    );
 }
 
 /// The issue sets no coverage target for the sphere, only that its limb, where the fringes
@@ -335,7 +333,12 @@ fn plane_rms_within_0_15_mm_and_no_gross_errors() {
 /// ≥ 80 %.
 #[test]
 fn sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
-    check_rms_within_0_15_mm_and_no_gross_errors("sphere", Scene::default_sphere(), 0.80);
+    check_rms_within_0_15_mm_and_no_gross_errors(
+        "sphere",
+        Scene::default_sphere(),
+        &Condition::default(),
+        0.80,
+    );
 }
 
 /// The accuracy table's conditions: camera noise σ 0 / 2 / 5 DN, and camera γ 2.2 as
