@@ -12,7 +12,7 @@
 //! valid pixels of the pair's window gives the second cluster's seeds an unwrapped phase, and
 //! the whole number of periods between it and what they claim is voted on. The pair *agrees*
 //! when at least [`VOTE_SHARE`] of the reached seeds (and [`MIN_REACHED_SEEDS`]) are 0 periods
-//! off, *disagrees* when that share is off by one and the same non-zero number, and says
+//! off, *disagrees* when that share is off by the same non-zero number of periods, and says
 //! nothing otherwise (too few reached seeds, or no majority: a flood that slipped on the way).
 //! Clusters are then dropped one at a time, the one whose disagreements outnumber its agreements
 //! the most first (the smaller on a tie), counting only the votes among the clusters still
@@ -63,20 +63,21 @@ pub fn consistent_clusters(
     period_px: f64,
 ) -> Vec<bool> {
     let w = phase.width;
+    // Each cluster's bounding box and seed count.
     let mut bounds: Vec<Option<Bounds>> = vec![None; clusters];
+    let mut sizes = vec![0usize; clusters];
     for (&(i, _), &k) in seeds.iter().zip(cluster_of_seed) {
         let (x, y) = (i as usize % w, i as usize / w);
-        let Some(b) = bounds.get_mut(k as usize) else {
+        let (Some(b), Some(n)) = (bounds.get_mut(k as usize), sizes.get_mut(k as usize)) else {
             continue;
         };
+        *n += 1;
         *b = Some(match *b {
             None => [x, x, y, y],
             Some([x0, x1, y0, y1]) => [x0.min(x), x1.max(x), y0.min(y), y1.max(y)],
         });
     }
     let reach = (NEIGHBOUR_PERIODS * period_px).ceil() as usize;
-    let count = |k: usize| cluster_of_seed.iter().filter(|&&c| c as usize == k).count();
-    let sizes: Vec<usize> = (0..clusters).map(count).collect();
     // (a, b, agrees): the pairs that voted.
     let mut votes: Vec<(usize, usize, bool)> = Vec::new();
     for a in 0..clusters {

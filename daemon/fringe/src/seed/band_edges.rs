@@ -14,10 +14,10 @@
 //! period outside an edge, at `d` px from it, has `Φ ≈ Φ_edge ± ω d` (ω the row's local phase
 //! step next to the edge, whose sign also says which edge is which), so its absolute phase is
 //! that estimate plus the wrapped difference to its own phase, accepted when that difference
-//! is below π/2. Seeds are then grouped into clusters as the added band's are (continuous phase,
-//! small gaps) and kept when they form a vertical strip of at least
-//! [`super::marker::MIN_CLUSTER_ROWS`] rows (or half a marker period) and
-//! [`MIN_CLUSTER_SEEDS`] seeds.
+//! is below π/2. Seeds are then grouped into clusters as the added band's are
+//! ([`marker::strip_clusters`]: continuous phase, small gaps) and kept when they form a
+//! vertical strip of at least [`super::marker::MIN_CLUSTER_ROWS`] rows (or half a marker
+//! period) and [`MIN_CLUSTER_SEEDS`] seeds.
 
 use super::filter::Plane;
 use super::gabor::wrap;
@@ -35,12 +35,6 @@ pub const MAX_MAIN_INSIDE: f64 = 0.2;
 
 /// Fewest seeds of a kept cluster (edge seeds are a few pixels per row and side).
 pub const MIN_CLUSTER_SEEDS: usize = 60;
-
-/// Largest |ΔΦ| (rad) between linked seeds of one cluster.
-const MAX_CLUSTER_STEP: f32 = 1.0;
-
-/// Seeds link to seeds up to this many rows below, and this many columns to either side.
-const CLUSTER_GAP: (usize, usize) = (8, 3);
 
 /// Where the replacing band is: its absolute phases and sizes in camera pixels.
 #[derive(Debug, Clone, Copy)]
@@ -77,9 +71,6 @@ pub fn replaced_band_seeds(
     band: ReplacedBand,
 ) -> ReplacedSeeds {
     let (w, h) = (signal.width, signal.height);
-    let finite: Vec<bool> = signal.data.iter().map(|v| v.is_finite()).collect();
-    let ones = Plane::filled(w, h, 1.0);
-    let mut energy = marker::marker_energy(signal, &finite, &ones, band.marker_period_px, false);
     let mut amplitudes: Vec<f32> = main_amplitude
         .data
         .iter()
@@ -87,15 +78,16 @@ pub fn replaced_band_seeds(
         .filter(|&(a, &v)| v && a.is_finite())
         .map(|(&a, _)| a)
         .collect();
+    // NaN without a valid pixel: then no row has a band.
     let reference = super::difference::median(&mut amplitudes).unwrap_or(f32::NAN);
-    for (r, &a) in energy
-        .relative_amplitude
-        .data
-        .iter_mut()
-        .zip(&energy.amplitude.data)
-    {
-        *r = a / reference;
-    }
+    let finite: Vec<bool> = signal.data.iter().map(|v| v.is_finite()).collect();
+    let energy = marker::marker_energy(
+        signal,
+        &finite,
+        &Plane::filled(w, h, reference),
+        band.marker_period_px,
+        false,
+    );
     let omega = std::f64::consts::TAU / band.period_px;
     let expected_width = 2.0 * band.half_width_phase / omega;
     let (min_run, max_run) = (
@@ -131,25 +123,16 @@ pub fn replaced_band_seeds(
             // The run [start, x): its left edge at start − 0.5, its right edge at x − 0.5.
             let left: Vec<usize> = (start.saturating_sub(reach)..start).collect();
             let right: Vec<usize> = (x..(x + reach).min(w)).collect();
-            let mean_energy = |xs: &mut dyn Iterator<Item = usize>| {
-                let (sum, n) = xs
-                    .map(|xx| energy.relative_amplitude.data[row + xx])
-                    .filter(|e| e.is_finite())
-                    .fold((0.0f32, 0usize), |(s, n), e| (s + e, n + 1));
-                (n > 0).then(|| sum / n as f32)
-            };
-            let inside = mean_energy(&mut (start..x));
-            let outside = mean_energy(&mut left.iter().chain(&right).copied());
-            let step = |xs: &[usize]| row_phase_step(wrapped, valid, row, xs);
-            // The side with a measurable step gives the direction; both must agree.
-            let (sl, sr) = (step(&left), step(&right));
             // The main fringe must continue on both sides, in the same direction.
-            let direction = match (sl, sr) {
-                (Some(a), Some(b)) if a.signum() == b.signum() => a.signum(),
-                _ => continue,
+            let step = |xs: &[usize]| row_phase_step(wrapped, valid, row, xs);
+            let (Some(sl), Some(sr)) = (step(&left), step(&right)) else {
+                continue;
             };
+            if sl.signum() != sr.signum() {
+                continue;
+            }
             // Phase rising along x: the left edge is the band's low edge.
-            let (left_edge, right_edge) = if direction > 0.0 {
+            let (left_edge, right_edge) = if sl > 0.0 {
                 (
                     band.centre_phase - band.half_width_phase,
                     band.centre_phase + band.half_width_phase,
@@ -164,9 +147,6 @@ pub fn replaced_band_seeds(
                 (&left, left_edge, start as f64 - 0.5, sl),
                 (&right, right_edge, x as f64 - 0.5, sr),
             ] {
-                let Some(s) = s else {
-                    continue;
-                };
                 for &xx in xs.iter() {
                     let i = row + xx;
                     if !valid[i] {
@@ -179,6 +159,15 @@ pub fn replaced_band_seeds(
                     }
                 }
             }
+            let mean_energy = |xs: &mut dyn Iterator<Item = usize>| {
+                let (sum, n) = xs
+                    .map(|xx| energy.relative_amplitude.data[row + xx])
+                    .filter(|e| e.is_finite())
+                    .fold((0.0f32, 0usize), |(s, n), e| (s + e, n + 1));
+                (n > 0).then(|| sum / n as f32)
+            };
+            let inside = mean_energy(&mut (start..x));
+            let outside = mean_energy(&mut left.iter().chain(&right).copied());
             if let (Some(i), Some(o)) = (inside, outside)
                 && i > 0.0
             {
@@ -186,7 +175,9 @@ pub fn replaced_band_seeds(
             }
         }
     }
-    let mut seeds = clusters(seeds, w, band.marker_period_px);
+    let min_rows = marker::MIN_CLUSTER_ROWS
+        .max((marker::MIN_CLUSTER_MARKER_PERIODS * band.marker_period_px).ceil() as usize);
+    let mut seeds = marker::strip_clusters(seeds, |&(_, p)| p, (w, h), min_rows, MIN_CLUSTER_SEEDS);
     seeds.contrast = f64::from(super::difference::median(&mut contrasts).unwrap_or(0.0));
     ReplacedSeeds { seeds, energy }
 }
@@ -203,65 +194,6 @@ fn row_phase_step(wrapped: &Plane, valid: &[bool], row: usize, xs: &[usize]) -> 
         return None;
     }
     super::difference::median(&mut steps)
-}
-
-/// Groups edge seeds into clusters (linked within [`CLUSTER_GAP`] and [`MAX_CLUSTER_STEP`])
-/// and keeps the vertical strips.
-fn clusters(seeds: Vec<(u32, f32)>, w: usize, marker_period_px: f64) -> BandSeeds {
-    let min_rows = marker::MIN_CLUSTER_ROWS
-        .max((marker::MIN_CLUSTER_MARKER_PERIODS * marker_period_px).ceil() as usize);
-    let mut slot = std::collections::HashMap::with_capacity(seeds.len());
-    for (k, &(i, _)) in seeds.iter().enumerate() {
-        slot.insert(i as usize, k);
-    }
-    let mut parent: Vec<usize> = (0..seeds.len()).collect();
-    fn root(parent: &mut [usize], mut k: usize) -> usize {
-        while parent[k] != k {
-            parent[k] = parent[parent[k]];
-            k = parent[k];
-        }
-        k
-    }
-    let (gap_rows, gap_columns) = CLUSTER_GAP;
-    for (k, &(i, p)) in seeds.iter().enumerate() {
-        let (x, y) = (i as usize % w, i as usize / w);
-        for dy in 0..=gap_rows {
-            let (lo, hi) = if dy == 0 {
-                (x + 1, x + 1)
-            } else {
-                (x.saturating_sub(gap_columns), x + gap_columns)
-            };
-            for xx in lo..=hi.min(w - 1) {
-                let Some(&l) = slot.get(&((y + dy) * w + xx)) else {
-                    continue;
-                };
-                if (seeds[l].1 - p).abs() < MAX_CLUSTER_STEP {
-                    let (a, b) = (root(&mut parent, k), root(&mut parent, l));
-                    if a != b {
-                        parent[a.max(b)] = a.min(b);
-                    }
-                }
-            }
-        }
-    }
-    let mut members: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
-    for k in 0..seeds.len() {
-        members.entry(root(&mut parent, k)).or_default().push(k);
-    }
-    let mut out = BandSeeds::default();
-    for m in members.values() {
-        let rows = m.iter().map(|&k| seeds[k].0 as usize / w);
-        let (y0, y1) = rows.fold((usize::MAX, 0), |(a, b), y| (a.min(y), b.max(y)));
-        if y1 + 1 - y0 >= min_rows && m.len() >= MIN_CLUSTER_SEEDS {
-            out.cluster_of_seed
-                .extend(std::iter::repeat_n(out.clusters as u32, m.len()));
-            out.clusters += 1;
-            out.seeds.extend(m.iter().map(|&k| seeds[k]));
-        } else {
-            out.rejected.extend(m.iter().map(|&k| seeds[k].0));
-        }
-    }
-    out
 }
 
 #[cfg(test)]

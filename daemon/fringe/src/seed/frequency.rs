@@ -2,10 +2,11 @@
 //!
 //! Each row (a subset when the image is tall) has its mean removed, is Hann-windowed and
 //! zero-padded to a power of two at least twice its length, and Fourier transformed (rustfft);
-//! the power spectra are averaged. The peak bin is found in the whitened spectrum `k²·P(k)`
-//! (an object's silhouette puts a box spectrum into P, strongest at the longest periods) and
-//! refined by a parabola through the logarithms
-//! of the three bins around it (exact for a Gaussian peak, close for the Hann window's).
+//! the power spectra are averaged. The peak is located in the whitened spectrum `k²·P(k)` (an
+//! object's silhouette puts a box spectrum into P, strongest at the longest periods), taken as
+//! P's own highest bin within ±15 % of that frequency, and refined by a parabola through the
+//! logarithms of the three bins around it (exact for a Gaussian peak, close for the Hann
+//! window's).
 //!
 //! On a face the camera period varies across the image; this global value only seeds the Gabor
 //! filters, whose phase refinement follows the local frequency.
@@ -105,7 +106,7 @@ pub fn fringe_period_from_row_spectrum(difference: &Plane) -> Result<f64, Decode
     // the whitened spectrum all the same. The period is then P's own peak within
     // ±PEAK_WINDOW of that frequency, refined, so a spectrum whose peak was already the
     // fringe's gives the same period to the last bit.
-    let band: Vec<f32> = (k_min..=k_max)
+    let mut band: Vec<f32> = (k_min..=k_max)
         .map(|k| (k * k) as f32 * spectrum[k])
         .collect();
     let (peak_offset, &peak) = band
@@ -113,8 +114,7 @@ pub fn fringe_period_from_row_spectrum(difference: &Plane) -> Result<f64, Decode
         .enumerate()
         .max_by(|a, b| a.1.total_cmp(b.1))
         .ok_or_else(|| DecodeError::NoFringeSignal("empty spectrum".into()))?;
-    let mut sorted = band.clone();
-    let median = super::difference::median(&mut sorted).unwrap_or(0.0);
+    let median = super::difference::median(&mut band).unwrap_or(0.0);
     if !(peak.is_finite() && peak > 0.0 && peak > MIN_PEAK_TO_MEDIAN * median) {
         return Err(DecodeError::NoFringeSignal(format!(
             "no spectral peak (peak {peak:.3e}, median {median:.3e})"
@@ -172,8 +172,6 @@ mod tests {
         }
     }
 
-    /// The period is the same to the last bit whatever the thread pool (the spectra are
-    /// summed in a fixed order): the decoder's outputs must not depend on work stealing.
     /// A fringe riding on a pedestal (the object's silhouette in ΔI, as a non-linear camera
     /// response raises it) is found, not the pedestal: 8 times the fringe's amplitude, the
     /// pedestal's power at the longest periods searched is about 10 times the fringe's peak
@@ -200,6 +198,8 @@ mod tests {
         }
     }
 
+    /// The period is the same to the last bit whatever the thread pool (the spectra are
+    /// summed in a fixed order): the decoder's outputs must not depend on work stealing.
     #[test]
     fn period_is_bit_identical_on_any_thread_pool() {
         // Row-dependent noise so the rows' spectra differ and their summation order shows.

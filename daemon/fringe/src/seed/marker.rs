@@ -301,16 +301,43 @@ pub fn band_seeds(
     }
     // Clusters: candidates linked across small gaps (the band is interrupted where a row's
     // cycles are cut by the mask), never across a phase step.
-    let mut out = BandSeeds::default();
-    let candidates: Vec<usize> = rows
+    let candidates: Vec<(u32, f32)> = rows
         .iter()
-        .flat_map(|(c, _)| c.iter().map(|&i| i as usize))
+        .flat_map(|(c, _)| {
+            c.iter()
+                .map(|&i| (i, (band_centre_phase as f32) + offset(i as usize)))
+        })
         .collect();
+    let mut out = strip_clusters(
+        candidates,
+        |&(i, _)| offset(i as usize),
+        (w, h),
+        min_rows,
+        MIN_CLUSTER_PIXELS,
+    );
+    out.contrast = f64::from(super::difference::median(&mut contrasts).unwrap_or(0.0));
+    out
+}
+
+/// Groups band seeds `(pixel index, absolute phase)` of a `w × h` image into clusters and keeps
+/// the vertical strips. A seed links to the seeds up to [`CLUSTER_GAP_ROWS`] rows below and
+/// [`CLUSTER_GAP_COLUMNS`] columns to either side (in its own row: the next column) whose
+/// `key` (of the seed) differs from its own by less than [`MAX_CLUSTER_STEP`]: gaps where the band is cut by
+/// the mask are bridged, phase steps are not. A cluster spanning at least `min_rows` rows with
+/// at least `min_seeds` seeds is kept, in the order of its first seed; the other clusters'
+/// seeds are rejected. `contrast` is left 0.
+pub fn strip_clusters(
+    seeds: Vec<(u32, f32)>,
+    key: impl Fn(&(u32, f32)) -> f32,
+    (w, h): (usize, usize),
+    min_rows: usize,
+    min_seeds: usize,
+) -> BandSeeds {
     let mut slot = vec![u32::MAX; w * h];
-    for (k, &i) in candidates.iter().enumerate() {
-        slot[i] = k as u32;
+    for (k, &(i, _)) in seeds.iter().enumerate() {
+        slot[i as usize] = k as u32;
     }
-    let mut parent: Vec<u32> = (0..candidates.len() as u32).collect();
+    let mut parent: Vec<u32> = (0..seeds.len() as u32).collect();
     fn root(parent: &mut [u32], mut k: u32) -> u32 {
         while parent[k as usize] != k {
             let p = parent[parent[k as usize] as usize];
@@ -319,8 +346,8 @@ pub fn band_seeds(
         }
         k
     }
-    for (k, &i) in candidates.iter().enumerate() {
-        let (x, y) = (i % w, i / w);
+    for (k, &(i, _)) in seeds.iter().enumerate() {
+        let (x, y) = (i as usize % w, i as usize / w);
         for dy in 0..=CLUSTER_GAP_ROWS {
             if y + dy >= h {
                 break;
@@ -336,7 +363,9 @@ pub fn band_seeds(
             for xx in lo..=hi {
                 let j = (y + dy) * w + xx;
                 let l = slot[j];
-                if l != u32::MAX && (offset(j) - offset(i)).abs() < MAX_CLUSTER_STEP {
+                if l != u32::MAX
+                    && (key(&seeds[l as usize]) - key(&seeds[k])).abs() < MAX_CLUSTER_STEP
+                {
                     let (a, b) = (root(&mut parent, k as u32), root(&mut parent, l));
                     if a != b {
                         parent[a.max(b) as usize] = a.min(b);
@@ -346,29 +375,27 @@ pub fn band_seeds(
         }
     }
     let mut members: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
-    for (k, &i) in candidates.iter().enumerate() {
+    for k in 0..seeds.len() {
         members
             .entry(root(&mut parent, k as u32))
             .or_default()
-            .push(i);
+            .push(k);
     }
+    let mut out = BandSeeds::default();
     for m in members.values() {
-        let (y0, y1) = m
-            .iter()
-            .fold((usize::MAX, 0), |(a, b), &i| (a.min(i / w), b.max(i / w)));
-        if y1 + 1 - y0 >= min_rows && m.len() >= MIN_CLUSTER_PIXELS {
+        let (y0, y1) = m.iter().fold((usize::MAX, 0), |(a, b), &k| {
+            let y = seeds[k].0 as usize / w;
+            (a.min(y), b.max(y))
+        });
+        if y1 + 1 - y0 >= min_rows && m.len() >= min_seeds {
             out.cluster_of_seed
                 .extend(std::iter::repeat_n(out.clusters as u32, m.len()));
             out.clusters += 1;
-            out.seeds.extend(
-                m.iter()
-                    .map(|&i| (i as u32, (band_centre_phase as f32) + offset(i))),
-            );
+            out.seeds.extend(m.iter().map(|&k| seeds[k]));
         } else {
-            out.rejected.extend(m.iter().map(|&i| i as u32));
+            out.rejected.extend(m.iter().map(|&k| seeds[k].0));
         }
     }
-    out.contrast = f64::from(super::difference::median(&mut contrasts).unwrap_or(0.0));
     out
 }
 

@@ -359,18 +359,6 @@ pub fn decode_tuned(
     let band_valid: &[bool] = loose_valid.as_deref().unwrap_or(&valid);
     let period_ratio = seed.period_px / period; // projector px per camera px along x
     let marker_period_cam = seed.marker.period_px / period_ratio;
-    // The marker grating is in the signal minus its main carrier (measured: slightly clearer
-    // than in the fitted offset, whose x window blurs the one-period band).
-    let carrier_residual = Plane {
-        width: w,
-        height: h,
-        data: normalised
-            .data
-            .par_iter()
-            .zip(&carrier.data)
-            .map(|(s, c)| s - c)
-            .collect(),
-    };
     let subtract_marker =
         tuning.marker_subtraction_iterations > 0 && seed.marker.mode == MarkerMode::Added;
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
@@ -392,6 +380,19 @@ pub fn decode_tuned(
         observer.stage_done("marker_energy");
         (replaced.energy, replaced.seeds)
     } else {
+        // The added band's marker grating is in the signal minus its main carrier (measured:
+        // slightly clearer than in the fitted offset, whose x window blurs the one-period
+        // band).
+        let carrier_residual = Plane {
+            width: w,
+            height: h,
+            data: normalised
+                .data
+                .par_iter()
+                .zip(&carrier.data)
+                .map(|(s, c)| s - c)
+                .collect(),
+        };
         let energy = marker::marker_energy(
             &carrier_residual,
             band_valid,
