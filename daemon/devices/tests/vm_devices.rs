@@ -11,12 +11,12 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use rig_devices::camera::{
-    Adjustment, CameraError, CaptureRequest, SourceFormat, TimestampClock, V4l2Camera,
+    Adjustment, CameraError, CaptureRequest, SourceFormat, TimestampClock, TimestampSource,
+    V4l2Camera,
 };
 use rig_devices::hal::{HalCamera, kernel_monotonic_now};
 use rig_devices::projector::{KmsProjector, ModeRequest, ProjectorError};
 use rig_hal::{Camera, DeviceError, FrameFormat, PixelFormat, Pixels};
-use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -59,7 +59,21 @@ fn slide(code: u8) -> Vec<u8> {
     v
 }
 
-/// Feeds frames to vivid's output node with write() until dropped.
+/// How many mmap buffers the feeder asks for on vivid's output node (vivid grants the count
+/// asked for, at least 2; its output thread consumes a buffer only while 2 or more are queued).
+const OUTPUT_BUFFERS: usize = 4;
+
+/// Streams the current slide to vivid's output node through the `v4l` crate's mmap output
+/// stream until dropped.
+///
+/// The crate's `OutputStream::queue` polls for POLLOUT before each `VIDIOC_QBUF`, and on a
+/// streaming output queue vb2 signals POLLOUT only once a buffer is done — which vivid does
+/// only once two buffers are queued. So buffers 1.. are queued *before* STREAMON (vb2's poll
+/// then answers EPOLLERR at once, and the crate goes on to QBUF); the first `next()` starts
+/// streaming and hands out buffer 0; every later `next()` queues the buffer just filled
+/// (waiting for vivid to finish one) and hands out the done one, which is refilled with the
+/// current slide. The buffers queued before STREAMON hold vivid's zeroed memory: the first
+/// few looped frames are black, which [`grab_until`] skips by content.
 struct OutputFeeder {
     current: Arc<Mutex<Vec<u8>>>,
     stop: Arc<AtomicBool>,
@@ -72,25 +86,22 @@ impl OutputFeeder {
         let fmt =
             Output::set_format(&dev, &v4l::Format::new(W, H, v4l::FourCC::new(b"GREY"))).unwrap();
         assert_eq!(
-            (fmt.width, fmt.height, &fmt.fourcc.repr),
-            (W, H, b"GREY"),
+            (fmt.width, fmt.height, &fmt.fourcc.repr, fmt.stride),
+            (W, H, b"GREY", W),
             "output format"
         );
+        assert_eq!(first.len(), (W * H) as usize, "slide size");
         let current = Arc::new(Mutex::new(first));
         let stop = Arc::new(AtomicBool::new(false));
-        let mut file = std::fs::File::options().write(true).open(path).unwrap();
         let (c, s) = (current.clone(), stop.clone());
         let thread = std::thread::spawn(move || {
-            while !s.load(Ordering::Relaxed) {
-                let frame = c.lock().unwrap().clone();
-                // Said at once: the test's own failure (no matching frame) comes first, and
-                // the thread's result is only read when the feeder is dropped.
-                if let Err(e) = file.write_all(&frame) {
-                    eprintln!("vivid output feeder: write to the output node failed: {e}");
-                    return Err(e);
-                }
+            let r = Self::stream(&dev, &c, &s);
+            // Said at once: the test's own failure (no matching frame) comes first, and the
+            // thread's result is only read when the feeder is dropped.
+            if let Err(e) = &r {
+                eprintln!("vivid output feeder: streaming to the output node failed: {e}");
             }
-            Ok(())
+            r
         });
         Self {
             current,
@@ -99,7 +110,52 @@ impl OutputFeeder {
         }
     }
 
+    fn stream(
+        dev: &v4l::Device,
+        current: &Mutex<Vec<u8>>,
+        stop: &AtomicBool,
+    ) -> std::io::Result<()> {
+        use v4l::io::traits::OutputStream as _;
+        let mut stream = v4l::io::mmap::Stream::with_buffers(
+            dev,
+            v4l::buffer::Type::VideoOutput,
+            OUTPUT_BUFFERS as u32,
+        )?;
+        // A done buffer is due every frame interval (1/60 s); 2 s without one means vivid's
+        // output stopped consuming buffers.
+        stream.set_timeout(Duration::from_secs(2));
+        for index in 1..OUTPUT_BUFFERS {
+            stream.queue(index).map_err(|e| {
+                std::io::Error::new(
+                    e.kind(),
+                    format!("queueing buffer {index} before STREAMON: {e}"),
+                )
+            })?;
+        }
+        let mut handed_out = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            let (buf, meta) = stream.next().map_err(|e| {
+                let why = if e.kind() == std::io::ErrorKind::TimedOut {
+                    " (vivid completed no output buffer within 2 s)"
+                } else {
+                    ""
+                };
+                std::io::Error::new(
+                    e.kind(),
+                    format!("after {handed_out} buffers handed out: {e}{why}"),
+                )
+            })?;
+            let frame = current.lock().unwrap();
+            buf[..frame.len()].copy_from_slice(&frame);
+            meta.bytesused = frame.len() as u32;
+            meta.field = v4l::format::FieldOrder::Progressive as u32;
+            handed_out += 1;
+        }
+        Ok(())
+    }
+
     fn show(&self, frame: Vec<u8>) {
+        assert_eq!(frame.len(), (W * H) as usize, "slide size");
         *self.current.lock().unwrap() = frame;
     }
 }
@@ -120,6 +176,11 @@ fn loop_controls(camera: &mut V4l2Camera) {
     // vivid: "Loop Video" on, "OSD Text Mode" 2 (no text over the frames).
     assert_eq!(camera.set_control("loop_video", 1).unwrap(), 1);
     assert_eq!(camera.set_control("0x00f0f001", 2).unwrap(), 2);
+    // "Timestamp Source" (0x00f0f018) 1, Start of Exposure: vivid's default, End of Frame,
+    // stamps a frame with the time it fills it *plus* 0.9 of a frame period, i.e. up to 15 ms
+    // in the future at 60 Hz (seen: 13.5 ms ahead of CLOCK_MONOTONIC right after DQBUF),
+    // which no real camera does; Start of Exposure stamps the fill time itself.
+    assert_eq!(camera.set_control("timestamp_source", 1).unwrap(), 1);
 }
 
 /// Grabs until a frame equals `want` exactly; returns it and how many other frames came first.
@@ -215,9 +276,14 @@ fn vivid_loopback_negotiation_drain_and_controls() {
     let a = slide(1);
     let b = slide(2);
     let feeder = OutputFeeder::start(&out, a.clone());
-    let (fa, _) = grab_until(&mut camera, &a, Duration::from_secs(10));
+    let (fa, before) = grab_until(&mut camera, &a, Duration::from_secs(10));
+    eprintln!(
+        "first looped slide after {before} other frames (sequence {})",
+        fa.sequence
+    );
     assert_eq!((fa.width, fa.height), (W, H));
     assert_eq!(fa.timestamp_clock, TimestampClock::Monotonic);
+    assert_eq!(fa.timestamp_source, TimestampSource::StartOfExposure);
     let now = kernel_monotonic_now().0;
     assert!(
         fa.timestamp <= now && now - fa.timestamp < Duration::from_secs(2),
