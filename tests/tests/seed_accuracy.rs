@@ -183,7 +183,7 @@ fn face_figures() -> Figures {
 }
 
 /// The issue's face targets that are met: median |Δz| ≤ 0.15 mm and RMS ≤ 0.6 mm over the
-/// reconstructed both-see pixels. Measured: 0.076 mm and 0.342 mm.
+/// reconstructed both-see pixels. Measured: 0.078 mm and 0.329 mm.
 #[test]
 fn face_median_and_rms_meet_the_issue_targets() {
     let f = face_figures();
@@ -196,7 +196,7 @@ fn face_median_and_rms_meet_the_issue_targets() {
 }
 
 /// The issue's face gross-error target: ≤ 0.5 % of the reconstructed both-see pixels off by
-/// more than 2 mm. Measured: 0.340 % (σ 0 DN 0.327 %, σ 5 DN 0.212 %).
+/// more than 2 mm. Measured: 0.240 % (σ 0 DN 0.259 %, σ 5 DN 0.183 %).
 #[test]
 fn face_gross_errors_meet_the_issue_target() {
     let f = face_figures();
@@ -209,7 +209,7 @@ fn face_gross_errors_meet_the_issue_target() {
 
 /// The issue's face coverage target, not met yet: ≥ 97 % of both-see pixels reconstructed.
 #[test]
-#[ignore = "target not met yet: face σ 2 DN coverage 78.19 % of both-see (gross 0.340 %, median 0.076 mm and RMS 0.342 mm are met)"]
+#[ignore = "target not met yet: face σ 2 DN coverage 78.64 % of both-see (gross 0.240 %, median 0.078 mm and RMS 0.329 mm are met)"]
 fn face_coverage_meets_the_issue_target() {
     let f = face_figures();
     assert!(
@@ -224,8 +224,8 @@ fn face_coverage_meets_the_issue_target() {
 /// marker cluster the gamma-distorted fringe fakes on the nose (3 periods off the band) is
 /// dropped by the clusters' cross-check, so no region takes a wrong cycle. Before both, the
 /// decode failed ("marker band not found"; with the period alone fixed, 19 % of the
-/// reconstructed pixels were whole periods off). Measured: median 0.089 mm, RMS 0.668 mm,
-/// 79.18 % of both-see, 0.484 % off by > 2 mm. Asked: median ≤ 0.15 mm and ≤ 0.6 % off by
+/// reconstructed pixels were whole periods off). Measured: median 0.090 mm, RMS 0.662 mm,
+/// 79.40 % of both-see, 0.425 % off by > 2 mm. Asked: median ≤ 0.15 mm and ≤ 0.6 % off by
 /// > 2 mm (the issue sets no targets for raw γ 2.2, only that its figures be reported).
 #[test]
 fn raw_gamma_face_decodes_without_a_wrong_band_cycle() {
@@ -267,8 +267,8 @@ fn check_face_median_and_gross(name: &str, condition: &Condition, max_gross: f64
 
 /// A replacing marker band (the band shows only the marker grating) is found by its edges
 /// (`seed::band_edges`): before, no scene decoded with it ("marker band not found"). Measured
-/// (σ 2 DN): plane RMS 0.107 mm, 95.64 % of both-see, none > 2 mm; face median 0.072 mm, RMS
-/// 0.574 mm, 70.08 %, 0.202 % > 2 mm (the added band's 78.19 % is why it stays the default:
+/// (σ 2 DN): plane RMS 0.111 mm, 95.91 % of both-see, none > 2 mm; face median 0.074 mm, RMS
+/// 0.574 mm, 71.16 %, 0.199 % > 2 mm (the added band's 78.64 % is why it stays the default:
 /// the replacing band and its fit windows' reach are masked). Asked: the plane's targets (RMS
 /// ≤ 0.15 mm, no gross errors, ≥ 90 %), and on the face median ≤ 0.15 mm and ≤ 0.5 % > 2 mm.
 #[test]
@@ -1122,6 +1122,7 @@ fn face_error_breakdown() {
         decoded - n5,
         (sq5 / n5.max(1) as f64).sqrt()
     );
+    print_error_distribution(&depth, &gt.both_see, &gt.depth_mm, &gt.projector_x, w);
     let quartiles = |v: &mut Vec<f32>| {
         v.sort_by(f32::total_cmp);
         let q = |f: f64| v.get(((v.len().max(1) - 1) as f64 * f) as usize).copied();
@@ -1183,6 +1184,101 @@ fn face_error_breakdown() {
     }
     println!("missing by reason [low modulation, fit error, other masks, unreached]: {why:?}");
     println!("gross by size [2–5, 5–10, > 10 mm]: {gross_sizes:?}");
+}
+
+/// Diagnostics of [`face_error_breakdown`]: the decoded both-see pixels by |Δz| and their
+/// share of Σ Δz²; with `SEED_PROBE_BAND` set, the mean signed Δz of rows 300–696 (every 4th)
+/// in projector-column bins of 10 px from 450 to 510 (the added band is 470–490: its bias
+/// alternates in sign across the band and with the marker's period along y); with
+/// `SEED_DZ_OUT=FILE.png` the signed Δz as an image (128 ± 255 grey levels per mm, black where
+/// both-see has no depth, white outside both-see).
+#[allow(clippy::needless_range_loop)] // compares several planes pixel by pixel
+fn print_error_distribution(
+    depth: &[f32],
+    both_see: &[bool],
+    depth_mm: &[f64],
+    projector_x: &[f64],
+    w: usize,
+) {
+    let h = depth.len() / w;
+    let gt = GroundTruthView {
+        both_see,
+        depth_mm,
+        projector_x,
+    };
+    let mut bins = [(0usize, 0.0f64); 8];
+    let edges = [0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0, f64::INFINITY];
+    let mut tot = 0.0;
+    for i in 0..w * h {
+        let z = depth[i];
+        if gt.both_see[i] && z.is_finite() {
+            let dz = (f64::from(z) - gt.depth_mm[i]).abs();
+            let k = edges.iter().position(|&e| dz <= e).unwrap();
+            bins[k].0 += 1;
+            bins[k].1 += dz * dz;
+            tot += dz * dz;
+        }
+    }
+    for (k, (c, q)) in bins.iter().enumerate() {
+        println!(
+            "|dz| ≤ {:>5} mm: {:>7} px, {:5.1} % of Σdz²",
+            edges[k],
+            c,
+            100.0 * q / tot
+        );
+    }
+    if std::env::var("SEED_PROBE_BAND").is_ok() {
+        for y in (300..700).step_by(4) {
+            let mut acc = [(0.0f64, 0usize); 6];
+            for x in 0..w {
+                let i = y * w + x;
+                let z = depth[i];
+                if !(gt.both_see[i] && z.is_finite()) {
+                    continue;
+                }
+                let xp = gt.projector_x[i];
+                let k = ((xp - 450.0) / 10.0).floor();
+                if !(0.0..6.0).contains(&k) {
+                    continue;
+                }
+                acc[k as usize].0 += f64::from(z) - gt.depth_mm[i];
+                acc[k as usize].1 += 1;
+            }
+            let cells: Vec<String> = acc
+                .iter()
+                .map(|(s, n)| {
+                    if *n > 0 {
+                        format!("{:+.3}", s / *n as f64)
+                    } else {
+                        "  -   ".into()
+                    }
+                })
+                .collect();
+            println!("row {y}: {}", cells.join(" "));
+        }
+    }
+    if let Ok(path) = std::env::var("SEED_DZ_OUT") {
+        let img = image::ImageBuffer::from_fn(w as u32, h as u32, |x, y| {
+            let i = y as usize * w + x as usize;
+            let z = depth[i];
+            let v = if gt.both_see[i] && z.is_finite() {
+                ((f64::from(z) - gt.depth_mm[i]) * 255.0 + 128.0).clamp(0.0, 255.0) as u8
+            } else if gt.both_see[i] {
+                0
+            } else {
+                255
+            };
+            image::Luma([v])
+        });
+        img.save(path).unwrap();
+    }
+}
+
+/// The ground-truth planes [`print_error_distribution`] reads.
+struct GroundTruthView<'a> {
+    both_see: &'a [bool],
+    depth_mm: &'a [f64],
+    projector_x: &'a [f64],
 }
 
 /// Wrapped-phase error of the first local fit against the ground truth, binned by predictor

@@ -11,12 +11,21 @@
 //! `s(x) ≈ c₀ + g(x)·(p cos Φ̂ + q sin Φ̂) + c_f·f(x)`
 //!
 //! in each window, with `f` the pixel's fraction inside the band and `g = 1 − f/2` the main
-//! grating's relative amplitude: four unknowns, the band's own offset `c_f` (the marker grating
-//! changes little across a window's few rows) included. Outside the band (`f = 0`) it is the
-//! first fit again. A slope of the band's offset along x (the marker's projector row changes
-//! along x on a tilted surface) is not modelled: odd about the band's centre, it is nearly
-//! collinear with `sin Φ` there, and fitting it (measured on the simulated face) made the
-//! band's phase noisier and its gross errors more numerous (949 → 1690 pixels > 2 mm). The phase correction is `ε = atan2(−q, p)` (`Φ = Φ̂ + ε`), iterated like
+//! grating's relative amplitude: four unknowns, the band's own offset `c_f` included. Outside
+//! the band (`f = 0`) it is the first fit again.
+//!
+//! Inside the band the offset is `½ + ¼ cos ψ` of the projector's light against `½` outside
+//! (`ψ` the marker grating's phase), so the band's regressor is `f·cos ψ` when the marker's
+//! demodulated phase is given ([`super::marker::MarkerEnergy::phase`]), `f` alone otherwise.
+//! With `cos ψ` per pixel the offset's change *along x* is in the model without another
+//! unknown: on a tilted surface the marker's projector row changes across the band, an offset
+//! slope odd about the band's centre and so nearly collinear with `sin Φ` there, a phase bias
+//! that alternates in sign with the marker's period along y. Fitted as a fifth unknown instead
+//! (measured on the simulated face) it made the band's phase noisier and its gross errors more
+//! numerous (949 → 1690 pixels > 2 mm); predicted from `ψ` (session 10, face σ 2 DN, median /
+//! RMS / coverage / > 2 mm): 0.076 / 0.342 mm / 78.19 % / 0.340 % → 0.077 / 0.326 / 77.79 /
+//! 0.232 %, σ 0 DN 0.327 → 0.240 % > 2 mm, σ 5 DN 0.212 → 0.163 %; plane and sphere
+//! unchanged to 1 µm. The phase correction is `ε = atan2(−q, p)` (`Φ = Φ̂ + ε`), iterated like
 //! the first fit, and the fit error (residual RMS over the carrier's RMS in the window) is
 //! recomputed with the band model, so band pixels masked only for the marker's residual come
 //! back.
@@ -39,23 +48,29 @@ pub struct BandRefit {
     pub fit_error: Vec<f32>,
 }
 
-/// Regressors: `[1, g cos Φ̂, g sin Φ̂, f]`.
+/// Regressors: `[1, g cos Φ̂, g sin Φ̂, f cos ψ]` (`f` alone without the marker's phase).
 const REGRESSORS: usize = 4;
 /// Moments per pixel: the 10 products `r_i r_j` (i ≤ j), the 4 products `s r_i` and `s²`.
 const MOMENTS: usize = REGRESSORS * (REGRESSORS + 1) / 2 + REGRESSORS + 1;
+/// Channels filtered per pixel: the moments, then the band fraction `f` itself (the window's
+/// band share, which the band regressor no longer sums to when it carries `cos ψ`).
+const CHANNELS: usize = MOMENTS + 1;
 
 /// Windows whose weighted band fraction `Σ m f / Σ m` is below this are left to the first fit.
 const MIN_BAND_SHARE: f32 = 1e-3;
 
 /// Refits the phase of every pixel whose window reaches the band (`fraction > 0` somewhere in
 /// it) with the band model (module docs). `weight` marks the pixels that take part,
-/// `initial_phase` is their current wrapped phase, `fraction` their band fraction (0..1).
+/// `initial_phase` is their current wrapped phase, `fraction` their band fraction (0..1),
+/// `marker_phase` the marker grating's phase `ψ` ([`super::marker::MarkerEnergy::phase`]):
+/// with it the band's offset is `c_f·f·cos ψ`, without it `c_f·f` (module docs).
 /// Work is confined to the bounding box of the band's weighted pixels plus the window's reach.
 pub fn refit_with_band_model(
     signal: &Plane,
     weight: &[bool],
     initial_phase: &Plane,
     fraction: &[f32],
+    marker_phase: Option<&Plane>,
     envelope: LowPass,
     iterations: usize,
 ) -> BandRefit {
@@ -86,9 +101,9 @@ pub fn refit_with_band_model(
     let (x0, x1) = (x0.saturating_sub(mx), (x1 + mx).min(w - 1));
     let (y0, y1) = (y0.saturating_sub(my), (y1 + my).min(h - 1));
     let (cw, ch) = (x1 - x0 + 1, y1 - y0 + 1);
-    // Per crop pixel: (signal, f, g) or None when it does not take part, and the carrier;
-    // row by row (no division per pixel).
-    let mut inputs: Vec<Option<[f32; 3]>> = vec![None; cw * ch];
+    // Per crop pixel: (signal, f, g, band regressor) or None when it does not take part, and
+    // the carrier; row by row (no division per pixel).
+    let mut inputs: Vec<Option<[f32; 4]>> = vec![None; cw * ch];
     let mut carrier: Vec<[f32; 2]> = vec![[1.0, 0.0]; cw * ch];
     let crop = Rect {
         x0,
@@ -99,7 +114,16 @@ pub fn refit_with_band_model(
     super::filter::fill_rect_pair(crop, w, &mut inputs, &mut carrier, |i, input, u| {
         *input = usable(i).then(|| {
             let f = fraction[i].clamp(0.0, 1.0);
-            [signal.data[i], f, 1.0 - 0.5 * f]
+            // Where the marker's phase is unknown (no marker energy there), no marker offset
+            // is modelled: the window's other pixels carry the band term.
+            let band = match marker_phase {
+                None => f,
+                Some(psi) => {
+                    let c = psi.data[i].cos();
+                    if c.is_finite() { f * c } else { 0.0 }
+                }
+            };
+            [signal.data[i], f, 1.0 - 0.5 * f, band]
         });
         let (s, c) = initial_phase.data[i].sin_cos();
         if c.is_finite() {
@@ -115,16 +139,17 @@ pub fn refit_with_band_model(
             &kernel_y,
             &mut fits,
             cw,
-            |y, row: &mut [[f32; MOMENTS]], scratch: &mut Vec<[f32; MOMENTS]>| {
+            |y, row: &mut [[f32; CHANNELS]], scratch: &mut Vec<[f32; CHANNELS]>| {
                 let (inputs, carrier) = (
                     &inputs[y * cw..(y + 1) * cw],
                     &carrier[y * cw..(y + 1) * cw],
                 );
                 for ((mo, input), u) in row.iter_mut().zip(inputs).zip(carrier) {
-                    *mo = match *input {
-                        Some([s, f, g]) => moments([1.0, g * u[0], g * u[1], f], s),
-                        None => [0.0; MOMENTS],
-                    };
+                    *mo = [0.0; CHANNELS];
+                    if let Some([s, f, g, band]) = *input {
+                        mo[..MOMENTS].copy_from_slice(&moments([1.0, g * u[0], g * u[1], band], s));
+                        mo[MOMENTS] = f;
+                    }
                 }
                 box_cascade_row(row, scratch, envelope.x);
             },
@@ -132,7 +157,10 @@ pub fn refit_with_band_model(
                 let inputs = &inputs[y * cw..(y + 1) * cw];
                 for ((o, mo), input) in out.iter_mut().zip(moments).zip(inputs) {
                     *o = None;
-                    if input.is_none() || mo[0] < MIN_SUPPORT || mo[3] < MIN_BAND_SHARE * mo[0] {
+                    if input.is_none()
+                        || mo[0] < MIN_SUPPORT
+                        || mo[MOMENTS] < MIN_BAND_SHARE * mo[0]
+                    {
                         continue;
                     }
                     *o = solve_band_window(mo);
@@ -206,7 +234,7 @@ struct BandFit {
 /// over the window, `f` is collinear with the offset and the 3×3 system without
 /// them is solved instead. `None` when even that is ill-conditioned (too little of a fringe in
 /// the window).
-fn solve_band_window(mo: &[f32; MOMENTS]) -> Option<BandFit> {
+fn solve_band_window(mo: &[f32; CHANNELS]) -> Option<BandFit> {
     const R: usize = REGRESSORS;
     let mut a = [[0.0f64; R]; R];
     for (i, row) in a.iter_mut().enumerate() {
@@ -320,7 +348,7 @@ mod tests {
         let env = LowPass::gaussian(0.75 * period, 1.5);
         let weight = vec![true; w * h];
         let plain = refine_phase_by_local_fit(&s, &weight, &truth, env, 2);
-        let band = refit_with_band_model(&s, &weight, &truth, &fraction, env, 2);
+        let band = refit_with_band_model(&s, &weight, &truth, &fraction, None, env, 2);
         // The refit's crop as image planes (NaN outside it).
         let mut band_phase = Plane::filled(w, h, f32::NAN);
         let mut band_fit_error = Plane::filled(w, h, f32::NAN);
@@ -357,6 +385,60 @@ mod tests {
         assert!(
             fe < 0.3,
             "band model fit error {fe} inside the band (limit 0.3)"
+        );
+    }
+
+    /// A tilted surface: the marker's projector row changes along x across the band (ψ turns
+    /// by 1.4 rad over its 22 columns), an offset slope odd about the band's centre. With the
+    /// marker's phase the band model holds the band's phase within 0.02 rad; with `f` alone
+    /// it is biased, alternating with the marker's period along y.
+    #[test]
+    fn marker_phase_removes_the_tilted_band_bias() {
+        let (w, h) = (240, 80);
+        let period = 11.0;
+        let (b0, b1) = (100.0, 122.0);
+        let mut s = Plane::filled(w, h, 0.0);
+        let mut truth = Plane::filled(w, h, 0.0);
+        let mut psi = Plane::filled(w, h, 0.0);
+        let mut fraction = vec![0.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let xf = x as f64;
+                let phi = TAU * xf / period + 0.4;
+                let marker_phase = TAU * (y as f64 + 0.4 * (xf - 111.0)) / 40.0;
+                let main = 0.5 + 0.5 * phi.cos();
+                let inside = (b0..b1).contains(&xf);
+                let v = if inside {
+                    0.5 * main + 0.25 * (1.0 + marker_phase.cos())
+                } else {
+                    main
+                };
+                let i = y * w + x;
+                s.data[i] = (0.6 * v) as f32;
+                truth.data[i] = wrap(phi as f32);
+                psi.data[i] = wrap(marker_phase as f32);
+                fraction[i] = if inside { 1.0 } else { 0.0 };
+            }
+        }
+        let env = LowPass::gaussian(0.75 * period, 1.5);
+        let weight = vec![true; w * h];
+        let worst = |psi: Option<&Plane>| {
+            let band = refit_with_band_model(&s, &weight, &truth, &fraction, psi, env, 2);
+            let mut e = 0.0f32;
+            for (k, &p) in band.phase.iter().enumerate() {
+                let i = band.rect.image_index(k, w);
+                let (x, y) = (i % w, i / w);
+                if p.is_finite() && (10..h - 10).contains(&y) && (90..132).contains(&x) {
+                    e = e.max(wrap(p - truth.data[i]).abs());
+                }
+            }
+            e
+        };
+        let (with_psi, without) = (worst(Some(&psi)), worst(None));
+        assert!(
+            with_psi < 0.02 && with_psi < 0.25 * without,
+            "band phase error {with_psi} rad with the marker's phase, {without} rad with f alone \
+             (want < 0.02 rad and a quarter)"
         );
     }
 }

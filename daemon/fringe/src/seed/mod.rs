@@ -123,6 +123,13 @@ pub struct SeedTuning {
     /// gross); one ring with ≥ 12 neighbours and 0.1 rad plane RMS 78.74 / 0.360 / 0.430 but
     /// sphere 0.159 mm; candidates limited to fit error ≤ 1.0, ≥ 12 neighbours, 3 rings:
     /// 81.7 % but 0.70 % gross (the biased pixels at occlusions agree with a loose plane).
+    /// Since session 10 the candidates are the pixels the predicted phase error
+    /// ([`Self::max_phase_sigma`]) trusts, and 20 rings instead of 10: with the band refit's
+    /// marker phase ([`band`]), face σ 2 DN 77.79 % / 0.326 mm / 0.232 % (10 rings, every
+    /// signal pixel a candidate) → 77.70 / 0.323 / 0.219 (trusted only) → **78.64 / 0.329 /
+    /// 0.240** (20 rings; sphere RMS 0.148 → 0.149 mm); 30 rings 79.24 / 0.334 / 0.259 but
+    /// sphere 0.150, 40 rings 79.64 % and sphere 0.150 (its limb and band, whose bias the
+    /// planes continue, set the limit).
     pub readmission: Option<readmit::Readmission>,
     /// Iterations of the band-model refit after unwrapping ([`band`]: the added marker band's
     /// half amplitude and offset modelled instead of masked; 0 = off).
@@ -148,7 +155,7 @@ impl Default for SeedTuning {
                 min_neighbours: 40,
                 max_plane_rms: 0.05,
                 tolerance: 0.1,
-                passes: 10,
+                passes: 20,
             }),
             band_refit_iterations: 2,
         }
@@ -398,7 +405,7 @@ pub fn decode_tuned(
             band_valid,
             &amplitude,
             marker_period_cam,
-            subtract_marker,
+            subtract_marker || band_refit,
         );
         observer.stage_done("marker_energy");
         let band = marker::band_seeds(
@@ -444,6 +451,7 @@ pub fn decode_tuned(
                 amplitude: &amplitude,
                 fit_error,
                 valid,
+                marker_phase: Some(&energy.phase),
             },
             band_phase,
             fit_window,
@@ -513,11 +521,12 @@ pub fn decode_tuned(
                 width: w,
                 height: h,
             };
-            // The readmission's candidates: fringe signal and a fitted phase.
+            // The readmission's candidates: fringe signal, a predicted phase error within the
+            // limit (the confidence model's refusals stay refused) and a fitted phase.
             let candidate: Vec<bool> = tuning.readmission.map_or_else(Vec::new, |_| {
                 (0..n)
                     .into_par_iter()
-                    .map(|i| signal[i] && phase.data[i].is_finite())
+                    .map(|i| trusted[i] && phase.data[i].is_finite())
                     .collect()
             });
             (residue_labels, wrapped_out, candidate)
@@ -698,6 +707,8 @@ struct BandInputs<'a> {
     amplitude: &'a Plane,
     fit_error: Plane,
     valid: Vec<bool>,
+    /// The marker grating's phase `ψ` ([`marker::MarkerEnergy::phase`]), when demodulated.
+    marker_phase: Option<&'a Plane>,
 }
 
 /// The band-model refit ([`band`]) before unwrapping: every pixel with fringe signal near the
@@ -792,6 +803,7 @@ fn refit_band(
         &weight,
         &first.phase,
         &fraction,
+        first.marker_phase,
         fit_window,
         tuning.band_refit_iterations,
     );
@@ -802,6 +814,7 @@ fn refit_band(
         amplitude,
         mut fit_error,
         mut valid,
+        ..
     } = first;
     let r = refit.rect;
     for (k, (&p, &e)) in refit.phase.iter().zip(&refit.fit_error).enumerate() {
