@@ -134,6 +134,18 @@ pub struct SeedTuning {
     /// Iterations of the band-model refit after unwrapping ([`band`]: the added marker band's
     /// half amplitude and offset modelled instead of masked; 0 = off).
     pub band_refit_iterations: usize,
+    /// The band refit's window σ along x, in camera fringe periods (its σ along y is
+    /// [`Self::sigma_y_px`]). The band's bias has the band's own scale (one period), which a
+    /// backfitting iteration in a wider window only averages: each iteration corrects a
+    /// window's mean phase error, not a pixel's. Measured (session 10, 20 readmission rings,
+    /// σ 2 DN; face median / RMS / coverage / > 2 mm, sphere and plane RMS): 0.75 (the first
+    /// fit's) 0.078 mm / 0.329 mm / 78.64 % / 0.240 %, sphere 0.149 mm, plane 0.095 mm; 0.6
+    /// 0.076 / 0.331 / 78.86 / 0.271, 0.145, 0.090; **0.55** 0.078 / 0.344 / 79.92 / 0.310,
+    /// 0.145, 0.089 (σ 0 DN 80.59 % / 0.331 %, σ 5 DN 74.25 % / 0.204 %, raw γ 2.2 80.56 % /
+    /// 0.457 %); 0.5 0.078 / 0.352 / 79.96 / 0.378, 0.144, 0.088 (raw γ 2.2 0.497 %). The
+    /// first fit itself at 0.5 periods everywhere was worse (RMS 1.59 mm:
+    /// [`Self::fit_sigma_x_periods`]).
+    pub band_refit_sigma_x_periods: f64,
 }
 
 impl Default for SeedTuning {
@@ -158,6 +170,7 @@ impl Default for SeedTuning {
                 passes: 20,
             }),
             band_refit_iterations: 2,
+            band_refit_sigma_x_periods: 0.55,
         }
     }
 }
@@ -180,6 +193,7 @@ impl SeedTuning {
             max_phase_sigma: f32::INFINITY,
             readmission: None,
             band_refit_iterations: 0,
+            band_refit_sigma_x_periods: 0.75,
         }
     }
 }
@@ -454,7 +468,10 @@ pub fn decode_tuned(
                 marker_phase: Some(&energy.phase),
             },
             band_phase,
-            fit_window,
+            LowPass::gaussian(
+                tuning.band_refit_sigma_x_periods * period,
+                tuning.sigma_y_px,
+            ),
             omega,
             tuning,
             &mut band.seeds,
