@@ -33,8 +33,62 @@
 use super::filter::{
     LowPass, Plane, Rect, bounding_box, box_cascade_kernel, box_cascade_row, separable_filter,
 };
-use super::gabor::{MIN_SUPPORT, support_weighted_fit_error};
+use super::gabor::{MIN_SUPPORT, support_weighted_fit_error, wrap};
 use rayon::prelude::*;
+
+/// [`smoothed_start_phase`] keeps a pixel's own phase where the low-passed phase departs from
+/// it by more than this (rad): occlusion steps and surface edges, which the low-pass blurs.
+pub const START_MAX_DEPARTURE: f32 = 0.5;
+/// ... or where the low-pass's support (its weight on unwrapped pixels, 0..1) is below this.
+const START_MIN_SUPPORT: f32 = 0.3;
+
+/// The phase the band refit starts from: the provisional unwrapped phase `unwrapped` (over the
+/// rectangle `rect` of the image, NaN where not unwrapped) low-passed by `window` over its
+/// finite pixels (normalised convolution), wrapped, in place of `first`'s phase wherever it
+/// is within [`START_MAX_DEPARTURE`] of the pixel's own; `first` elsewhere.
+///
+/// Why: a backfitting iteration corrects each window's *mean* phase error, so an error that
+/// varies within a window is never removed (each iteration multiplies its spectrum by
+/// `1 − Ŵ(k)`, ≈ 1 at wavenumbers the window averages out). The first fit's bias at the band
+/// varies across the band, within one window, so the refit kept it (an error alternating in
+/// sign across the band and with the marker's period along y: ±0.25 mm on the simulated
+/// sphere). Started from a phase without that sub-window structure (a low-pass of a smooth
+/// phase differs from it by a nearly constant offset over a window, which the first
+/// iteration removes), the refit converges to the band model's phase.
+pub fn smoothed_start_phase(
+    unwrapped: &Plane,
+    rect: Rect,
+    first: &Plane,
+    window: LowPass,
+) -> Plane {
+    let mut sums: Vec<[f32; 2]> = unwrapped
+        .data
+        .par_iter()
+        .map(|&p| if p.is_finite() { [p, 1.0] } else { [0.0, 0.0] })
+        .collect();
+    window.apply(&mut sums, rect.width);
+    let mut start = first.clone();
+    let w = first.width;
+    start.data[rect.y0 * w..(rect.y0 + rect.height) * w]
+        .par_chunks_mut(w)
+        .zip(sums.par_chunks(rect.width.max(1)))
+        .zip(unwrapped.data.par_chunks(rect.width.max(1)))
+        .for_each(|((row, sums), own)| {
+            for ((out, &[sum, support]), &p) in row[rect.x0..rect.x0 + rect.width]
+                .iter_mut()
+                .zip(sums)
+                .zip(own)
+            {
+                if p.is_finite() && support >= START_MIN_SUPPORT {
+                    let smooth = sum / support;
+                    if wrap(smooth - p).abs() <= START_MAX_DEPARTURE {
+                        *out = wrap(smooth);
+                    }
+                }
+            }
+        });
+    start
+}
 
 /// Result of [`refit_with_band_model`], over the rectangle it worked in (row-major, NaN where
 /// not refitted).
@@ -439,6 +493,78 @@ mod tests {
             with_psi < 0.02 && with_psi < 0.25 * without,
             "band phase error {with_psi} rad with the marker's phase, {without} rad with f alone \
              (want < 0.02 rad and a quarter)"
+        );
+    }
+
+    /// The refit keeps an initial phase error that varies within its window (here one of the
+    /// fringe's own period across the band, 0.15 rad): backfitting corrects a window's mean
+    /// error only. Started from the low-passed provisional phase it converges to the truth.
+    #[test]
+    fn smoothed_start_removes_an_error_the_refit_would_keep() {
+        let (w, h) = (240, 48);
+        let period = 11.0;
+        let (b0, b1) = (100.0, 122.0);
+        let mut s = Plane::filled(w, h, 0.0);
+        let mut truth = Plane::filled(w, h, 0.0);
+        let mut biased = Plane::filled(w, h, 0.0);
+        let mut unwrapped = Plane::filled(w, h, 0.0);
+        let mut fraction = vec![0.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let xf = x as f64;
+                let phi = TAU * xf / period + 0.4;
+                let inside = (b0..b1).contains(&xf);
+                let main = 0.5 + 0.5 * phi.cos();
+                let marker = 0.5 + 0.5 * (TAU * y as f64 / 40.0).cos();
+                let v = if inside {
+                    0.5 * main + 0.5 * marker
+                } else {
+                    main
+                };
+                let bias = if (b0 - period..b1 + period).contains(&xf) {
+                    0.15 * (TAU * xf / period).sin()
+                } else {
+                    0.0
+                };
+                let i = y * w + x;
+                s.data[i] = (0.6 * v) as f32;
+                truth.data[i] = wrap(phi as f32);
+                biased.data[i] = wrap((phi + bias) as f32);
+                unwrapped.data[i] = (phi + bias) as f32;
+                fraction[i] = if inside { 1.0 } else { 0.0 };
+            }
+        }
+        let env = LowPass::gaussian(0.55 * period, 1.5);
+        let weight = vec![true; w * h];
+        let whole = Rect {
+            x0: 0,
+            y0: 0,
+            width: w,
+            height: h,
+        };
+        let start = smoothed_start_phase(
+            &unwrapped,
+            whole,
+            &biased,
+            LowPass::gaussian(0.5 * period, 1.5),
+        );
+        let worst = |initial: &Plane| {
+            let band = refit_with_band_model(&s, &weight, initial, &fraction, None, env, 2);
+            let mut e = 0.0f32;
+            for (k, &p) in band.phase.iter().enumerate() {
+                let i = band.rect.image_index(k, w);
+                let (x, y) = (i % w, i / w);
+                if p.is_finite() && (10..h - 10).contains(&y) && (95..127).contains(&x) {
+                    e = e.max(wrap(p - truth.data[i]).abs());
+                }
+            }
+            e
+        };
+        let (from_start, from_biased) = (worst(&start), worst(&biased));
+        assert!(
+            from_start < 0.02 && from_start < 0.25 * from_biased,
+            "band phase error {from_start} rad from the smoothed start, {from_biased} rad from \
+             the biased phase (want < 0.02 rad and a quarter)"
         );
     }
 }

@@ -124,12 +124,14 @@ pub struct SeedTuning {
     /// sphere 0.159 mm; candidates limited to fit error ≤ 1.0, ≥ 12 neighbours, 3 rings:
     /// 81.7 % but 0.70 % gross (the biased pixels at occlusions agree with a loose plane).
     /// Since session 10 the candidates are the pixels the predicted phase error
-    /// ([`Self::max_phase_sigma`]) trusts, and 20 rings instead of 10: with the band refit's
-    /// marker phase ([`band`]), face σ 2 DN 77.79 % / 0.326 mm / 0.232 % (10 rings, every
-    /// signal pixel a candidate) → 77.70 / 0.323 / 0.219 (trusted only) → **78.64 / 0.329 /
-    /// 0.240** (20 rings; sphere RMS 0.148 → 0.149 mm); 30 rings 79.24 / 0.334 / 0.259 but
-    /// sphere 0.150, 40 rings 79.64 % and sphere 0.150 (its limb and band, whose bias the
-    /// planes continue, set the limit).
+    /// ([`Self::max_phase_sigma`]) trusts, and more rings: with the band refit's marker phase
+    /// ([`band`]), face σ 2 DN 77.79 % / 0.326 mm / 0.232 % (10 rings, every signal pixel a
+    /// candidate) → 77.70 / 0.323 / 0.219 (trusted only) → 78.64 / 0.329 / 0.240 (20 rings;
+    /// sphere RMS 0.148 → 0.149 mm); 30 rings 79.24 / 0.334 / 0.259 but sphere 0.150, 40
+    /// rings 79.64 % and sphere 0.150 (its band's bias, which the planes continue, set the
+    /// limit). With the band refit's smoothed start ([`Self::band_refit_start_sigma_x_periods`],
+    /// the sphere's band bias removed): 20 rings 79.76 / 0.311 / 0.233, sphere 0.140; **40
+    /// rings 80.64 / 0.320 / 0.270, sphere 0.142**.
     pub readmission: Option<readmit::Readmission>,
     /// Iterations of the band-model refit after unwrapping ([`band`]: the added marker band's
     /// half amplitude and offset modelled instead of masked; 0 = off).
@@ -146,6 +148,15 @@ pub struct SeedTuning {
     /// first fit itself at 0.5 periods everywhere was worse (RMS 1.59 mm:
     /// [`Self::fit_sigma_x_periods`]).
     pub band_refit_sigma_x_periods: f64,
+    /// σ along x (camera fringe periods; along y [`Self::sigma_y_px`]) of the low-pass of the
+    /// provisional unwrapped phase the band refit starts from ([`band::smoothed_start_phase`];
+    /// 0 = it starts from the first fit's phase). Measured (session 10, σ 2 DN; face median /
+    /// RMS / coverage / > 2 mm, sphere RMS; 20 readmission rings): off 0.078 mm / 0.344 mm /
+    /// 79.92 % / 0.310 %, 0.145 mm; 1.0 0.078 / 0.337 / 79.64 / 0.379, 0.144; 0.75 0.076 /
+    /// 0.324 / 79.58 / 0.277, 0.141; **0.5** 0.075 / 0.311 / 79.76 / 0.233, 0.140 (σ 0 DN
+    /// 0.251 %, σ 5 DN 0.120 %, raw γ 2.2 0.457 → 0.280 %; the sphere's band error, ±0.25 mm
+    /// alternating with the marker's period, down to ±0.1 mm without the alternation).
+    pub band_refit_start_sigma_x_periods: f64,
 }
 
 impl Default for SeedTuning {
@@ -167,10 +178,11 @@ impl Default for SeedTuning {
                 min_neighbours: 40,
                 max_plane_rms: 0.05,
                 tolerance: 0.1,
-                passes: 20,
+                passes: 40,
             }),
             band_refit_iterations: 2,
             band_refit_sigma_x_periods: 0.55,
+            band_refit_start_sigma_x_periods: 0.5,
         }
     }
 }
@@ -194,6 +206,7 @@ impl SeedTuning {
             readmission: None,
             band_refit_iterations: 0,
             band_refit_sigma_x_periods: 0.75,
+            band_refit_start_sigma_x_periods: 0.0,
         }
     }
 }
@@ -815,10 +828,21 @@ fn refit_band(
             }
         });
     let weight: Vec<bool> = fraction.par_iter().map(|f| f.is_finite()).collect();
+    let start = (tuning.band_refit_start_sigma_x_periods > 0.0).then(|| {
+        band::smoothed_start_phase(
+            &provisional.phase,
+            candidate_box,
+            &first.phase,
+            LowPass::gaussian(
+                tuning.band_refit_start_sigma_x_periods * TAU / f64::from(omega),
+                tuning.sigma_y_px,
+            ),
+        )
+    });
     let refit = band::refit_with_band_model(
         normalised,
         &weight,
-        &first.phase,
+        start.as_ref().unwrap_or(&first.phase),
         &fraction,
         first.marker_phase,
         fit_window,
