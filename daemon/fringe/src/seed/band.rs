@@ -16,7 +16,9 @@
 //!
 //! Inside the band the offset is `½ + ¼ cos ψ` of the projector's light against `½` outside
 //! (`ψ` the marker grating's phase), so the band's regressor is `f·cos ψ` when the marker's
-//! demodulated phase is given ([`super::marker::MarkerEnergy::phase`]), `f` alone otherwise.
+//! demodulated phase is given ([`super::marker::MarkerEnergy::phase`]; where the marker
+//! energy weighed no pixel, filled along the column from the nearest row with a phase:
+//! [`marker_phase_in_crop`]), `f` alone otherwise.
 //! With `cos ψ` per pixel the offset's change *along x* is in the model without another
 //! unknown: on a tilted surface the marker's projector row changes across the band, an offset
 //! slope odd about the band's centre and so nearly collinear with `sin Φ` there, a phase bias
@@ -168,22 +170,24 @@ pub fn refit_with_band_model(
     super::filter::fill_rect_pair(crop, w, &mut inputs, &mut carrier, |i, input, u| {
         *input = usable(i).then(|| {
             let f = fraction[i].clamp(0.0, 1.0);
-            // Where the marker's phase is unknown (no marker energy there), no marker offset
-            // is modelled: the window's other pixels carry the band term.
-            let band = match marker_phase {
-                None => f,
-                Some(psi) => {
-                    let c = psi.data[i].cos();
-                    if c.is_finite() { f * c } else { 0.0 }
-                }
-            };
-            [signal.data[i], f, 1.0 - 0.5 * f, band]
+            [signal.data[i], f, 1.0 - 0.5 * f, f]
         });
         let (s, c) = initial_phase.data[i].sin_cos();
         if c.is_finite() {
             *u = [c, s];
         }
     });
+    if let Some(psi) = marker_phase {
+        // The band regressor f·cos ψ; where the marker's phase is not known even after the
+        // gaps are filled, no marker offset is modelled (the window's other pixels carry it).
+        let psi = marker_phase_in_crop(psi, crop);
+        inputs.par_iter_mut().zip(&psi).for_each(|(input, &p)| {
+            if let Some(v) = input {
+                let c = p.cos();
+                v[3] = if c.is_finite() { v[1] * c } else { 0.0 };
+            }
+        });
+    }
     let kernel_y = box_cascade_kernel(envelope.y);
     let mut fits = vec![None::<BandFit>; cw * ch];
     for _ in 0..iterations.max(1) {
@@ -242,6 +246,72 @@ pub fn refit_with_band_model(
             None => (f32::NAN, f32::NAN),
         })
         .unzip();
+    out
+}
+
+/// Rows of a gap in the marker's phase (pixels the marker energy did not weigh: masked by
+/// the loose masks, e.g. for the marker's own fit error) that [`marker_phase_in_crop`] fills
+/// from the nearest known row: a third of the default marker's camera period (~45 rows).
+const MAX_PSI_GAP_ROWS: usize = 16;
+
+/// The marker grating's phase `ψ` over `crop` (row-major), each column's gaps of up to
+/// [`MAX_PSI_GAP_ROWS`] filled from the nearest row with a phase, advanced by the marker's
+/// phase step per row (the median over the crop's vertical pairs: the marker grating runs
+/// along y); NaN beyond. Measured on the simulated face: a third of the band's pixels on the
+/// neck had no phase, and the unmodelled marker offset there put their depth up to 1.8 mm
+/// off.
+fn marker_phase_in_crop(psi: &Plane, crop: Rect) -> Vec<f32> {
+    let (w, cw, ch) = (psi.width, crop.width, crop.height);
+    let at = |x: usize, y: usize| psi.data[(crop.y0 + y) * w + crop.x0 + x];
+    let mut steps: Vec<f32> = (0..ch.saturating_sub(1))
+        .into_par_iter()
+        .flat_map_iter(|y| {
+            (0..cw).filter_map(move |x| {
+                let (a, b) = (at(x, y), at(x, y + 1));
+                (a.is_finite() && b.is_finite()).then(|| wrap(b - a))
+            })
+        })
+        .collect();
+    let per_row = super::difference::median(&mut steps).unwrap_or(0.0);
+    let mut out = vec![f32::NAN; cw * ch];
+    // Per column: the nearest known row above (downward pass) and below (upward pass).
+    let columns: Vec<Vec<f32>> = (0..cw)
+        .into_par_iter()
+        .map(|x| {
+            let mut nearest: Vec<(usize, f32)> = vec![(usize::MAX, f32::NAN); ch];
+            let mut last: Option<(usize, f32)> = None;
+            for (y, n) in nearest.iter_mut().enumerate() {
+                let v = at(x, y);
+                if v.is_finite() {
+                    last = Some((y, v));
+                }
+                if let Some((yl, vl)) = last {
+                    *n = (y - yl, wrap(vl + per_row * (y - yl) as f32));
+                }
+            }
+            let mut next: Option<(usize, f32)> = None;
+            for (y, n) in nearest.iter_mut().enumerate().rev() {
+                let v = at(x, y);
+                if v.is_finite() {
+                    next = Some((y, v));
+                }
+                if let Some((yn, vn)) = next
+                    && yn - y < n.0
+                {
+                    *n = (yn - y, wrap(vn - per_row * (yn - y) as f32));
+                }
+            }
+            nearest
+                .into_iter()
+                .map(|(d, v)| if d <= MAX_PSI_GAP_ROWS { v } else { f32::NAN })
+                .collect()
+        })
+        .collect();
+    for (x, column) in columns.iter().enumerate() {
+        for (y, &v) in column.iter().enumerate() {
+            out[y * cw + x] = v;
+        }
+    }
     out
 }
 
@@ -494,6 +564,50 @@ mod tests {
             "band phase error {with_psi} rad with the marker's phase, {without} rad with f alone \
              (want < 0.02 rad and a quarter)"
         );
+    }
+
+    /// The marker's phase gaps are filled along columns from the nearest known row, advanced
+    /// by the grating's phase step per row, up to MAX_PSI_GAP_ROWS rows; beyond, NaN.
+    #[test]
+    fn marker_phase_gaps_are_filled_along_columns() {
+        let (w, h) = (6, 60);
+        let step = TAU as f32 / 45.0;
+        let truth = |y: usize| wrap(0.3 + step * y as f32);
+        let mut psi = Plane::filled(w, h, f32::NAN);
+        for y in 0..h {
+            for x in 0..w {
+                // Column 0 known everywhere; 1 with a 10-row gap; 2 known on rows 0..20 only.
+                let known = match x {
+                    1 => !(20..30).contains(&y),
+                    2 => y < 20,
+                    _ => true,
+                };
+                if known {
+                    psi.data[y * w + x] = truth(y);
+                }
+            }
+        }
+        let crop = Rect {
+            x0: 0,
+            y0: 0,
+            width: w,
+            height: h,
+        };
+        let filled = marker_phase_in_crop(&psi, crop);
+        for y in 0..h {
+            // Tolerance: f32 rounding of the step times ≤ 16 rows.
+            assert!(wrap(filled[y * w + 1] - truth(y)).abs() < 1e-4, "row {y}");
+            let v = filled[y * w + 2];
+            if y < 20 + MAX_PSI_GAP_ROWS {
+                assert!(wrap(v - truth(y)).abs() < 1e-4, "row {y}: {v}");
+            } else {
+                assert!(
+                    v.is_nan(),
+                    "row {y}, {} rows past the last known one",
+                    y - 19
+                );
+            }
+        }
     }
 
     /// The refit keeps an initial phase error that varies within its window (here one of the
