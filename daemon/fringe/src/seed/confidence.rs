@@ -148,16 +148,19 @@ pub fn predicted_phase_sigma_plane(inputs: &PhaseSigmaInputs<'_>) -> Plane {
         .for_each(|(y, out)| {
             for (x, o) in out.iter_mut().enumerate() {
                 let i = y * w + x;
-                let noise = predicted_phase_sigma(
-                    inputs.noise_sigma,
-                    modulation.data[i],
-                    1.0,
-                    gabor_samples,
-                );
+                let noise = || {
+                    predicted_phase_sigma(
+                        inputs.noise_sigma,
+                        modulation.data[i],
+                        1.0,
+                        gabor_samples,
+                    )
+                };
                 let Some((offset, amplitude, phase)) = inputs.fit else {
-                    *o = noise;
+                    *o = noise();
                     continue;
                 };
+                // Without a fitted phase the pixel has no estimate, whatever its noise.
                 *o = if !phase.data[i].is_finite() {
                     f32::NAN
                 } else if x < step || x + step >= w {
@@ -172,7 +175,7 @@ pub fn predicted_phase_sigma_plane(inputs: &PhaseSigmaInputs<'_>) -> Plane {
                         // `hypot` in f64, rounded once: what glibc's `hypotf` computes (the
                         // squares of f32 values cannot overflow f64; an infinite or NaN
                         // `noise` propagates), inlined instead of a library call per pixel.
-                        let (a, b) = (f64::from(noise), f64::from(bias));
+                        let (a, b) = (f64::from(noise()), f64::from(bias));
                         (a * a + b * b).sqrt() as f32
                     } else {
                         f32::INFINITY
