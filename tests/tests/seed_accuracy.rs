@@ -183,7 +183,7 @@ fn face_figures() -> Figures {
 }
 
 /// The issue's face targets that are met: median |Δz| ≤ 0.15 mm and RMS ≤ 0.6 mm over the
-/// reconstructed both-see pixels. Measured: 0.075 mm and 0.306 mm.
+/// reconstructed both-see pixels. Measured: 0.076 mm and 0.313 mm.
 #[test]
 fn face_median_and_rms_meet_the_issue_targets() {
     let f = face_figures();
@@ -196,7 +196,7 @@ fn face_median_and_rms_meet_the_issue_targets() {
 }
 
 /// The issue's face gross-error target: ≤ 0.5 % of the reconstructed both-see pixels off by
-/// more than 2 mm. Measured: 0.261 % (σ 0 DN 0.283 %, σ 5 DN 0.159 %).
+/// more than 2 mm. Measured: 0.289 % (σ 0 DN 0.315 %, σ 5 DN 0.183 %).
 #[test]
 fn face_gross_errors_meet_the_issue_target() {
     let f = face_figures();
@@ -209,7 +209,7 @@ fn face_gross_errors_meet_the_issue_target() {
 
 /// The issue's face coverage target, not met yet: ≥ 97 % of both-see pixels reconstructed.
 #[test]
-#[ignore = "target not met yet: face σ 2 DN coverage 80.76 % of both-see (gross 0.261 %, median 0.075 mm and RMS 0.306 mm are met)"]
+#[ignore = "target not met yet: face σ 2 DN coverage 81.61 % of both-see (gross 0.289 %, median 0.076 mm and RMS 0.313 mm are met)"]
 fn face_coverage_meets_the_issue_target() {
     let f = face_figures();
     assert!(
@@ -224,8 +224,8 @@ fn face_coverage_meets_the_issue_target() {
 /// marker cluster the gamma-distorted fringe fakes on the nose (3 periods off the band) is
 /// dropped by the clusters' cross-check, so no region takes a wrong cycle. Before both, the
 /// decode failed ("marker band not found"; with the period alone fixed, 19 % of the
-/// reconstructed pixels were whole periods off). Measured: median 0.085 mm, RMS 0.640 mm,
-/// 81.43 % of both-see, 0.319 % off by > 2 mm. Asked: median ≤ 0.15 mm and ≤ 0.6 % off by
+/// reconstructed pixels were whole periods off). Measured: median 0.086 mm, RMS 0.643 mm,
+/// 82.08 % of both-see, 0.360 % off by > 2 mm. Asked: median ≤ 0.15 mm and ≤ 0.6 % off by
 /// > 2 mm (the issue sets no targets for raw γ 2.2, only that its figures be reported).
 #[test]
 fn raw_gamma_face_decodes_without_a_wrong_band_cycle() {
@@ -267,8 +267,8 @@ fn check_face_median_and_gross(name: &str, condition: &Condition, max_gross: f64
 
 /// A replacing marker band (the band shows only the marker grating) is found by its edges
 /// (`seed::band_edges`): before, no scene decoded with it ("marker band not found"). Measured
-/// (σ 2 DN): plane RMS 0.114 mm, 96.18 % of both-see, none > 2 mm; face median 0.076 mm, RMS
-/// 0.580 mm, 72.57 %, 0.253 % > 2 mm (the added band's 80.76 % is why it stays the default:
+/// (σ 2 DN): plane RMS 0.118 mm, 96.28 % of both-see, none > 2 mm; face median 0.077 mm, RMS
+/// 0.585 mm, 73.41 %, 0.296 % > 2 mm (the added band's 81.61 % is why it stays the default:
 /// the replacing band and its fit windows' reach are masked). Asked: the plane's targets (RMS
 /// ≤ 0.15 mm, no gross errors, ≥ 90 %), and on the face median ≤ 0.15 mm and ≤ 0.5 % > 2 mm.
 #[test]

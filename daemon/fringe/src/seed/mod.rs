@@ -130,8 +130,10 @@ pub struct SeedTuning {
     /// sphere RMS 0.148 → 0.149 mm); 30 rings 79.24 / 0.334 / 0.259 but sphere 0.150, 40
     /// rings 79.64 % and sphere 0.150 (its band's bias, which the planes continue, set the
     /// limit). With the band refit's smoothed start ([`Self::band_refit_start_sigma_x_periods`],
-    /// the sphere's band bias removed): 20 rings 79.76 / 0.311 / 0.233, sphere 0.140; **40
-    /// rings 80.64 / 0.320 / 0.270, sphere 0.142**.
+    /// the sphere's band bias removed): 20 rings 79.76 / 0.311 / 0.233, sphere 0.140; 40
+    /// rings 80.64 / 0.320 / 0.270, sphere 0.142; with the marker phase's gaps filled, 40
+    /// rings 80.76 / 0.306 / 0.261, **80 rings 81.61 / 0.313 / 0.289, sphere 0.143** (pixels
+    /// decoded outside both-see 464 → 604), 150 rings 81.86 / 0.315 / 0.296 (770 outside).
     pub readmission: Option<readmit::Readmission>,
     /// Iterations of the band-model refit after unwrapping ([`band`]: the added marker band's
     /// half amplitude and offset modelled instead of masked; 0 = off).
@@ -178,7 +180,7 @@ impl Default for SeedTuning {
                 min_neighbours: 40,
                 max_plane_rms: 0.05,
                 tolerance: 0.1,
-                passes: 40,
+                passes: 80,
             }),
             band_refit_iterations: 2,
             band_refit_sigma_x_periods: 0.55,
