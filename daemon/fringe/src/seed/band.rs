@@ -441,35 +441,100 @@ mod tests {
     use crate::seed::gabor::{refine_phase_by_local_fit, wrap};
     use std::f64::consts::TAU;
 
-    /// An added band (columns 100..122 of a 12 px-period ramp) with the marker grating along
-    /// y: the band model recovers the phase at the band's edges where the plain fit is biased.
-    #[test]
-    fn band_model_removes_the_band_edge_bias() {
-        let (w, h) = (240, 64);
-        let period = 11.0;
+    /// Fringe period (camera px) of the synthetic scenes.
+    const PERIOD: f64 = 11.0;
+
+    /// A synthetic added band: a `PERIOD`-px ramp `0.6·(½ + ½ cos Φ)` with, over columns
+    /// 100..122, half of it and half the marker grating `½ + ½ cos ψ`, `ψ = 2π (y + tilt·(x −
+    /// 111)) / 40` (tilt 0: the marker's row does not change along x).
+    struct BandScene {
+        w: usize,
+        h: usize,
+        signal: Plane,
+        /// The true wrapped phase Φ.
+        truth: Plane,
+        /// The true marker phase ψ, wrapped.
+        psi: Plane,
+        fraction: Vec<f32>,
+    }
+
+    fn band_scene(w: usize, h: usize, tilt: f64) -> BandScene {
         let (b0, b1) = (100.0, 122.0);
-        let mut s = Plane::filled(w, h, 0.0);
-        let mut truth = Plane::filled(w, h, 0.0);
-        let mut fraction = vec![0.0f32; w * h];
+        let mut scene = BandScene {
+            w,
+            h,
+            signal: Plane::filled(w, h, 0.0),
+            truth: Plane::filled(w, h, 0.0),
+            psi: Plane::filled(w, h, 0.0),
+            fraction: vec![0.0f32; w * h],
+        };
         for y in 0..h {
             for x in 0..w {
                 let xf = x as f64;
-                let phi = TAU * xf / period + 0.4;
+                let phi = TAU * xf / PERIOD + 0.4;
+                let psi = TAU * (y as f64 + tilt * (xf - 111.0)) / 40.0;
                 let main = 0.5 + 0.5 * phi.cos();
                 let inside = (b0..b1).contains(&xf);
-                let marker = 0.5 + 0.5 * (TAU * y as f64 / 40.0).cos();
                 let v = if inside {
-                    0.5 * main + 0.5 * marker
+                    0.5 * main + 0.25 * (1.0 + psi.cos())
                 } else {
                     main
                 };
                 let i = y * w + x;
-                s.data[i] = (0.6 * v) as f32;
-                truth.data[i] = wrap(phi as f32);
-                fraction[i] = if inside { 1.0 } else { 0.0 };
+                scene.signal.data[i] = (0.6 * v) as f32;
+                scene.truth.data[i] = wrap(phi as f32);
+                scene.psi.data[i] = wrap(psi as f32);
+                scene.fraction[i] = if inside { 1.0 } else { 0.0 };
             }
         }
-        let env = LowPass::gaussian(0.75 * period, 1.5);
+        scene
+    }
+
+    impl BandScene {
+        /// The refit from `initial` and its largest phase error over rows 10..h−10 of
+        /// columns `columns` (rad).
+        fn worst_refit_error(
+            &self,
+            initial: &Plane,
+            psi: Option<&Plane>,
+            window: LowPass,
+            columns: std::ops::Range<usize>,
+        ) -> f32 {
+            let weight = vec![true; self.w * self.h];
+            let band = refit_with_band_model(
+                &self.signal,
+                &weight,
+                initial,
+                &self.fraction,
+                psi,
+                window,
+                2,
+            );
+            let mut e = 0.0f32;
+            for (k, &p) in band.phase.iter().enumerate() {
+                let i = band.rect.image_index(k, self.w);
+                let (x, y) = (i % self.w, i / self.w);
+                if p.is_finite() && (10..self.h - 10).contains(&y) && columns.contains(&x) {
+                    e = e.max(wrap(p - self.truth.data[i]).abs());
+                }
+            }
+            e
+        }
+    }
+
+    /// An added band (columns 100..122 of a 12 px-period ramp) with the marker grating along
+    /// y: the band model recovers the phase at the band's edges where the plain fit is biased.
+    #[test]
+    fn band_model_removes_the_band_edge_bias() {
+        let BandScene {
+            w,
+            h,
+            signal: s,
+            truth,
+            fraction,
+            ..
+        } = band_scene(240, 64, 0.0);
+        let env = LowPass::gaussian(0.75 * PERIOD, 1.5);
         let weight = vec![true; w * h];
         let plain = refine_phase_by_local_fit(&s, &weight, &truth, env, 2);
         let band = refit_with_band_model(&s, &weight, &truth, &fraction, None, env, 2);
@@ -518,47 +583,10 @@ mod tests {
     /// it is biased, alternating with the marker's period along y.
     #[test]
     fn marker_phase_removes_the_tilted_band_bias() {
-        let (w, h) = (240, 80);
-        let period = 11.0;
-        let (b0, b1) = (100.0, 122.0);
-        let mut s = Plane::filled(w, h, 0.0);
-        let mut truth = Plane::filled(w, h, 0.0);
-        let mut psi = Plane::filled(w, h, 0.0);
-        let mut fraction = vec![0.0f32; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let xf = x as f64;
-                let phi = TAU * xf / period + 0.4;
-                let marker_phase = TAU * (y as f64 + 0.4 * (xf - 111.0)) / 40.0;
-                let main = 0.5 + 0.5 * phi.cos();
-                let inside = (b0..b1).contains(&xf);
-                let v = if inside {
-                    0.5 * main + 0.25 * (1.0 + marker_phase.cos())
-                } else {
-                    main
-                };
-                let i = y * w + x;
-                s.data[i] = (0.6 * v) as f32;
-                truth.data[i] = wrap(phi as f32);
-                psi.data[i] = wrap(marker_phase as f32);
-                fraction[i] = if inside { 1.0 } else { 0.0 };
-            }
-        }
-        let env = LowPass::gaussian(0.75 * period, 1.5);
-        let weight = vec![true; w * h];
-        let worst = |psi: Option<&Plane>| {
-            let band = refit_with_band_model(&s, &weight, &truth, &fraction, psi, env, 2);
-            let mut e = 0.0f32;
-            for (k, &p) in band.phase.iter().enumerate() {
-                let i = band.rect.image_index(k, w);
-                let (x, y) = (i % w, i / w);
-                if p.is_finite() && (10..h - 10).contains(&y) && (90..132).contains(&x) {
-                    e = e.max(wrap(p - truth.data[i]).abs());
-                }
-            }
-            e
-        };
-        let (with_psi, without) = (worst(Some(&psi)), worst(None));
+        let scene = band_scene(240, 80, 0.4);
+        let env = LowPass::gaussian(0.75 * PERIOD, 1.5);
+        let worst = |psi: Option<&Plane>| scene.worst_refit_error(&scene.truth, psi, env, 90..132);
+        let (with_psi, without) = (worst(Some(&scene.psi)), worst(None));
         assert!(
             with_psi < 0.02 && with_psi < 0.25 * without,
             "band phase error {with_psi} rad with the marker's phase, {without} rad with f alone \
@@ -615,41 +643,25 @@ mod tests {
     /// error only. Started from the low-passed provisional phase it converges to the truth.
     #[test]
     fn smoothed_start_removes_an_error_the_refit_would_keep() {
-        let (w, h) = (240, 48);
-        let period = 11.0;
-        let (b0, b1) = (100.0, 122.0);
-        let mut s = Plane::filled(w, h, 0.0);
-        let mut truth = Plane::filled(w, h, 0.0);
+        let scene = band_scene(240, 48, 0.0);
+        let (w, h) = (scene.w, scene.h);
+        // The biased phase: 0.15 rad of the fringe's own period across the band and a period
+        // either side of it, wrapped, and unwrapped as the provisional flood would give it.
         let mut biased = Plane::filled(w, h, 0.0);
         let mut unwrapped = Plane::filled(w, h, 0.0);
-        let mut fraction = vec![0.0f32; w * h];
         for y in 0..h {
             for x in 0..w {
                 let xf = x as f64;
-                let phi = TAU * xf / period + 0.4;
-                let inside = (b0..b1).contains(&xf);
-                let main = 0.5 + 0.5 * phi.cos();
-                let marker = 0.5 + 0.5 * (TAU * y as f64 / 40.0).cos();
-                let v = if inside {
-                    0.5 * main + 0.5 * marker
-                } else {
-                    main
-                };
-                let bias = if (b0 - period..b1 + period).contains(&xf) {
-                    0.15 * (TAU * xf / period).sin()
+                let phi = TAU * xf / PERIOD + 0.4;
+                let bias = if (100.0 - PERIOD..122.0 + PERIOD).contains(&xf) {
+                    0.15 * (TAU * xf / PERIOD).sin()
                 } else {
                     0.0
                 };
-                let i = y * w + x;
-                s.data[i] = (0.6 * v) as f32;
-                truth.data[i] = wrap(phi as f32);
-                biased.data[i] = wrap((phi + bias) as f32);
-                unwrapped.data[i] = (phi + bias) as f32;
-                fraction[i] = if inside { 1.0 } else { 0.0 };
+                biased.data[y * w + x] = wrap((phi + bias) as f32);
+                unwrapped.data[y * w + x] = (phi + bias) as f32;
             }
         }
-        let env = LowPass::gaussian(0.55 * period, 1.5);
-        let weight = vec![true; w * h];
         let whole = Rect {
             x0: 0,
             y0: 0,
@@ -660,20 +672,10 @@ mod tests {
             &unwrapped,
             whole,
             &biased,
-            LowPass::gaussian(0.5 * period, 1.5),
+            LowPass::gaussian(0.5 * PERIOD, 1.5),
         );
-        let worst = |initial: &Plane| {
-            let band = refit_with_band_model(&s, &weight, initial, &fraction, None, env, 2);
-            let mut e = 0.0f32;
-            for (k, &p) in band.phase.iter().enumerate() {
-                let i = band.rect.image_index(k, w);
-                let (x, y) = (i % w, i / w);
-                if p.is_finite() && (10..h - 10).contains(&y) && (95..127).contains(&x) {
-                    e = e.max(wrap(p - truth.data[i]).abs());
-                }
-            }
-            e
-        };
+        let env = LowPass::gaussian(0.55 * PERIOD, 1.5);
+        let worst = |initial: &Plane| scene.worst_refit_error(initial, None, env, 95..127);
         let (from_start, from_biased) = (worst(&start), worst(&biased));
         assert!(
             from_start < 0.02 && from_start < 0.25 * from_biased,
