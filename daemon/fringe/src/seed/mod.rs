@@ -13,8 +13,9 @@
 //!    marker grating's subtraction before a final fit;
 //! 5. [`band`]: from the seeds' absolute phase the added marker band's position is known
 //!    around them; the pixels whose fit windows reach it are refitted with the band's half
-//!    amplitude and offset modelled (instead of masked for their fit error or biased by the
-//!    band's edges) and masked again;
+//!    amplitude and offset modelled (the offset from the marker grating's demodulated phase;
+//!    instead of masked for their fit error or biased by the band's edges), starting from
+//!    the low-passed provisional phase, and masked again;
 //! 6. [`residues`]: 2×2-loop residues and greedy Goldstein branch cuts;
 //! 7. [`unwrap`]: flood fill (breadth-first or quality-guided) outwards from the band seeds,
 //!    never across a cut; pixels no seed reaches are masked (their 2π offset is unknown);
