@@ -14,7 +14,7 @@ use rig_fringe::seed::{SeedTuning, decode_tuned};
 use rig_fringe::{
     Codec, DecodeOptions, MarkerMode, PatternDescription, ProjectorSize, TextureSlide, UnwrapOrder,
 };
-use rig_sim::{CameraSettings, GeometryBuffer, Scene, SimRig};
+use rig_sim::{CameraSettings, GeometryBuffer, GroundTruth, Scene, SimRig};
 use rig_tests::accuracy::{Booth, capture, decoded_outside, depth_figures};
 
 /// Accuracy figures of one decode.
@@ -314,7 +314,7 @@ fn check_rms_within_0_15_mm_and_no_gross_errors(
     );
 }
 
-/// Measured: RMS 0.095 mm, 99.53 % coverage, no gross errors.
+/// Measured: RMS 0.084 mm, 99.53 % coverage, no gross errors.
 #[test]
 fn plane_rms_within_0_15_mm_and_no_gross_errors() {
     check_rms_within_0_15_mm_and_no_gross_errors(
@@ -329,7 +329,7 @@ fn plane_rms_within_0_15_mm_and_no_gross_errors() {
 /// compress (camera-grazing) or stretch and dim (projector-grazing), is masked rather than
 /// decoded wrong. What the principled masks keep (modulation, fit error, predicted phase σ ≤
 /// 0.14 rad, i.e. a 2 mm error a > 4σ event; then the re-admission after unwrapping):
-/// measured 84.73 % of both-see, RMS 0.148 mm, no pixel off by > 2 mm; the test asks for
+/// measured 86.05 % of both-see, RMS 0.143 mm, no pixel off by > 2 mm; the test asks for
 /// ≥ 80 %.
 #[test]
 fn sphere_rms_within_0_15_mm_and_no_gross_limb_errors() {
@@ -1122,7 +1122,7 @@ fn face_error_breakdown() {
         decoded - n5,
         (sq5 / n5.max(1) as f64).sqrt()
     );
-    print_error_distribution(&depth, &gt.both_see, &gt.depth_mm, &gt.projector_x, w);
+    print_error_distribution(&depth, gt);
     let quartiles = |v: &mut Vec<f32>| {
         v.sort_by(f32::total_cmp);
         let q = |f: f64| v.get(((v.len().max(1) - 1) as f64 * f) as usize).copied();
@@ -1194,19 +1194,8 @@ fn face_error_breakdown() {
 /// `SEED_DZ_OUT=FILE.png` the signed Δz as an image (128 ± 255 grey levels per mm, black where
 /// both-see has no depth, white outside both-see).
 #[allow(clippy::needless_range_loop)] // compares several planes pixel by pixel
-fn print_error_distribution(
-    depth: &[f32],
-    both_see: &[bool],
-    depth_mm: &[f64],
-    projector_x: &[f64],
-    w: usize,
-) {
-    let h = depth.len() / w;
-    let gt = GroundTruthView {
-        both_see,
-        depth_mm,
-        projector_x,
-    };
+fn print_error_distribution(depth: &[f32], gt: &GroundTruth) {
+    let (w, h) = (gt.width as usize, gt.height as usize);
     let mut bins = [(0usize, 0.0f64); 8];
     let edges = [0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 5.0, f64::INFINITY];
     let mut tot = 0.0;
@@ -1280,13 +1269,6 @@ fn print_error_distribution(
         });
         img.save(path).unwrap();
     }
-}
-
-/// The ground-truth planes [`print_error_distribution`] reads.
-struct GroundTruthView<'a> {
-    both_see: &'a [bool],
-    depth_mm: &'a [f64],
-    projector_x: &'a [f64],
 }
 
 /// Wrapped-phase error of the first local fit against the ground truth, binned by predictor

@@ -481,7 +481,7 @@ pub fn decode_tuned(
                 amplitude: &amplitude,
                 fit_error,
                 valid,
-                marker_phase: Some(&energy.phase),
+                marker_phase: &energy.phase,
             },
             band_phase,
             LowPass::gaussian(
@@ -740,8 +740,8 @@ struct BandInputs<'a> {
     amplitude: &'a Plane,
     fit_error: Plane,
     valid: Vec<bool>,
-    /// The marker grating's phase `ψ` ([`marker::MarkerEnergy::phase`]), when demodulated.
-    marker_phase: Option<&'a Plane>,
+    /// The marker grating's phase `ψ` ([`marker::MarkerEnergy::phase`]).
+    marker_phase: &'a Plane,
 }
 
 /// The band-model refit ([`band`]) before unwrapping: every pixel with fringe signal near the
@@ -847,7 +847,7 @@ fn refit_band(
         &weight,
         start.as_ref().unwrap_or(&first.phase),
         &fraction,
-        first.marker_phase,
+        Some(first.marker_phase),
         fit_window,
         tuning.band_refit_iterations,
     );

@@ -128,7 +128,8 @@ pub fn readmit_consistent_pixels(
     admitted
 }
 
-/// [`readmit_consistent_pixels`]' `slot` of a pixel without kept moments.
+/// [`readmit_consistent_pixels`]' `slot` of a pixel without kept moments (as an index it is
+/// past the end of `moments`, so a lookup through it finds nothing).
 const NO_SLOT: u32 = u32::MAX;
 
 /// The moments of a window's unwrapped pixels, in coordinates relative to the window's centre
