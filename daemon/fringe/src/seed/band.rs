@@ -33,7 +33,8 @@
 //! back.
 
 use super::filter::{
-    LowPass, Plane, Rect, bounding_box, box_cascade_kernel, box_cascade_row, separable_filter,
+    LowPass, Plane, Rect, bounding_box, box_cascade_kernel, box_cascade_row,
+    separable_filter_in_spans,
 };
 use super::gabor::{MIN_SUPPORT, support_weighted_fit_error, wrap};
 use rayon::prelude::*;
@@ -189,19 +190,19 @@ pub fn refit_with_band_model(
         });
     }
     let kernel_y = box_cascade_kernel(envelope.y);
+    let spans = band_spans(crop, w, |i| usable(i) && fraction[i] > 0.0, mx, my);
     let mut fits = vec![None::<BandFit>; cw * ch];
     for _ in 0..iterations.max(1) {
-        separable_filter(
+        separable_filter_in_spans(
             cw,
             ch,
             &kernel_y,
             &mut fits,
             cw,
-            |y, row: &mut [[f32; CHANNELS]], scratch: &mut Vec<[f32; CHANNELS]>| {
-                let (inputs, carrier) = (
-                    &inputs[y * cw..(y + 1) * cw],
-                    &carrier[y * cw..(y + 1) * cw],
-                );
+            |y| spans[y].clone(),
+            |y, x0, row: &mut [[f32; CHANNELS]], scratch: &mut Vec<[f32; CHANNELS]>| {
+                let (start, end) = (y * cw + x0, y * cw + x0 + row.len());
+                let (inputs, carrier) = (&inputs[start..end], &carrier[start..end]);
                 for ((mo, input), u) in row.iter_mut().zip(inputs).zip(carrier) {
                     *mo = [0.0; CHANNELS];
                     if let Some([s, f, g, band]) = *input {
@@ -247,6 +248,43 @@ pub fn refit_with_band_model(
         })
         .unzip();
     out
+}
+
+/// Per row of `crop`, the columns (crop-relative) whose samples a window reaching a band pixel
+/// (`in_band(image index)`) can read: the band's columns in the rows within `reach_y` of it
+/// (a window's rows), widened by `reach_x` (a window's columns). `reach_x` and `reach_y` are
+/// twice the window's reach: windows of output pixels reaching the band, and their inputs.
+/// Outside a row's span no output whose window reaches the band reads the row, so the refit
+/// produces it as zero (empty for a row no such window reads).
+fn band_spans(
+    crop: Rect,
+    image_width: usize,
+    in_band: impl Fn(usize) -> bool + Sync,
+    reach_x: usize,
+    reach_y: usize,
+) -> Vec<std::ops::Range<usize>> {
+    let (cw, ch) = (crop.width, crop.height);
+    let band: Vec<Option<(usize, usize)>> = (0..ch)
+        .into_par_iter()
+        .map(|y| {
+            let start = (crop.y0 + y) * image_width + crop.x0;
+            let first = (0..cw).find(|&x| in_band(start + x))?;
+            let last = (0..cw).rev().find(|&x| in_band(start + x))?;
+            Some((first, last))
+        })
+        .collect();
+    (0..ch)
+        .map(|y| {
+            band[y.saturating_sub(reach_y)..(y + reach_y + 1).min(ch)]
+                .iter()
+                .flatten()
+                .copied()
+                .reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)))
+                .map_or(0..0, |(first, last)| {
+                    first.saturating_sub(reach_x)..(last + 1 + reach_x).min(cw)
+                })
+        })
+        .collect()
 }
 
 /// Rows of a gap in the marker's phase (pixels the marker energy did not weigh: masked by

@@ -435,31 +435,58 @@ pub fn band_rows(height: usize) -> usize {
 /// each output row of `rows`, in order. Only `kernel.len()` produced rows are held at a time (a
 /// ring), so no image-sized multi-channel buffer is ever written: the moments of a local fit
 /// stay in cache. Serial; callers run bands in parallel.
+///
+/// `span_of(y)` is the columns outside which produced row `y` is zero: `produce` gets only
+/// that part of the row (`row[0]` is column `span_of(y).start`), and the rows are combined
+/// only over the union of the spans that reach an output row (the rest of it is zero). With
+/// every span the whole row it is the plain fused filter; with a row's span the columns its
+/// non-zero samples and the row filter's reach cover, the output is the same up to rounding
+/// and the work is confined to where a masked input has samples.
 pub fn vertical_fir_band<const K: usize>(
     width: usize,
     height: usize,
     kernel: &[f32],
     rows: std::ops::Range<usize>,
-    produce: &mut impl FnMut(usize, &mut [[f32; K]]),
+    span_of: &impl Fn(usize) -> std::ops::Range<usize>,
+    produce: &mut impl FnMut(usize, usize, &mut [[f32; K]]),
     consume: &mut impl FnMut(usize, &[[f32; K]]),
 ) {
     let taps = kernel.len().max(1);
     let r = taps / 2;
+    let span = |y: usize| {
+        let s = span_of(y);
+        s.start.min(width)..s.end.min(width)
+    };
     let mut ring = vec![[0.0f32; K]; taps * width];
+    // The columns of each ring slot (and of `out`) that may be non-zero.
+    let mut written = vec![0..0; taps];
     let mut out = vec![[0.0f32; K]; width];
+    let mut out_written = 0..0;
     // Next row to produce; a produced row t lives in ring slot t % taps.
     let mut next = rows.start.saturating_sub(r);
     for y in rows {
         let last = (y + r).min(height.saturating_sub(1));
         while next <= last {
             let slot = next % taps;
-            produce(next, &mut ring[slot * width..(slot + 1) * width]);
+            let row = &mut ring[slot * width..(slot + 1) * width];
+            let cols = span(next);
+            zero_outside(row, written[slot].clone(), cols.clone());
+            produce(next, cols.start, &mut row[cols.clone()]);
+            written[slot] = cols;
             next += 1;
         }
-        let acc = out.as_flattened_mut();
+        // The columns any contributing row may have non-zero.
+        let reaching = (y.saturating_sub(r)..=last)
+            .map(span)
+            .filter(|s| !s.is_empty())
+            .reduce(|a, b| a.start.min(b.start)..a.end.max(b.end))
+            .unwrap_or(0..0);
+        zero_outside(&mut out, out_written.clone(), reaching.clone());
+        out_written = reaching.clone();
+        let acc = out[reaching.clone()].as_flattened_mut();
         let row_of = |t: usize| {
             let slot = t % taps;
-            ring[slot * width..(slot + 1) * width].as_flattened()
+            ring[slot * width + reaching.start..slot * width + reaching.end].as_flattened()
         };
         // The centre tap, then the symmetric pairs (one multiply per pair).
         for (a, &v) in acc.iter_mut().zip(row_of(y)) {
@@ -485,11 +512,24 @@ pub fn vertical_fir_band<const K: usize>(
     }
 }
 
-/// Runs [`vertical_fir_band`] over all rows in parallel bands. `outputs` is split into the
-/// bands' rows (`per_row` elements per image row) and handed to `consume(y, filtered, out_row)`
-/// as the slice of output row `y`. `produce(y, row, scratch)` gets one scratch value per band
-/// (`S::default()` at the band's start, then reused row after row: the row filters' buffers
-/// are allocated once per band, not once per row).
+/// Zeroes the samples of `row` in `written` that are not in `kept`.
+fn zero_outside<const K: usize>(
+    row: &mut [[f32; K]],
+    written: std::ops::Range<usize>,
+    kept: std::ops::Range<usize>,
+) {
+    let before = written.start..written.end.min(kept.start).max(written.start);
+    let after = kept.end.max(written.start).min(written.end)..written.end;
+    for part in [before, after] {
+        row[part].fill([0.0; K]);
+    }
+}
+
+/// Runs [`vertical_fir_band`] over all rows in parallel bands, every row produced whole.
+/// `outputs` is split into the bands' rows (`per_row` elements per image row) and handed to
+/// `consume(y, filtered, out_row)` as the slice of output row `y`. `produce(y, row, scratch)`
+/// gets one scratch value per band (`S::default()` at the band's start, then reused row after
+/// row: the row filters' buffers are allocated once per band, not once per row).
 pub fn separable_filter<const K: usize, T: Send, S: Default>(
     width: usize,
     height: usize,
@@ -497,6 +537,32 @@ pub fn separable_filter<const K: usize, T: Send, S: Default>(
     outputs: &mut [T],
     per_row: usize,
     produce: impl Fn(usize, &mut [[f32; K]], &mut S) + Sync,
+    consume: impl Fn(usize, &[[f32; K]], &mut [T]) + Sync,
+) {
+    separable_filter_in_spans(
+        width,
+        height,
+        kernel,
+        outputs,
+        per_row,
+        |_| 0..width,
+        |y, _, row, scratch| produce(y, row, scratch),
+        consume,
+    );
+}
+
+/// [`separable_filter`] with each row produced only over its span `span_of(y)` (see
+/// [`vertical_fir_band`]): `produce(y, x0, part, scratch)` fills `part`, the row's columns
+/// `x0..x0 + part.len()`; the row is zero elsewhere.
+#[allow(clippy::too_many_arguments)] // the fused filter's parts: sizes, kernel, outputs, three callbacks
+pub fn separable_filter_in_spans<const K: usize, T: Send, S: Default>(
+    width: usize,
+    height: usize,
+    kernel: &[f32],
+    outputs: &mut [T],
+    per_row: usize,
+    span_of: impl Fn(usize) -> std::ops::Range<usize> + Sync,
+    produce: impl Fn(usize, usize, &mut [[f32; K]], &mut S) + Sync,
     consume: impl Fn(usize, &[[f32; K]], &mut [T]) + Sync,
 ) {
     if width == 0 || height == 0 || per_row == 0 {
@@ -515,7 +581,8 @@ pub fn separable_filter<const K: usize, T: Send, S: Default>(
                 height,
                 kernel,
                 y0..y1,
-                &mut |y, row| produce(y, row, &mut scratch),
+                &span_of,
+                &mut |y, x0, row| produce(y, x0, row, &mut scratch),
                 &mut |y, row| {
                     let k = y - y0;
                     consume(y, row, &mut chunk[k * per_row..(k + 1) * per_row]);
@@ -896,6 +963,69 @@ mod tests {
             if !(reach * w..(h - reach) * w).contains(&i) {
                 continue;
             }
+            for c in 0..2 {
+                assert!((a[c] - b[c]).abs() < 1e-5, "{i} {c}: {} vs {}", a[c], b[c]);
+            }
+        }
+    }
+
+    #[test]
+    fn filter_in_spans_equals_the_whole_rows_filter() {
+        let (w, h) = (61, 47);
+        let lp = LowPass::gaussian(3.0, 1.5);
+        let reach: usize = lp.x.iter().map(|b| b / 2).sum();
+        // Each row's non-zero samples in a run that moves and changes width from row to row;
+        // some rows have none (empty spans, as a crop's rows outside a mask).
+        let run = |y: usize| {
+            let start = (y * 7) % 40;
+            let len = if y % 9 == 4 { 0 } else { 3 + (y * 5) % 17 };
+            start..(start + len).min(w)
+        };
+        let data: Vec<[f32; 2]> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                if run(y).contains(&x) {
+                    [1.0 + ((i * 7919) % 101) as f32 / 101.0, (i % 13) as f32]
+                } else {
+                    [0.0; 2]
+                }
+            })
+            .collect();
+        let kernel = box_cascade_kernel(lp.y);
+        let row_filter = |y: usize, x0: usize, part: &mut [[f32; 2]], scratch: &mut Vec<_>| {
+            part.copy_from_slice(&data[y * w + x0..y * w + x0 + part.len()]);
+            box_cascade_row(part, scratch, lp.x);
+        };
+        let mut whole = vec![[f32::NAN; 2]; w * h];
+        separable_filter(
+            w,
+            h,
+            &kernel,
+            &mut whole,
+            w,
+            |y, row: &mut [[f32; 2]], scratch: &mut Vec<[f32; 2]>| row_filter(y, 0, row, scratch),
+            |_, filtered, out| out.copy_from_slice(filtered),
+        );
+        let mut in_spans = vec![[f32::NAN; 2]; w * h];
+        separable_filter_in_spans(
+            w,
+            h,
+            &kernel,
+            &mut in_spans,
+            w,
+            |y| {
+                let r = run(y);
+                if r.is_empty() {
+                    0..0
+                } else {
+                    r.start.saturating_sub(reach)..r.end + reach
+                }
+            },
+            row_filter,
+            |_, filtered, out| out.copy_from_slice(filtered),
+        );
+        // Rounding only: the running sums start at a span's edge instead of the row's.
+        for (i, (a, b)) in whole.iter().zip(&in_spans).enumerate() {
             for c in 0..2 {
                 assert!((a[c] - b[c]).abs() < 1e-5, "{i} {c}: {} vs {}", a[c], b[c]);
             }

@@ -23,7 +23,7 @@
 
 use super::filter::{
     LowPass, Plane, RowFir, RowFirBuffers, box_cascade_kernel, box_cascade_row, fast_atan2,
-    gaussian_kernel, separable_filter,
+    gaussian_kernel, separable_filter, separable_filter_in_spans,
 };
 use rayon::prelude::*;
 use std::f64::consts::TAU;
@@ -282,11 +282,13 @@ pub fn refine_phase_by_local_fit(
     let kernel_y = box_cascade_kernel(envelope.y);
     let mut next: Vec<PixelFit> = vec![PixelFit::default(); n];
     let iterations = iterations.max(1);
+    let spans = weighted_spans(&m, cw, mx);
     let crop = Crop {
         width: cw,
         height: ch,
         weight: &m,
         signal: &s,
+        spans: &spans,
         kernel_y: &kernel_y,
         envelope,
     };
@@ -333,6 +335,23 @@ pub fn refine_phase_by_local_fit(
     out
 }
 
+/// Per row of a `width`-column weight crop, the columns from its first to its last non-zero
+/// weight widened by `reach` on each side (clipped to the row; empty for a row without
+/// weight): where a row filter of that reach has non-zero output.
+fn weighted_spans(weight: &[f32], width: usize, reach: usize) -> Vec<std::ops::Range<usize>> {
+    weight
+        .par_chunks(width.max(1))
+        .map(|row| {
+            let first = row.iter().position(|&m| m != 0.0);
+            let last = row.iter().rposition(|&m| m != 0.0);
+            match (first, last) {
+                (Some(a), Some(b)) => a.saturating_sub(reach)..(b + 1 + reach).min(width),
+                _ => 0..0,
+            }
+        })
+        .collect()
+}
+
 /// The cropped inputs of the local fit.
 struct Crop<'a> {
     width: usize,
@@ -341,6 +360,9 @@ struct Crop<'a> {
     weight: &'a [f32],
     /// The signal (0 where the weight is 0).
     signal: &'a [f32],
+    /// Per row, the columns of its weighted pixels and the row filter's reach around them
+    /// ([`weighted_spans`]): its window moments are zero elsewhere.
+    spans: &'a [std::ops::Range<usize>],
     kernel_y: &'a [f32],
     envelope: LowPass,
 }
@@ -351,18 +373,16 @@ struct Crop<'a> {
 fn fit_iteration<const K: usize>(crop: &Crop<'_>, u: &[[f32; 2]], next: &mut [PixelFit]) {
     let cw = crop.width;
     let (m, s) = (crop.weight, crop.signal);
-    separable_filter(
+    separable_filter_in_spans(
         cw,
         crop.height,
         crop.kernel_y,
         next,
         cw,
-        |y, row: &mut [[f32; K]], scratch: &mut Vec<[f32; K]>| {
-            let (mr, sr, ur) = (
-                &m[y * cw..(y + 1) * cw],
-                &s[y * cw..(y + 1) * cw],
-                &u[y * cw..(y + 1) * cw],
-            );
+        |y| crop.spans[y].clone(),
+        |y, x0, row: &mut [[f32; K]], scratch: &mut Vec<[f32; K]>| {
+            let (start, end) = (y * cw + x0, y * cw + x0 + row.len());
+            let (mr, sr, ur) = (&m[start..end], &s[start..end], &u[start..end]);
             for (x, mo) in row.iter_mut().enumerate() {
                 let (wv, sv) = (mr[x], sr[x]);
                 *mo = [0.0; K];
