@@ -95,7 +95,15 @@ pub fn predicted_phase_sigma(
 #[inline]
 pub fn offset_gradient_phase_bias(gradient: f32, amplitude: f32, omega: f32, sigma_px: f32) -> f32 {
     let s = omega.abs() * sigma_px;
-    let conditioning = 0.5 * (1.0 - (-2.0 * s * s).exp());
+    // Where e^{−2s²} < 2^-25 (half an ulp below 1), `1 − e^{−2s²}` rounds to 1 in f32: the
+    // exponential is skipped there (most pixels: s ≈ 4.7 at the default window), the same
+    // value bit for bit.
+    let exponent = -2.0 * s * s;
+    let conditioning = if exponent < -17.5 {
+        0.5
+    } else {
+        0.5 * (1.0 - exponent.exp())
+    };
     if amplitude > 0.0 && conditioning > 0.0 {
         (gradient * sigma_px * sigma_px * omega * (-0.5 * s * s).exp()).abs()
             / (amplitude * conditioning)
@@ -293,6 +301,30 @@ mod tests {
             (measured / predicted - 1.0).abs() < 0.15,
             "Gabor phase scatter {measured} rad, predicted {predicted} rad"
         );
+    }
+
+    #[test]
+    fn the_offset_gradient_bias_skips_only_exponentials_that_round_away() {
+        // The formula with both exponentials, as it was before the shortcut.
+        let reference = |g: f32, a: f32, omega: f32, sigma: f32| {
+            let s = omega.abs() * sigma;
+            let conditioning = 0.5 * (1.0 - (-2.0 * s * s).exp());
+            if conditioning > 0.0 {
+                (g * sigma * sigma * omega * (-0.5 * s * s).exp()).abs() / (a * conditioning)
+            } else {
+                f32::INFINITY
+            }
+        };
+        for k in 0..200_000 {
+            let s = k as f32 * 5e-5; // s = ωσ from 0 to 10, across the shortcut's threshold
+            let (omega, sigma) = (s / 18.75, 18.75);
+            let (g, a) = (1e-3 * (1 + k % 7) as f32, 0.2 + 0.01 * (k % 11) as f32);
+            let (got, want) = (
+                offset_gradient_phase_bias(g, a, omega, sigma),
+                reference(g, a, omega, sigma),
+            );
+            assert_eq!(got.to_bits(), want.to_bits(), "s {s}: {got} vs {want}");
+        }
     }
 
     #[test]
