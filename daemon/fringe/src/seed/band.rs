@@ -160,8 +160,8 @@ pub fn refit_with_band_model(
     let (cw, ch) = (x1 - x0 + 1, y1 - y0 + 1);
     // Per crop pixel: (signal, f, g, band regressor) or None when it does not take part, and
     // the carrier; row by row (no division per pixel).
-    let mut inputs: Vec<Option<[f32; 4]>> = vec![None; cw * ch];
-    let mut carrier: Vec<[f32; 2]> = vec![[1.0, 0.0]; cw * ch];
+    let mut inputs: Vec<Option<[f32; 4]>> = super::filter::filled_vec(cw * ch, None);
+    let mut carrier: Vec<[f32; 2]> = super::filter::filled_vec(cw * ch, [1.0, 0.0]);
     let crop = Rect {
         x0,
         y0,
@@ -191,7 +191,7 @@ pub fn refit_with_band_model(
     }
     let kernel_y = box_cascade_kernel(envelope.y);
     let spans = band_spans(crop, w, |i| usable(i) && fraction[i] > 0.0, mx, my);
-    let mut fits = vec![None::<BandFit>; cw * ch];
+    let mut fits = super::filter::filled_vec(cw * ch, None::<BandFit>);
     for _ in 0..iterations.max(1) {
         separable_filter_in_spans(
             cw,

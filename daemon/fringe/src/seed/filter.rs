@@ -20,13 +20,25 @@ pub struct Plane {
     pub data: Vec<f32>,
 }
 
+/// `n` copies of `value`, written in parallel when `n` is large (see [`Plane::filled`]).
+pub fn filled_vec<T: Copy + Send + Sync>(n: usize, value: T) -> Vec<T> {
+    /// Below this many samples one thread fills faster than a fork-join.
+    const PARALLEL_FILL: usize = 1 << 16;
+    if n < PARALLEL_FILL {
+        vec![value; n]
+    } else {
+        rayon::iter::repeat_n(value, n).collect()
+    }
+}
+
 impl Plane {
-    /// A plane filled with `value`.
+    /// A plane filled with `value` (in parallel: a fresh image-sized plane's first writes
+    /// are page faults, which one thread would take alone while the others wait).
     pub fn filled(width: usize, height: usize, value: f32) -> Self {
         Self {
             width,
             height,
-            data: vec![value; width * height],
+            data: filled_vec(width * height, value),
         }
     }
 
@@ -966,6 +978,17 @@ mod tests {
             for c in 0..2 {
                 assert!((a[c] - b[c]).abs() < 1e-5, "{i} {c}: {} vs {}", a[c], b[c]);
             }
+        }
+    }
+
+    #[test]
+    fn filled_vec_is_vec_of_copies_on_both_sides_of_its_parallel_threshold() {
+        for n in [0, 1, 65_535, 65_536, 200_003] {
+            assert_eq!(
+                filled_vec(n, [1.5f32, -2.0]),
+                vec![[1.5f32, -2.0]; n],
+                "n {n}"
+            );
         }
     }
 

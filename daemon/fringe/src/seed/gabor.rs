@@ -83,7 +83,7 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
     let carrier = column_carrier(w, omega);
     let kernel_y = box_cascade_kernel(envelope.y);
     // Local mean first (normalised convolution over finite samples).
-    let mut mean = vec![f32::NAN; w * h];
+    let mut mean = super::filter::filled_vec(w * h, f32::NAN);
     separable_filter(
         w,
         h,
@@ -110,8 +110,8 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
     let mut full_support = vec![[1.0f32]; w];
     fir.apply(&mut full_support, 0..1, &mut RowFirBuffers::default());
     // The outputs go straight into the two planes, one row of each per image row.
-    let mut phase = vec![f32::NAN; w * h];
-    let mut modulation = vec![f32::NAN; w * h];
+    let mut phase = super::filter::filled_vec(w * h, f32::NAN);
+    let mut modulation = super::filter::filled_vec(w * h, f32::NAN);
     let mut out: Vec<(&mut [f32], &mut [f32])> = phase
         .chunks_mut(w.max(1))
         .zip(modulation.chunks_mut(w.max(1)))
@@ -262,7 +262,7 @@ pub fn refine_phase_by_local_fit(
     // iteration fits c₀ + Re(b·e^{iΦ̂}) in every window), row by row (no division per pixel).
     let mut m = vec![0.0f32; n];
     let mut s = vec![0.0f32; n];
-    let mut u = vec![[1.0f32, 0.0]; n];
+    let mut u = super::filter::filled_vec(n, [1.0f32, 0.0]);
     m.par_chunks_mut(cw)
         .zip(s.par_chunks_mut(cw))
         .zip(u.par_chunks_mut(cw))
@@ -280,7 +280,7 @@ pub fn refine_phase_by_local_fit(
             }
         });
     let kernel_y = box_cascade_kernel(envelope.y);
-    let mut next: Vec<PixelFit> = vec![PixelFit::default(); n];
+    let mut next: Vec<PixelFit> = super::filter::filled_vec(n, PixelFit::default());
     let iterations = iterations.max(1);
     let spans = weighted_spans(&m, cw, mx);
     let crop = Crop {

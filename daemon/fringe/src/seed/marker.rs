@@ -333,7 +333,7 @@ pub fn strip_clusters(
     min_rows: usize,
     min_seeds: usize,
 ) -> BandSeeds {
-    let mut slot = vec![u32::MAX; w * h];
+    let mut slot = super::filter::filled_vec(w * h, u32::MAX);
     for (k, &(i, _)) in seeds.iter().enumerate() {
         slot[i as usize] = k as u32;
     }

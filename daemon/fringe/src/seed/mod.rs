@@ -814,7 +814,7 @@ fn refit_band(
         .collect();
     let no_cuts = vec![false; bw * bh];
     let provisional = unwrap::unwrap_from_seeds(&box_phase, &candidate, &no_cuts, &box_seeds, None);
-    let mut fraction = vec![f32::NAN; n];
+    let mut fraction = filter::filled_vec(n, f32::NAN);
     fraction[y0 * w..(y1 + 1) * w]
         .par_chunks_mut(w)
         .zip(provisional.phase.data.par_chunks(bw))

@@ -159,7 +159,7 @@ pub fn unwrap_from_seeds(
         phase: f32::NAN,
         level: NOT_TRAVERSABLE,
     };
-    let mut cells: Vec<FloodCell> = vec![border; pw * ph];
+    let mut cells: Vec<FloodCell> = super::filter::filled_vec(pw * ph, border);
     if w > 0 {
         cells[pw..(h + 1) * pw]
             .par_chunks_mut(pw)
