@@ -79,6 +79,7 @@ pub fn readmit_consistent_pixels(
         let current: &[f32] = absolute;
         let fresh: Vec<(usize, WindowMoments)> = pending
             .par_iter()
+            .with_min_len(MIN_WINDOW_SUMS_PER_TASK)
             .filter(|&&i| slot[i] == NO_SLOT)
             .filter_map(|&i| WindowMoments::sum(current, width, height, i, r).map(|wm| (i, wm)))
             .collect();
@@ -89,6 +90,7 @@ pub fn readmit_consistent_pixels(
         let (kept, slot_of) = (&moments, &slot);
         let updates: Vec<(usize, f32)> = pending
             .par_iter()
+            .with_min_len(MIN_DECISIONS_PER_TASK)
             .filter_map(|&i| {
                 let wm = kept.get(slot_of[i] as usize)?;
                 wm.admission(phase[i], params).map(|p| (i, p))
@@ -127,6 +129,14 @@ pub fn readmit_consistent_pixels(
     }
     admitted
 }
+
+/// Fewest window sums (81 pixels each at radius 4, ~0.1 µs) and fewest decisions from kept
+/// moments (a 3×3 solve, ~30 ns) per parallel task: most passes have a few hundred to a few
+/// thousand pending pixels, for which a fork-join costs more than it saves (two cores, seed
+/// bench: the readmission took 13.8 ms wall against 11.6 ms on one thread).
+const MIN_WINDOW_SUMS_PER_TASK: usize = 512;
+/// See [`MIN_WINDOW_SUMS_PER_TASK`].
+const MIN_DECISIONS_PER_TASK: usize = 4096;
 
 /// [`readmit_consistent_pixels`]' `slot` of a pixel without kept moments (as an index it is
 /// past the end of `moments`, so a lookup through it finds nothing).
