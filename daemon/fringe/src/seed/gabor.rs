@@ -280,7 +280,6 @@ pub fn refine_phase_by_local_fit(
             }
         });
     let kernel_y = box_cascade_kernel(envelope.y);
-    let mut next: Vec<PixelFit> = super::filter::filled_vec(n, PixelFit::default());
     let iterations = iterations.max(1);
     let spans = weighted_spans(&m, cw, mx);
     let crop = Crop {
@@ -292,19 +291,21 @@ pub fn refine_phase_by_local_fit(
         kernel_y: &kernel_y,
         envelope,
     };
-    for k in 0..iterations {
-        // Only the last iteration needs Σws² (the fit error): 8 moments before it, 9 then.
-        if k + 1 < iterations {
-            fit_iteration::<8>(&crop, &u, &mut next);
-            u.par_iter_mut()
-                .zip(next.par_iter())
-                .for_each(|(u, p)| *u = p.u);
-        } else {
-            // The last iteration's carriers are read from `next` by the scatter below.
-            fit_iteration::<9>(&crop, &u, &mut next);
+    // Before the last iteration only the carriers go on (8 moments: no Σws², no fit error),
+    // into a second buffer; the last writes its fits straight into the output planes' rows.
+    if iterations > 1 {
+        let mut next_u = super::filter::filled_vec(n, [1.0f32, 0.0]);
+        for _ in 1..iterations {
+            fit_iteration::<8, _>(&crop, &u, &mut next_u, cw, |out, x, u, _| out[x] = u);
+            std::mem::swap(&mut u, &mut next_u);
         }
     }
-    // Scatter the crop's results into the image-sized planes, row by row.
+    // The last iteration's fits, then scattered into the image-sized planes row by row
+    // (measured: writing them into the six planes from inside the filter is slower).
+    let mut fits: Vec<PixelFit> = super::filter::filled_vec(n, PixelFit::default());
+    fit_iteration::<9, _>(&crop, &u, &mut fits, cw, |out, x, u, fit| {
+        out[x] = PixelFit { u, fit }
+    });
     let rows = y0 * w..(y1 + 1) * w;
     out.phase.data[rows.clone()]
         .par_chunks_mut(w)
@@ -313,7 +314,7 @@ pub fn refine_phase_by_local_fit(
         .zip(out.fit_error.data[rows.clone()].par_chunks_mut(w))
         .zip(out.carrier.data[rows.clone()].par_chunks_mut(w))
         .zip(out.support.data[rows].par_chunks_mut(w))
-        .zip(next.par_chunks(cw))
+        .zip(fits.par_chunks(cw))
         .for_each(
             |((((((phase, amplitude), offset), fit_error), carrier), support), fits)| {
                 for (k, p) in fits.iter().enumerate() {
@@ -369,16 +370,24 @@ struct Crop<'a> {
 
 /// One backfitting iteration: the window moments of each row (`K` = 8 without `Σws²`, 9 with)
 /// are made, filtered along x and combined along y in cache (the moment image is never
-/// written out), solved, and the carrier rotated by the fit's phase.
-fn fit_iteration<const K: usize>(crop: &Crop<'_>, u: &[[f32; 2]], next: &mut [PixelFit]) {
+/// written out), solved, and the carrier rotated by the fit's phase. `store(out, x, u, fit)`
+/// gets each pixel's new carrier (the old one where there is no fit) and its window's fit,
+/// with `out` the `per_row` outputs of the pixel's row.
+fn fit_iteration<const K: usize, T: Send>(
+    crop: &Crop<'_>,
+    u: &[[f32; 2]],
+    outputs: &mut [T],
+    per_row: usize,
+    store: impl Fn(&mut [T], usize, [f32; 2], Option<WindowFit>) + Sync,
+) {
     let cw = crop.width;
     let (m, s) = (crop.weight, crop.signal);
     separable_filter_in_spans(
         cw,
         crop.height,
         crop.kernel_y,
-        next,
-        cw,
+        outputs,
+        per_row,
         |y| crop.spans[y].clone(),
         |y, x0, row: &mut [[f32; K]], scratch: &mut Vec<[f32; K]>| {
             let (start, end) = (y * cw + x0, y * cw + x0 + row.len());
@@ -408,30 +417,32 @@ fn fit_iteration<const K: usize>(crop: &Crop<'_>, u: &[[f32; 2]], next: &mut [Pi
         },
         |y, moments, out| {
             let (mr, ur) = (&m[y * cw..(y + 1) * cw], &u[y * cw..(y + 1) * cw]);
-            for (x, (o, mo)) in out.iter_mut().zip(moments).enumerate() {
+            for (x, mo) in moments.iter().enumerate() {
                 let u = ur[x];
-                *o = PixelFit { u, fit: None };
-                if mr[x] == 0.0 || mo[0] < MIN_SUPPORT {
-                    continue;
-                }
-                let Some(fit) = solve_window(mo) else {
+                let fit = (mr[x] != 0.0 && mo[0] >= MIN_SUPPORT)
+                    .then(|| solve_window(mo))
+                    .flatten();
+                let Some(fit) = fit else {
+                    store(out, x, u, None);
                     continue;
                 };
                 // u · b/|b|, normalised: the same direction as u · b, so one normalisation
                 // (one square root and one reciprocal) does.
                 let (vr, vi) = (u[0] * fit.br - u[1] * fit.bi, u[0] * fit.bi + u[1] * fit.br);
                 let vn = (vr * vr + vi * vi).sqrt();
-                if vn > 0.0 {
+                let next = if vn > 0.0 {
                     let inv = 1.0 / vn;
-                    o.u = [vr * inv, vi * inv];
-                }
-                o.fit = Some(fit);
+                    [vr * inv, vi * inv]
+                } else {
+                    u
+                };
+                store(out, x, next, Some(fit));
             }
         },
     );
 }
 
-/// One pixel's state between local-fit iterations: its carrier and its window's fit.
+/// One pixel's last carrier and its window's fit.
 #[derive(Debug, Clone, Copy)]
 struct PixelFit {
     u: [f32; 2],
