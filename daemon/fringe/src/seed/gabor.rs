@@ -44,10 +44,12 @@ pub const MIN_SUPPORT: f32 = 0.3;
 #[inline]
 pub fn wrap(x: f32) -> f32 {
     use std::f32::consts::{PI, TAU};
-    // Round to the nearest whole turn through an integer cast (`round` is a library call
-    // without SSE4.1); NaN casts to 0 and stays NaN, huge values saturate (and stay huge).
+    // Round to the nearest whole turn by adding and subtracting 1.5·2²³ (the f32 spacing there
+    // is 1, so the sum is rounded to an integer; `round` is a library call without SSE4.1):
+    // exact for |turns| < 2²², far beyond any phase here. NaN stays NaN; ±∞ becomes NaN.
+    const ROUNDING: f32 = 12_582_912.0;
     let turns = x * (1.0 / TAU);
-    let k = (turns + if turns >= 0.0 { 0.5 } else { -0.5 }) as i32 as f32;
+    let k = (turns + ROUNDING) - ROUNDING;
     let y = x - TAU * k;
     if y <= -PI {
         y + TAU
@@ -543,6 +545,29 @@ mod tests {
             }
         }
         worst
+    }
+
+    #[test]
+    fn wrap_lands_in_the_half_open_turn_and_keeps_whole_turns() {
+        use std::f32::consts::PI;
+        // Every f32 from −2000 to 2000 rad in steps of ~1e-3 rad, and the turn boundaries.
+        let sweep = (-2_000_000..=2_000_000).map(|k| k as f32 * 1e-3);
+        let edges = (-300..=300).flat_map(|k| {
+            let b = (k as f32 + 0.5) * std::f32::consts::TAU;
+            [b, b.next_down(), b.next_up()]
+        });
+        for x in sweep.chain(edges) {
+            let y = wrap(x);
+            assert!(y > -PI && y <= PI, "wrap({x}) = {y}");
+            // x − y is a whole number of turns, to the f32 rounding of x (1e-3 rad at 2000 rad).
+            let turns = (f64::from(x) - f64::from(y)) / std::f64::consts::TAU;
+            assert!(
+                (turns - turns.round()).abs() * std::f64::consts::TAU < 1e-3,
+                "wrap({x}) = {y}"
+            );
+        }
+        assert_eq!(wrap(PI), PI);
+        assert!(wrap(f32::NAN).is_nan());
     }
 
     #[test]
