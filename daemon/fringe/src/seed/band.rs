@@ -121,7 +121,8 @@ const MIN_BAND_SHARE: f32 = 1e-3;
 /// `initial_phase` is their current wrapped phase, `fraction` their band fraction (0..1),
 /// `marker_phase` the marker grating's phase `ψ` ([`super::marker::MarkerEnergy::phase`]):
 /// with it the band's offset is `c_f·f·cos ψ`, without it `c_f·f` (module docs).
-/// Work is confined to the bounding box of the band's weighted pixels plus the window's reach.
+/// Work is confined to the bounding box of the band's weighted pixels plus the window's reach,
+/// and in it each row to the columns a window reaching the band reads ([`band_spans`]).
 pub fn refit_with_band_model(
     signal: &Plane,
     weight: &[bool],
@@ -148,7 +149,8 @@ pub fn refit_with_band_model(
             && initial_phase.data[i].is_finite()
             && fraction[i].is_finite()
     };
-    let Some(b) = bounding_box(w, h, |i| usable(i) && fraction[i] > 0.0) else {
+    let in_band = |i: usize| usable(i) && fraction[i] > 0.0;
+    let Some(b) = bounding_box(w, h, in_band) else {
         return out;
     };
     let (x0, x1, y0, y1) = (b.x0, b.x0 + b.width - 1, b.y0, b.y0 + b.height - 1);
@@ -190,7 +192,7 @@ pub fn refit_with_band_model(
         });
     }
     let kernel_y = box_cascade_kernel(envelope.y);
-    let spans = band_spans(crop, w, |i| usable(i) && fraction[i] > 0.0, mx, my);
+    let spans = band_spans(crop, w, in_band, mx, my);
     let mut fits = super::filter::filled_vec(cw * ch, None::<BandFit>);
     for _ in 0..iterations.max(1) {
         separable_filter_in_spans(
@@ -264,15 +266,9 @@ fn band_spans(
     reach_y: usize,
 ) -> Vec<std::ops::Range<usize>> {
     let (cw, ch) = (crop.width, crop.height);
-    let band: Vec<Option<(usize, usize)>> = (0..ch)
-        .into_par_iter()
-        .map(|y| {
-            let start = (crop.y0 + y) * image_width + crop.x0;
-            let first = (0..cw).find(|&x| in_band(start + x))?;
-            let last = (0..cw).rev().find(|&x| in_band(start + x))?;
-            Some((first, last))
-        })
-        .collect();
+    let band = super::filter::row_extents(cw, ch, |x, y| {
+        in_band((crop.y0 + y) * image_width + crop.x0 + x)
+    });
     (0..ch)
         .map(|y| {
             band[y.saturating_sub(reach_y)..(y + reach_y + 1).min(ch)]

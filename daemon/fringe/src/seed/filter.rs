@@ -149,6 +149,23 @@ pub fn fill_rect_pair<A: Send, B: Send>(
         });
 }
 
+/// Per row of a `width × height` image, the first and last column for which
+/// `inside(x, y)` holds (`None` for a row without such a pixel). Parallel over rows.
+pub fn row_extents(
+    width: usize,
+    height: usize,
+    inside: impl Fn(usize, usize) -> bool + Sync,
+) -> Vec<Option<(usize, usize)>> {
+    (0..height)
+        .into_par_iter()
+        .map(|y| {
+            let first = (0..width).find(|&x| inside(x, y))?;
+            let last = (0..width).rev().find(|&x| inside(x, y))?;
+            Some((first, last))
+        })
+        .collect()
+}
+
 /// The bounding box of the pixels of a `width × height` image for which `inside(index)` holds,
 /// or `None` when there are none. Parallel over rows.
 pub fn bounding_box(
@@ -156,21 +173,13 @@ pub fn bounding_box(
     height: usize,
     inside: impl Fn(usize) -> bool + Sync,
 ) -> Option<Rect> {
-    let (x0, x1, y0, y1) = (0..height)
-        .into_par_iter()
-        .map(|y| {
-            let first = (0..width).find(|&x| inside(y * width + x));
-            let last = (0..width).rev().find(|&x| inside(y * width + x));
-            match (first, last) {
-                (Some(a), Some(b)) => (a, b, y, y),
-                _ => (width, 0, height, 0),
-            }
-        })
-        .reduce(
-            || (width, 0, height, 0),
-            |a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)),
-        );
-    (x0 <= x1 && y0 <= y1).then(|| Rect {
+    let extents = row_extents(width, height, |x, y| inside(y * width + x));
+    let (x0, x1, y0, y1) = extents
+        .iter()
+        .enumerate()
+        .filter_map(|(y, e)| e.map(|(a, b)| (a, b, y, y)))
+        .reduce(|a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)))?;
+    Some(Rect {
         x0,
         y0,
         width: x1 + 1 - x0,

@@ -229,7 +229,8 @@ pub struct LocalFit {
 ///
 /// `weight` is 1 for pixels that take part (the mask), 0 elsewhere; `initial_phase` is the
 /// Gabor phase (or any estimate within about ±1 rad). Pixels with weight 0, non-finite input or
-/// too little support come out NaN. Work is confined to the weights' bounding box.
+/// too little support come out NaN. Work is confined to the weights' bounding box, and in it
+/// each row to its weighted columns plus the window's reach.
 pub fn refine_phase_by_local_fit(
     signal: &Plane,
     weight: &[bool],
@@ -294,19 +295,19 @@ pub fn refine_phase_by_local_fit(
         envelope,
     };
     // Before the last iteration only the carriers go on (8 moments: no Σws², no fit error),
-    // into a second buffer; the last writes its fits straight into the output planes' rows.
+    // into a second buffer; the last keeps each pixel's fit (9 moments) for the scatter below.
     if iterations > 1 {
         let mut next_u = super::filter::filled_vec(n, [1.0f32, 0.0]);
         for _ in 1..iterations {
-            fit_iteration::<8, _>(&crop, &u, &mut next_u, cw, |out, x, u, _| out[x] = u);
+            fit_iteration::<8, _>(&crop, &u, &mut next_u, |out, u, _| *out = u);
             std::mem::swap(&mut u, &mut next_u);
         }
     }
     // The last iteration's fits, then scattered into the image-sized planes row by row
     // (measured: writing them into the six planes from inside the filter is slower).
     let mut fits: Vec<PixelFit> = super::filter::filled_vec(n, PixelFit::default());
-    fit_iteration::<9, _>(&crop, &u, &mut fits, cw, |out, x, u, fit| {
-        out[x] = PixelFit { u, fit }
+    fit_iteration::<9, _>(&crop, &u, &mut fits, |out, u, fit| {
+        *out = PixelFit { u, fit }
     });
     let rows = y0 * w..(y1 + 1) * w;
     out.phase.data[rows.clone()]
@@ -342,15 +343,13 @@ pub fn refine_phase_by_local_fit(
 /// weight widened by `reach` on each side (clipped to the row; empty for a row without
 /// weight): where a row filter of that reach has non-zero output.
 fn weighted_spans(weight: &[f32], width: usize, reach: usize) -> Vec<std::ops::Range<usize>> {
-    weight
-        .par_chunks(width.max(1))
-        .map(|row| {
-            let first = row.iter().position(|&m| m != 0.0);
-            let last = row.iter().rposition(|&m| m != 0.0);
-            match (first, last) {
-                (Some(a), Some(b)) => a.saturating_sub(reach)..(b + 1 + reach).min(width),
-                _ => 0..0,
-            }
+    let height = weight.len() / width.max(1);
+    super::filter::row_extents(width, height, |x, y| weight[y * width + x] != 0.0)
+        .into_iter()
+        .map(|e| {
+            e.map_or(0..0, |(a, b)| {
+                a.saturating_sub(reach)..(b + 1 + reach).min(width)
+            })
         })
         .collect()
 }
@@ -372,15 +371,14 @@ struct Crop<'a> {
 
 /// One backfitting iteration: the window moments of each row (`K` = 8 without `Σws²`, 9 with)
 /// are made, filtered along x and combined along y in cache (the moment image is never
-/// written out), solved, and the carrier rotated by the fit's phase. `store(out, x, u, fit)`
-/// gets each pixel's new carrier (the old one where there is no fit) and its window's fit,
-/// with `out` the `per_row` outputs of the pixel's row.
+/// written out), solved, and the carrier rotated by the fit's phase. `store(out, u, fit)`
+/// gets each crop pixel's output, its new carrier (the old one where there is no fit) and its
+/// window's fit.
 fn fit_iteration<const K: usize, T: Send>(
     crop: &Crop<'_>,
     u: &[[f32; 2]],
     outputs: &mut [T],
-    per_row: usize,
-    store: impl Fn(&mut [T], usize, [f32; 2], Option<WindowFit>) + Sync,
+    store: impl Fn(&mut T, [f32; 2], Option<WindowFit>) + Sync,
 ) {
     let cw = crop.width;
     let (m, s) = (crop.weight, crop.signal);
@@ -389,7 +387,7 @@ fn fit_iteration<const K: usize, T: Send>(
         crop.height,
         crop.kernel_y,
         outputs,
-        per_row,
+        cw,
         |y| crop.spans[y].clone(),
         |y, x0, row: &mut [[f32; K]], scratch: &mut Vec<[f32; K]>| {
             let (start, end) = (y * cw + x0, y * cw + x0 + row.len());
@@ -419,13 +417,13 @@ fn fit_iteration<const K: usize, T: Send>(
         },
         |y, moments, out| {
             let (mr, ur) = (&m[y * cw..(y + 1) * cw], &u[y * cw..(y + 1) * cw]);
-            for (x, mo) in moments.iter().enumerate() {
+            for (x, (o, mo)) in out.iter_mut().zip(moments).enumerate() {
                 let u = ur[x];
                 let fit = (mr[x] != 0.0 && mo[0] >= MIN_SUPPORT)
                     .then(|| solve_window(mo))
                     .flatten();
                 let Some(fit) = fit else {
-                    store(out, x, u, None);
+                    store(o, u, None);
                     continue;
                 };
                 // u · b/|b|, normalised: the same direction as u · b, so one normalisation
@@ -438,7 +436,7 @@ fn fit_iteration<const K: usize, T: Send>(
                 } else {
                     u
                 };
-                store(out, x, next, Some(fit));
+                store(o, next, Some(fit));
             }
         },
     );
