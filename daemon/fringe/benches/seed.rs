@@ -16,6 +16,12 @@
 //! changed them: docs/NOTES.md (top, seed decode).
 
 use criterion::{Criterion, criterion_group};
+
+/// The daemon's allocator (daemon/rigd/src/main.rs), so the figures are the decode as rigd runs
+/// it: under glibc's malloc the same decode spends ~10 % more on one thread and ~20 % more on
+/// two cores faulting freed planes in again.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use rig_fringe::seed::filter::{LowPass, Plane};
 use rig_fringe::seed::{
     SeedTuning, decode_tuned, difference, frequency, gabor, marker, residues, unwrap,

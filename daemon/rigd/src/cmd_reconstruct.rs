@@ -110,10 +110,16 @@ pub fn run(args: &Args) -> Result<()> {
         .with_context(|| format!("calibration {} cannot be used", args.calib.display()))?;
     clock.mark("prepare_rays");
 
-    let reconstruction = reconstructor
-        .reconstruct(&pattern, &frames, &mut clock)
+    // The frames are not needed past the decode: they are dropped before the points, normals
+    // and mesh are made, where the pipeline's memory peaks (the skull's six 1688×1352 frames
+    // are 55 MB of it).
+    let depth_map = reconstructor
+        .depth_map(&pattern, &frames, &mut clock)
         .context("reconstruction failed")?;
     drop(frames);
+    let reconstruction = reconstructor
+        .finish(depth_map, &mut clock)
+        .context("reconstruction failed")?;
     let report = &reconstruction.report;
     if let Some(confidence) = report.decode.marker_confidence
         && confidence < 0.5

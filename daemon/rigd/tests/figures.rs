@@ -12,7 +12,10 @@
 //! Run on a release build (they spawn the binary cargo built for the test profile):
 //! `cargo test --release -p rigd --test figures -- --ignored --nocapture --test-threads 1`.
 //! `RIGD_FIGURES_CAPTURES` (default 7) sets the capture count, `RIGD_LOAD_SECONDS` (default 30)
-//! the load duration. Every figure comes with the daemon's CPU time and the load average.
+//! the load duration, `RIGD_FIGURES_PATTERN=seed` the seed pattern
+//! (`examples/seed-1280x1024.pattern.json`) instead of the default phase-shift one for
+//! `trigger_to_stored_stages`. Every figure comes with the daemon's CPU time and the load
+//! average.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed setup is a failed run
 
 mod harness;
@@ -425,9 +428,25 @@ fn print_series(label: &str, figures: &[CaptureFigures], cpu_s: f64, wall_s: f64
 fn trigger_to_stored_stages() {
     let n = env_number("RIGD_FIGURES_CAPTURES", 7) as usize;
     let dir = tempfile::tempdir().unwrap();
-    let daemon = Daemon::start(dir.path(), FACE_BOOTH, &[]);
+    let seed = std::env::var("RIGD_FIGURES_PATTERN").is_ok_and(|p| p == "seed");
+    let config = if seed {
+        let pattern = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../examples/seed-1280x1024.pattern.json");
+        format!(
+            "{FACE_BOOTH}[capture]\npattern = {:?}\n",
+            pattern.display().to_string()
+        )
+    } else {
+        FACE_BOOTH.to_owned()
+    };
+    let daemon = Daemon::start(dir.path(), &config, &[]);
     let (figures, cpu, wall) = capture_series(&daemon, n);
-    print_series("trigger -> stored, 1280x1024 face", &figures, cpu, wall);
+    let title = if seed {
+        "trigger -> stored, 1280x1024 face, seed pattern"
+    } else {
+        "trigger -> stored, 1280x1024 face"
+    };
+    print_series(title, &figures, cpu, wall);
 }
 
 /// `rigd serve --preview` with two event-stream clients reading as fast as they can and a
