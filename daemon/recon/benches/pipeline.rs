@@ -6,6 +6,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench code: a failed setup is a failed run
 
 use criterion::{Criterion, criterion_group, criterion_main};
+
+/// The daemon's allocator (daemon/rigd/src/main.rs), so the figures are the decode as rigd runs
+/// it (docs/NOTES.md, session 12).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use rig_calibration::{ResponseCurve, Triangulator, normals_from_points};
 use rig_fringe::{DecodeOptions, GrayF32, PatternDescription, decode, slides};
 use rig_recon::{
