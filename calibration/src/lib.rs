@@ -30,7 +30,7 @@ pub use response::ResponseCurve;
 
 pub use model::{BinningError, Distortion, Intrinsics, RigidTransform};
 pub use triangulate::{
-    COLUMN_TABLE_TOLERANCE_MM, ColumnTableReport, TriangulationError, Triangulator,
+    COLUMN_TABLE_TOLERANCE_MM, ColumnTableReport, TriangulationError, Triangulator, normal_at,
     normals_from_points,
 };
 pub use validate::CalibrationError;

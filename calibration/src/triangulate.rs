@@ -847,11 +847,8 @@ fn clenshaw(c: &[f32; TABLE_COEFFICIENTS], t: f64) -> f64 {
 }
 
 /// Unit normals (camera frame) facing the camera, one per point of an organized `width × height`
-/// point grid; NaN where undefined (the point or both neighbours along an axis missing).
-///
-/// Tangents are central differences; where the two one-sided differences along an axis differ by
-/// more than a factor of 2 in length (a depth jump) the shorter one is used, so normals at the
-/// edge of a surface are not bent towards the background.
+/// point grid; NaN where undefined (the point or both neighbours along an axis missing): the
+/// grid of [`normal_at`].
 pub fn normals_from_points(width: u32, height: u32, points: &[[f32; 3]]) -> Vec<[f32; 3]> {
     let (w, h) = (width as usize, height as usize);
     let mut normals = vec![[f32::NAN; 3]; points.len()];
@@ -859,44 +856,61 @@ pub fn normals_from_points(width: u32, height: u32, points: &[[f32; 3]]) -> Vec<
         return normals;
     }
     let points = &points[..w * h];
-    // f32 throughout (the points are f32): one pass per row reading three rows, no
-    // conversions; the differences of neighbouring points lose nothing in f32.
     normals[..w * h]
         .par_chunks_mut(w)
         .enumerate()
         .for_each(|(y, row)| {
-            let here = &points[y * w..(y + 1) * w];
-            let above = (y > 0).then(|| &points[(y - 1) * w..y * w]);
-            let below = (y + 1 < h).then(|| &points[(y + 1) * w..(y + 2) * w]);
-            let finite = |p: &[f32; 3]| p[0].is_finite() && p[1].is_finite() && p[2].is_finite();
-            let pick = |p: Option<&[f32; 3]>| p.filter(|p| finite(p)).copied();
             for (x, normal) in row.iter_mut().enumerate() {
-                let centre = here[x];
-                if !finite(&centre) {
-                    continue;
+                if let Some(n) = normal_at(points, w, h, x, y) {
+                    *normal = n;
                 }
-                let previous_x = if x > 0 { pick(here.get(x - 1)) } else { None };
-                let next_x = pick(here.get(x + 1));
-                let previous_y = pick(above.and_then(|r| r.get(x)));
-                let next_y = pick(below.and_then(|r| r.get(x)));
-                let (Some(tx), Some(ty)) = (
-                    tangent(previous_x, centre, next_x),
-                    tangent(previous_y, centre, next_y),
-                ) else {
-                    continue;
-                };
-                let n = cross(tx, ty);
-                let length2 = dot(n, n);
-                if length2.is_nan() || length2 <= 0.0 {
-                    continue;
-                }
-                // Face the camera: the normal points against the viewing ray.
-                let sign = if dot(n, centre) > 0.0 { -1.0 } else { 1.0 };
-                let scale = sign / length2.sqrt();
-                *normal = [n[0] * scale, n[1] * scale, n[2] * scale];
             }
         });
     normals
+}
+
+/// The unit normal (camera frame) facing the camera at pixel `(x, y)` of an organized
+/// `width × height` point grid (row-major, NaN coordinates = no point); `None` where undefined
+/// (no point there, both neighbours along an axis missing, or a degenerate cross product, and
+/// outside the grid).
+///
+/// Tangents are central differences; where the two one-sided differences along an axis differ by
+/// more than a factor of 2 in length (a depth jump) the shorter one is used, so normals at the
+/// edge of a surface are not bent towards the background. f32 throughout (the points are f32):
+/// the differences of neighbouring points lose nothing in f32.
+#[inline]
+pub fn normal_at(
+    points: &[[f32; 3]],
+    width: usize,
+    height: usize,
+    x: usize,
+    y: usize,
+) -> Option<[f32; 3]> {
+    if x >= width || y >= height || points.len() < width * height {
+        return None;
+    }
+    let i = y * width + x;
+    let finite = |p: &[f32; 3]| p[0].is_finite() && p[1].is_finite() && p[2].is_finite();
+    let pick = |j: Option<usize>| j.map(|j| points[j]).filter(finite);
+    let centre = points[i];
+    if !finite(&centre) {
+        return None;
+    }
+    let previous_x = pick((x > 0).then(|| i - 1));
+    let next_x = pick((x + 1 < width).then_some(i + 1));
+    let previous_y = pick((y > 0).then(|| i - width));
+    let next_y = pick((y + 1 < height).then_some(i + width));
+    let tx = tangent(previous_x, centre, next_x)?;
+    let ty = tangent(previous_y, centre, next_y)?;
+    let n = cross(tx, ty);
+    let length2 = dot(n, n);
+    if length2.is_nan() || length2 <= 0.0 {
+        return None;
+    }
+    // Face the camera: the normal points against the viewing ray.
+    let sign = if dot(n, centre) > 0.0 { -1.0 } else { 1.0 };
+    let scale = sign / length2.sqrt();
+    Some([n[0] * scale, n[1] * scale, n[2] * scale])
 }
 
 #[inline(always)]

@@ -1,5 +1,6 @@
 //! Measuring helpers for tests and figure-printing runs: nearest-rank percentiles, process CPU
-//! time from `/proc`, and the load average to print next to wall-clock figures.
+//! time and a child's peak resident memory from `/proc`, and the load average to print next to
+//! wall-clock figures.
 
 /// The `q` quantile (0..=1, nearest rank) of ascending `sorted`; NaN when empty.
 pub fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -46,6 +47,44 @@ fn cpu_seconds_from(path: &str) -> f64 {
     (ticks(11) + ticks(12)) / 100.0
 }
 
+/// Waits for `child` and returns its exit status with its peak resident set (`VmHWM`, bytes),
+/// read from `/proc/PID/status` every 2 ms while it runs. `VmHWM` is the kernel's own
+/// high-water mark, so a peak between two reads is not missed; only growth in the child's last
+/// 2 ms (after the last read, before it exits) would be. Panics when the child never showed
+/// a `VmHWM` (no /proc, or it exited before the first read): a memory test must not pass on
+/// a figure it did not measure.
+pub fn wait_with_peak_rss(mut child: std::process::Child) -> (std::process::ExitStatus, u64) {
+    let path = format!("/proc/{}/status", child.id());
+    let mut peak: Option<u64> = None;
+    loop {
+        // A zombie's status has no VmHWM (its memory is gone): the last read stands.
+        if let Some(kb) = std::fs::read_to_string(&path)
+            .ok()
+            .as_deref()
+            .and_then(vm_hwm_kib)
+        {
+            peak = Some(peak.map_or(kb, |p| p.max(kb)));
+        }
+        match child.try_wait() {
+            Ok(Some(status)) => {
+                let kb = peak.unwrap_or_else(|| panic!("{path}: never showed a VmHWM"));
+                return (status, kb * 1024);
+            }
+            Ok(None) => std::thread::sleep(std::time::Duration::from_millis(2)),
+            Err(e) => panic!("waiting for the child: {e}"),
+        }
+    }
+}
+
+/// The `VmHWM:  N kB` line of a `/proc/PID/status` text, in KiB.
+fn vm_hwm_kib(status: &str) -> Option<u64> {
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().strip_suffix("kB"))
+        .and_then(|v| v.trim().parse().ok())
+}
+
 /// The 1-, 5- and 15-minute load averages as `/proc/loadavg` has them (e.g. `0.52 1.10 0.98`).
 pub fn load_average() -> String {
     let text =
@@ -59,6 +98,32 @@ pub fn load_average() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vm_hwm_is_read_from_a_status_text_and_missing_in_a_zombies() {
+        let status = "Name:\trigd\nVmPeak:\t  400000 kB\nVmHWM:\t  283648 kB\nVmRSS:\t 1 kB\n";
+        assert_eq!(vm_hwm_kib(status), Some(283_648));
+        assert_eq!(vm_hwm_kib("Name:\trigd\nState:\tZ (zombie)\n"), None);
+    }
+
+    #[test]
+    fn a_childs_peak_rss_is_at_least_what_it_held() {
+        // The shell holds the 32 MiB output of the command substitution in its variable.
+        let child = std::process::Command::new("sh")
+            .args([
+                "-c",
+                "x=$(head -c 33554432 /dev/zero | tr '\\0' a); sleep 0.05",
+            ])
+            .spawn()
+            .expect("sh runs");
+        let (status, peak) = wait_with_peak_rss(child);
+        assert!(status.success());
+        assert!(
+            (32 << 20..1 << 30).contains(&peak),
+            "peak {} MiB for a 32 MiB variable",
+            peak >> 20
+        );
+    }
 
     #[test]
     fn percentile_is_nearest_rank() {

@@ -15,7 +15,7 @@ use rig_calibration::{ResponseCurve, Triangulator, normals_from_points};
 use rig_fringe::{DecodeOptions, GrayF32, PatternDescription, decode, slides};
 use rig_recon::{
     FillOptions, FrameLineariser, MeshOptions, ReconOptions, Reconstructor, build_mesh,
-    fill_small_holes,
+    build_mesh_with_point_normals, fill_small_holes,
 };
 use rig_sim::{Scene, SimRig};
 use std::hint::black_box;
@@ -92,6 +92,13 @@ fn bench(c: &mut Criterion) {
         let mesh = MeshOptions::default();
         group.bench_function("mesh", |b| {
             b.iter(|| build_mesh(w, h, &points, &normals, &decoded.texture, &mesh).unwrap())
+        });
+        // What the pipeline runs after the points: the mesh with each vertex's normal made
+        // where the vertex is (no normal grid).
+        group.bench_function("mesh with point normals", |b| {
+            b.iter(|| {
+                build_mesh_with_point_normals(w, h, &points, &decoded.texture, &mesh).unwrap()
+            })
         });
         for (name, column_table) in [
             ("reconstruct (whole)", false),

@@ -22,7 +22,9 @@ pub mod pipeline;
 
 pub use fill::{FillOptions, FillReport, fill_small_holes};
 pub use linearise::FrameLineariser;
-pub use mesh::{Mesh, MeshError, MeshOptions, MeshReport, build_mesh};
+pub use mesh::{
+    Mesh, MeshError, MeshOptions, MeshReport, build_mesh, build_mesh_with_point_normals,
+};
 pub use pipeline::{
     DepthMap, EarlyDecoder, ReconError, ReconOptions, ReconReport, Reconstruction, Reconstructor,
     reconstruct,

@@ -13,6 +13,7 @@
 //! the top-left corner of the texture image (glTF's convention; OBJ flips v on export).
 
 use rayon::prelude::*;
+use rig_calibration::normal_at;
 use rig_fringe::GrayF32;
 
 /// Knobs of mesh building.
@@ -107,6 +108,52 @@ pub fn build_mesh(
     options: &MeshOptions,
 ) -> Result<(Mesh, MeshReport), MeshError> {
     let n = width as usize * height as usize;
+    if normals.len() != n {
+        return Err(MeshError::GridSize {
+            what: "normal grid",
+            width,
+            height,
+            expected: n,
+            got: normals.len(),
+        });
+    }
+    build_mesh_with(
+        width,
+        height,
+        points_mm,
+        &|i, _, _| normals[i],
+        texture,
+        options,
+    )
+}
+
+/// [`build_mesh`] with each vertex's normal computed from the point grid where the vertex is
+/// made ([`normal_at`]: the normal [`rig_calibration::normals_from_points`] gives that pixel),
+/// instead of from a normal grid: the same mesh, without a second full-size grid (12 bytes a
+/// camera pixel, 27 MB at 1688×1352) or a pass over the pixels that have no point.
+pub fn build_mesh_with_point_normals(
+    width: u32,
+    height: u32,
+    points_mm: &[[f32; 3]],
+    texture: &GrayF32,
+    options: &MeshOptions,
+) -> Result<(Mesh, MeshReport), MeshError> {
+    let (w, h) = (width as usize, height as usize);
+    let normal_of = |_, x, y| normal_at(points_mm, w, h, x, y).unwrap_or([f32::NAN; 3]);
+    build_mesh_with(width, height, points_mm, &normal_of, texture, options)
+}
+
+/// [`build_mesh`] with the (possibly unnormalised or NaN) normal of pixel `i` at `(x, y)`
+/// given by `normal_of(i, x, y)`.
+fn build_mesh_with(
+    width: u32,
+    height: u32,
+    points_mm: &[[f32; 3]],
+    normal_of: &(dyn Fn(usize, usize, usize) -> [f32; 3] + Sync),
+    texture: &GrayF32,
+    options: &MeshOptions,
+) -> Result<(Mesh, MeshReport), MeshError> {
+    let n = width as usize * height as usize;
     let check = |what: &'static str, got: usize| {
         if got == n {
             Ok(())
@@ -121,7 +168,6 @@ pub fn build_mesh(
         }
     };
     check("point grid", points_mm.len())?;
-    check("normal grid", normals.len())?;
     check("texture", texture.as_raw().len())?;
     if texture.dimensions() != (width, height) {
         return Err(MeshError::GridSize {
@@ -198,7 +244,7 @@ pub fn build_mesh(
                     // Fewer than u32::MAX pixels (checked above): the index fits.
                     *vertex = (row_first[y] + k) as u32;
                     out.positions[k] = *p;
-                    out.normals[k] = match normalised(normals[i]) {
+                    out.normals[k] = match normalised(normal_of(i, x, y)) {
                         Some(nv) if nv[0] * p[0] + nv[1] * p[1] + nv[2] * p[2] > 0.0 => {
                             [-nv[0], -nv[1], -nv[2]]
                         }
@@ -467,6 +513,47 @@ mod tests {
             assert!(cell >= last_cell);
             last_cell = cell;
         }
+    }
+
+    #[test]
+    fn point_normals_give_the_mesh_of_the_normal_grid_bit_for_bit() {
+        // A curved surface with holes and a depth step: every normal case (central, one-sided,
+        // at a jump, missing) occurs.
+        let (w, h) = (23u32, 17u32);
+        let mut points: Vec<[f32; 3]> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let z = 600.0
+                    + 0.05 * (x - 11.0).powi(2)
+                    + 0.03 * (y - 8.0).powi(2)
+                    + if x > 15.0 { 40.0 } else { 0.0 };
+                [(x - 11.0) * z / 900.0, (y - 8.0) * z / 900.0, z]
+            })
+            .collect();
+        for i in (0..points.len()).filter(|i| (i * 7919) % 11 == 0) {
+            points[i] = [f32::NAN; 3];
+        }
+        let texture = GrayF32::from_fn(w, h, |x, y| image::Luma([(x * y) as f32 / 400.0]));
+        let options = MeshOptions::default();
+        let normals = rig_calibration::normals_from_points(w, h, &points);
+        let (grid_mesh, grid_report) =
+            build_mesh(w, h, &points, &normals, &texture, &options).unwrap();
+        let (mesh, report) =
+            build_mesh_with_point_normals(w, h, &points, &texture, &options).unwrap();
+        assert_eq!(report, grid_report);
+        assert!(report.vertices > 300 && report.triangles_dropped > 0);
+        let bits =
+            |m: &Mesh| -> Vec<u32> { m.normals.iter().flatten().map(|v| v.to_bits()).collect() };
+        assert_eq!(bits(&mesh), bits(&grid_mesh));
+        assert_eq!(mesh.positions_mm, grid_mesh.positions_mm);
+        assert_eq!(mesh.triangles, grid_mesh.triangles);
+        // The normals are real ones: unit length, facing the camera, not the fallback.
+        for (nv, p) in mesh.normals.iter().zip(&mesh.positions_mm) {
+            let len = (nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2]).sqrt();
+            assert!((len - 1.0).abs() < 1e-5, "length {len}");
+            assert!(nv[0] * p[0] + nv[1] * p[1] + nv[2] * p[2] < 0.0);
+        }
+        assert!(mesh.normals.iter().filter(|nv| nv[0] != 0.0).count() > 200);
     }
 
     #[test]

@@ -6,14 +6,12 @@
 //! calibration; [`reconstruct`] is the one-shot convenience.
 //!
 //! Stage names reported to the observer: `"linearise"` (only with a response to undo), the
-//! decoder's own, then `"triangulate"`, `"fill"`, `"normals"`, `"mesh"`.
+//! decoder's own, then `"triangulate"`, `"fill"`, `"points"`, `"mesh"` (vertex normals included).
 
 use crate::fill::{FillOptions, FillReport, fill_small_holes};
 use crate::linearise::FrameLineariser;
-use crate::mesh::{Mesh, MeshError, MeshOptions, MeshReport, build_mesh};
-use rig_calibration::{
-    Calibration, ResponseCurve, TriangulationError, Triangulator, normals_from_points,
-};
+use crate::mesh::{Mesh, MeshError, MeshOptions, MeshReport, build_mesh_with_point_normals};
+use rig_calibration::{Calibration, ResponseCurve, TriangulationError, Triangulator};
 use rig_fringe::decode::EarlyDecode;
 use rig_fringe::{
     DecodeError, DecodeOptions, DecodeReport, Decoded, GrayF32, PatternDescription, StageObserver,
@@ -349,7 +347,7 @@ impl Reconstructor {
         })
     }
 
-    /// Points, normals and the mesh of a depth map (stages `"normals"`, `"mesh"`): the
+    /// Points, normals and the mesh of a depth map (stages `"points"`, `"mesh"`): the
     /// rest of [`reconstruct`](Self::reconstruct).
     pub fn finish(
         &self,
@@ -360,7 +358,7 @@ impl Reconstructor {
         Ok(Reconstruction::assemble(depth_map, mesh))
     }
 
-    /// The mesh of a depth map (stages `"normals"`, `"mesh"`), borrowing it so that its
+    /// The mesh of a depth map (stages `"points"`, `"mesh"`), borrowing it so that its
     /// other outputs can be encoded meanwhile; [`Reconstruction::assemble`] puts the two
     /// together.
     pub fn mesh(
@@ -370,13 +368,13 @@ impl Reconstructor {
     ) -> Result<(Mesh, MeshReport), ReconError> {
         let (width, height) = depth_map.depth_mm.dimensions();
         let points = self.triangulator.points(depth_map.depth_mm.as_raw());
-        let normals = normals_from_points(width, height, &points);
-        observer.stage_done("normals");
-        let mesh = build_mesh(
+        observer.stage_done("points");
+        // Each vertex's normal is computed where the vertex is made: no full-size normal grid
+        // at the pipeline's memory peak.
+        let mesh = build_mesh_with_point_normals(
             width,
             height,
             &points,
-            &normals,
             &depth_map.decoded.texture,
             &self.options.mesh,
         )?;

@@ -335,7 +335,7 @@ fn simulate_then_reconstruct_a_sphere_within_a_few_mm() {
         .iter()
         .map(|t| t["stage"].as_str().expect("stage"))
         .collect();
-    for s in ["triangulate", "fill", "normals", "mesh"] {
+    for s in ["triangulate", "fill", "points", "mesh"] {
         assert!(stages.contains(&s), "stage {s} not timed: {stages:?}");
     }
 }
