@@ -11,6 +11,7 @@
 
 use crate::Reconstruction;
 use crate::export::{self, ply::PlyContent};
+use rayon::prelude::*;
 use rig_fringe::{GrayF32, IntermediateKind, PatternDescription};
 use std::borrow::Cow;
 use std::fs;
@@ -577,36 +578,92 @@ pub fn report_json(rec: &Reconstruction, timings: &[StageTiming]) -> serde_json:
 }
 
 /// Writes every output of one reconstruction into `dir` (an existing, empty folder — use
-/// [`AtomicDir`] for the atomic rename). `write_timing` is called with the name of each file
-/// group after it is written, so the caller can time the writes.
+/// [`AtomicDir`] for the atomic rename), the files in parallel on the rayon pool. On failure
+/// the files written so far stay in `dir` (the caller's [`AtomicDir`] never commits it).
 pub fn write_reconstruction(
     dir: &Path,
     rec: &Reconstruction,
     context: &CaptureContext<'_>,
 ) -> Result<(), OutputError> {
     let (w, h) = rec.depth_mm.dimensions();
-    write_f32_tiff(&dir.join("depth.tiff"), &rec.depth_mm)?;
-    save_rgb(
-        &dir.join("depth.png"),
-        &colour_map(&rec.depth_mm, IntermediateKind::Scalar),
-    )?;
-    write_mask_png(&dir.join("mask.png"), w, h, |i| rec.measured(i))?;
-    write_mask_png(&dir.join("filled.png"), w, h, |i| {
-        rec.filled.get(i).copied().unwrap_or(false)
-    })?;
-    save_rgb(
-        &dir.join("quality.png"),
-        &colour_map(&rec.decoded.modulation, IntermediateKind::Scalar),
-    )?;
     let texture_png =
         export::texture_png(&rec.decoded.texture).map_err(|e| OutputError::Encode {
             path: dir.join("texture.png"),
             message: e.to_string(),
         })?;
-    write_file(dir, "texture.png", |out| out.write_all(&texture_png))?;
-
     let intermediates = dir.join("intermediates");
     fs::create_dir(&intermediates).map_err(write_err(&intermediates))?;
+    let mesh = &rec.mesh;
+    let texture_png = &texture_png;
+    let report = report_json(rec, context.timings);
+    // Every file is independent of the others (the folder is committed only when all are
+    // written): they are encoded and written in parallel, and the first failure in this
+    // order is the one reported.
+    type Job<'a> = Box<dyn FnOnce() -> Result<(), OutputError> + Send + 'a>;
+    let mut jobs: Vec<Job<'_>> = vec![
+        Box::new(|| write_f32_tiff(&dir.join("depth.tiff"), &rec.depth_mm)),
+        Box::new(|| {
+            save_rgb(
+                &dir.join("depth.png"),
+                &colour_map(&rec.depth_mm, IntermediateKind::Scalar),
+            )
+        }),
+        Box::new(|| write_mask_png(&dir.join("mask.png"), w, h, |i| rec.measured(i))),
+        Box::new(|| {
+            write_mask_png(&dir.join("filled.png"), w, h, |i| {
+                rec.filled.get(i).copied().unwrap_or(false)
+            })
+        }),
+        Box::new(|| {
+            save_rgb(
+                &dir.join("quality.png"),
+                &colour_map(&rec.decoded.modulation, IntermediateKind::Scalar),
+            )
+        }),
+        Box::new(|| write_file(dir, "texture.png", |out| out.write_all(texture_png))),
+        Box::new(|| {
+            write_file(dir, "points.ply", |out| {
+                export::ply::write_ply(mesh, PlyContent::Points, out)
+            })
+        }),
+        Box::new(|| {
+            write_file(dir, "mesh.ply", |out| {
+                export::ply::write_ply(mesh, PlyContent::Mesh, out)
+            })
+        }),
+        Box::new(|| {
+            write_file(dir, "mesh.obj", |out| {
+                export::obj::write_obj(mesh, "mesh.mtl", out)
+            })
+        }),
+        Box::new(|| {
+            write_file(dir, "mesh.mtl", |out| {
+                export::obj::write_mtl("texture.png", out)
+            })
+        }),
+        Box::new(|| write_file(dir, "mesh.wrl", |out| export::vrml::write_vrml(mesh, out))),
+        Box::new(|| {
+            write_file(dir, "mesh.glb", |out| {
+                export::gltf::write_glb(mesh, texture_png, out)
+            })
+        }),
+        Box::new(|| {
+            write_file(dir, "pattern.json", |out| {
+                out.write_all(context.pattern.to_json().as_bytes())
+            })
+        }),
+        Box::new(|| {
+            write_file(dir, "calibration.json", |out| {
+                out.write_all(context.calibration_json.as_bytes())
+            })
+        }),
+        Box::new(|| {
+            write_file(dir, "report.json", |out| {
+                serde_json::to_writer_pretty(&mut *out, &report).map_err(io::Error::other)?;
+                out.write_all(b"\n")
+            })
+        }),
+    ];
     for im in &rec.decoded.intermediates {
         let safe: String = im
             .name
@@ -619,42 +676,13 @@ pub fn write_reconstruction(
                 }
             })
             .collect();
-        save_rgb(
-            &intermediates.join(format!("{safe}.png")),
-            &colour_map(&im.image, im.kind),
-        )?;
+        let path = intermediates.join(format!("{safe}.png"));
+        jobs.push(Box::new(move || {
+            save_rgb(&path, &colour_map(&im.image, im.kind))
+        }));
     }
-
-    let mesh = &rec.mesh;
-    write_file(dir, "points.ply", |out| {
-        export::ply::write_ply(mesh, PlyContent::Points, out)
-    })?;
-    write_file(dir, "mesh.ply", |out| {
-        export::ply::write_ply(mesh, PlyContent::Mesh, out)
-    })?;
-    write_file(dir, "mesh.obj", |out| {
-        export::obj::write_obj(mesh, "mesh.mtl", out)
-    })?;
-    write_file(dir, "mesh.mtl", |out| {
-        export::obj::write_mtl("texture.png", out)
-    })?;
-    write_file(dir, "mesh.wrl", |out| export::vrml::write_vrml(mesh, out))?;
-    write_file(dir, "mesh.glb", |out| {
-        export::gltf::write_glb(mesh, &texture_png, out)
-    })?;
-
-    write_file(dir, "pattern.json", |out| {
-        out.write_all(context.pattern.to_json().as_bytes())
-    })?;
-    write_file(dir, "calibration.json", |out| {
-        out.write_all(context.calibration_json.as_bytes())
-    })?;
-    let report = report_json(rec, context.timings);
-    write_file(dir, "report.json", |out| {
-        serde_json::to_writer_pretty(&mut *out, &report).map_err(io::Error::other)?;
-        out.write_all(b"\n")
-    })?;
-    Ok(())
+    let results: Vec<Result<(), OutputError>> = jobs.into_par_iter().map(|job| job()).collect();
+    results.into_iter().collect()
 }
 
 #[cfg(test)]

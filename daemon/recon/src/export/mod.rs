@@ -50,11 +50,11 @@ pub(crate) fn unit_to_byte(v: f32) -> u8 {
 }
 
 /// Appends `value` with exactly `decimals` fractional digits (fixed point, no exponent) to
-/// `out`. Text exporters write millions of numbers; integer formatting of the scaled value is
-/// several times faster than `format!("{:.3}")`. Non-finite values are written as 0.
+/// `out`. Text exporters write millions of numbers; integer formatting of the scaled value
+/// (`itoa`) is several times faster than `format!("{:.3}")` or `write!`. Non-finite values are
+/// written as 0.
 pub(crate) fn push_fixed(out: &mut Vec<u8>, value: f32, decimals: u32) {
-    use std::io::Write as _;
-    let scale = 10i64.pow(decimals);
+    let scale = 10u64.pow(decimals);
     let scaled = if value.is_finite() {
         (f64::from(value) * scale as f64).round() as i64
     } else {
@@ -64,17 +64,24 @@ pub(crate) fn push_fixed(out: &mut Vec<u8>, value: f32, decimals: u32) {
         out.push(b'-');
     }
     let magnitude = scaled.unsigned_abs();
-    let scale = scale as u64;
-    // Writing into a Vec cannot fail.
-    let _ = write!(out, "{}", magnitude / scale);
+    push_u64(out, magnitude / scale);
     if decimals > 0 {
-        let _ = write!(
-            out,
-            ".{:0width$}",
-            magnitude % scale,
-            width = decimals as usize
-        );
+        out.push(b'.');
+        let mut digits = itoa::Buffer::new();
+        let fraction = digits.format(magnitude % scale).as_bytes();
+        // Zero-padded to `decimals` digits.
+        out.extend(std::iter::repeat_n(
+            b'0',
+            decimals as usize - fraction.len(),
+        ));
+        out.extend_from_slice(fraction);
     }
+}
+
+/// Appends the decimal digits of `value` to `out`.
+#[inline]
+pub(crate) fn push_u64(out: &mut Vec<u8>, value: u64) {
+    out.extend_from_slice(itoa::Buffer::new().format(value).as_bytes());
 }
 
 #[cfg(test)]
@@ -83,8 +90,11 @@ mod tests {
 
     #[test]
     fn fixed_point_formatting() {
-        let cases: [(f32, u32, &str); 7] = [
+        let cases: [(f32, u32, &str); 10] = [
             (1.5, 3, "1.500"),
+            (7.001, 3, "7.001"),
+            (-2.0625, 4, "-2.0625"),
+            (1234567.0, 1, "1234567.0"),
             (-0.25, 2, "-0.25"),
             (-0.0004, 3, "0.000"),
             (612.3456, 3, "612.346"),

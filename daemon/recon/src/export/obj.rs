@@ -4,7 +4,7 @@
 //! from the camera), and a material whose `map_Kd` is the texture PNG.
 
 use crate::Mesh;
-use crate::export::push_fixed;
+use crate::export::{push_fixed, push_u64};
 use std::io::{self, Write};
 
 /// Writes `mesh` as OBJ text referring to material library `mtl_file_name` (material
@@ -54,8 +54,19 @@ pub fn write_obj(mesh: &Mesh, mtl_file_name: &str, out: impl Write) -> io::Resul
     }
     writeln!(out, "usemtl texture")?;
     for t in &mesh.triangles {
-        let [a, b, c] = t.map(|v| u64::from(v) + 1);
-        writeln!(out, "f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}")?;
+        line.clear();
+        line.push(b'f');
+        for v in t.map(|v| u64::from(v) + 1) {
+            line.push(b' ');
+            for k in 0..3 {
+                if k > 0 {
+                    line.push(b'/');
+                }
+                push_u64(&mut line, v);
+            }
+        }
+        line.push(b'\n');
+        out.write_all(&line)?;
     }
     out.flush()
 }

@@ -3,7 +3,7 @@
 //! z forward); faces counter-clockwise seen from the camera (`ccw TRUE`).
 
 use crate::Mesh;
-use crate::export::push_fixed;
+use crate::export::{push_fixed, push_u64};
 use std::io::{self, Write};
 
 /// Writes `mesh` as a VRML 2.0 world.
@@ -59,7 +59,15 @@ pub fn write_vrml(mesh: &Mesh, out: impl Write) -> io::Result<()> {
     )?;
     writeln!(out, "    coordIndex [")?;
     for t in &mesh.triangles {
-        writeln!(out, "      {}, {}, {}, -1,", t[0], t[1], t[2])?;
+        line.clear();
+        line.extend_from_slice(b"     ");
+        for &v in t {
+            line.push(b' ');
+            push_u64(&mut line, u64::from(v));
+            line.push(b',');
+        }
+        line.extend_from_slice(b" -1,\n");
+        out.write_all(&line)?;
     }
     writeln!(out, "    ]")?;
     writeln!(out, "  }}")?;
