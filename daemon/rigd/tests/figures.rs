@@ -192,6 +192,21 @@ impl Daemon {
     fn cpu_seconds(&self) -> f64 {
         process_cpu_seconds(self.child.id())
     }
+
+    /// The daemon's resident set now and at its peak (`VmRSS`, `VmHWM`), as printed text.
+    fn memory(&self) -> String {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id()))
+            .unwrap_or_default();
+        let field = |name: &str| {
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix(name))
+                .and_then(|v| v.trim().strip_suffix("kB"))
+                .and_then(|v| v.trim().parse::<f64>().ok())
+                .map_or_else(|| "?".to_owned(), |kb| format!("{:.0} MiB", kb / 1024.0))
+        };
+        format!("resident {} (peak {})", field("VmRSS:"), field("VmHWM:"))
+    }
 }
 
 impl Drop for Daemon {
@@ -447,6 +462,7 @@ fn trigger_to_stored_stages() {
         "trigger -> stored, 1280x1024 face"
     };
     print_series(title, &figures, cpu, wall);
+    println!("  daemon memory after the captures: {}", daemon.memory());
 }
 
 /// `rigd serve --preview` with two event-stream clients reading as fast as they can and a
