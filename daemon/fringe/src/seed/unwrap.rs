@@ -147,53 +147,83 @@ pub fn unwrap_from_seeds(
 ) -> Unwrapped {
     let (w, h) = (wrapped.width, wrapped.height);
     let trav = traversable(valid, cut);
-    // The flood visits pixels in quality order, far from row order: everything it reads or
-    // writes of a pixel is packed into one cell (one cache line per neighbour tested). The
-    // cells form the image with a one-cell border that is not traversable, so a pixel's four
-    // neighbours are `i ∓ 1` and `i ∓ pw` without a division or a bounds test per pixel
-    // (the border cells are skipped exactly as the missing neighbours were).
-    let scale = quality.map(|q| level_scale(q, &trav));
-    let (pw, ph) = (w + 2, h + 2);
+    let mut phase = Plane {
+        width: w,
+        height: h,
+        data: super::filter::filled_vec(w * h, f32::NAN),
+    };
+    let mut count = 0usize;
+    // Only traversable pixels are entered, so the flood never leaves their bounding box: it
+    // runs on the box alone (the same pixels reached from the same seeds in the same order).
+    if let Some(b) = super::filter::bounding_box(w, h, |i| trav[i]) {
+        count += flood_in_box(wrapped, &trav, seeds, quality, b, &mut phase);
+    }
+    let wu = w as u32;
+    count += unwrap_cut_pixels(wrapped, valid, cut, quality, &mut phase);
+    let seed = seeds
+        .first()
+        .map_or((0, 0), |&(i, _)| (i % wu.max(1), i / wu.max(1)));
+    Unwrapped { phase, seed, count }
+}
+
+/// The flood of [`unwrap_from_seeds`] over the box `b` of a `w`-column image (every
+/// traversable pixel is inside it), writing the reached pixels' phase into `phase`; returns
+/// how many it reached.
+///
+/// The flood visits pixels in quality order, far from row order: everything it reads or
+/// writes of a pixel is packed into one cell (one cache line per neighbour tested). The cells
+/// form the box with a one-cell border that is not traversable, so a pixel's four neighbours
+/// are `i ∓ 1` and `i ∓ pw` without a division or a bounds test per pixel (the border cells
+/// are skipped exactly as the missing neighbours were).
+fn flood_in_box(
+    wrapped: &Plane,
+    trav: &[bool],
+    seeds: &[(u32, f32)],
+    quality: Option<&Plane>,
+    b: super::filter::Rect,
+    phase: &mut Plane,
+) -> usize {
+    let w = wrapped.width;
+    let scale = quality.map(|q| level_scale(q, trav));
+    let (pw, ph) = (b.width + 2, b.height + 2);
     let border = FloodCell {
         wrapped: f32::NAN,
         phase: f32::NAN,
         level: NOT_TRAVERSABLE,
     };
     let mut cells: Vec<FloodCell> = super::filter::filled_vec(pw * ph, border);
-    if w > 0 {
-        cells[pw..(h + 1) * pw]
-            .par_chunks_mut(pw)
-            .enumerate()
-            .for_each(|(y, row)| {
-                for (c, i) in row[1..=w].iter_mut().zip(y * w..) {
-                    let level = match (quality, scale) {
-                        (Some(q), Some(scale)) => quality_level(q.data[i], scale),
-                        _ => 0,
-                    };
-                    *c = FloodCell {
-                        wrapped: wrapped.data[i],
-                        phase: f32::NAN,
-                        level: if trav[i] { level } else { NOT_TRAVERSABLE },
-                    };
-                }
-            });
-    }
-    // Image index → cell index.
-    let cell_of = |i: usize| (i / w + 1) * pw + i % w + 1;
+    cells[pw..(b.height + 1) * pw]
+        .par_chunks_mut(pw)
+        .enumerate()
+        .for_each(|(k, row)| {
+            let start = (b.y0 + k) * w + b.x0;
+            for (c, i) in row[1..=b.width].iter_mut().zip(start..) {
+                let level = match (quality, scale) {
+                    (Some(q), Some(scale)) => quality_level(q.data[i], scale),
+                    _ => 0,
+                };
+                *c = FloodCell {
+                    wrapped: wrapped.data[i],
+                    phase: f32::NAN,
+                    level: if trav[i] { level } else { NOT_TRAVERSABLE },
+                };
+            }
+        });
     let mut count = 0usize;
     let mut frontier = match scale {
         Some(_) => Frontier::Buckets {
             buckets: vec![Vec::new(); LEVELS],
             top: 0,
         },
-        None => Frontier::Fifo(VecDeque::with_capacity(trav.len() / 4)),
+        None => Frontier::Fifo(VecDeque::with_capacity(b.width * b.height / 4)),
     };
     for &(i, p) in seeds {
-        let iu = i as usize;
-        if iu >= w * h {
+        let (x, y) = (i as usize % w.max(1), i as usize / w.max(1));
+        // A seed outside the box is not traversable.
+        if !(b.x0..b.x0 + b.width).contains(&x) || !(b.y0..b.y0 + b.height).contains(&y) {
             continue;
         }
-        let k = cell_of(iu);
+        let k = (y - b.y0 + 1) * pw + x - b.x0 + 1;
         let c = &mut cells[k];
         if c.level != NOT_TRAVERSABLE && !c.phase.is_finite() && p.is_finite() {
             c.phase = p;
@@ -214,28 +244,15 @@ pub fn unwrap_from_seeds(
             }
         }
     }
-    let mut phase = Plane {
-        width: w,
-        height: h,
-        data: vec![f32::NAN; w * h],
-    };
-    if w > 0 {
-        phase
-            .data
-            .par_chunks_mut(w)
-            .zip(cells[pw..(h + 1) * pw].par_chunks(pw))
-            .for_each(|(out, row)| {
-                for (o, c) in out.iter_mut().zip(&row[1..=w]) {
-                    *o = c.phase;
-                }
-            });
-    }
-    let wu = w as u32;
-    count += unwrap_cut_pixels(wrapped, valid, cut, quality, &mut phase);
-    let seed = seeds
-        .first()
-        .map_or((0, 0), |&(i, _)| (i % wu.max(1), i / wu.max(1)));
-    Unwrapped { phase, seed, count }
+    phase.data[b.y0 * w..(b.y0 + b.height) * w]
+        .par_chunks_mut(w)
+        .zip(cells[pw..(b.height + 1) * pw].par_chunks(pw))
+        .for_each(|(out, row)| {
+            for (o, c) in out[b.x0..b.x0 + b.width].iter_mut().zip(&row[1..=b.width]) {
+                *o = c.phase;
+            }
+        });
+    count
 }
 
 /// One pixel as the flood sees it: its wrapped phase, its unwrapped phase (NaN until
@@ -362,6 +379,36 @@ mod tests {
             }
         }
         worst
+    }
+
+    #[test]
+    fn seeds_unwrap_an_island_away_from_the_origin_and_nothing_else() {
+        // Traversable only inside columns 10..25 and rows 5..20 of a 40 × 30 image (the
+        // flood's box), with a cut across part of the island; one seed outside the island
+        // (ignored), one inside with a known absolute phase.
+        let (w, h) = (40, 30);
+        let truth = |i: usize| 0.5 * (i % w) as f32 - 0.2 * (i / w) as f32 + 30.0;
+        let mut p = Plane::filled(w, h, 0.0);
+        for (i, d) in p.data.iter_mut().enumerate() {
+            *d = wrap(truth(i));
+        }
+        let inside = |i: usize| (10..25).contains(&(i % w)) && (5..20).contains(&(i / w));
+        let valid: Vec<bool> = (0..w * h).map(inside).collect();
+        let cut: Vec<bool> = (0..w * h).map(|i| i / w == 12 && i % w < 20).collect();
+        let seed = 8 * w + 14;
+        let seeds = [((2 * w + 2) as u32, 5.0), (seed as u32, truth(seed))];
+        for quality in [None, Some(Plane::filled(w, h, 1.0))] {
+            let u = unwrap_from_seeds(&p, &valid, &cut, &seeds, quality.as_ref());
+            assert_eq!(u.count, valid.iter().filter(|&&v| v).count());
+            for i in 0..w * h {
+                if inside(i) {
+                    // 1e-4 rad: f32 rounding of Φ_nb + wrap(φ − Φ_nb) near 30 rad.
+                    assert!((u.phase.data[i] - truth(i)).abs() < 1e-4, "pixel {i}");
+                } else {
+                    assert!(u.phase.data[i].is_nan(), "pixel {i} outside the island");
+                }
+            }
+        }
     }
 
     #[test]
