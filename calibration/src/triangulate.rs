@@ -413,24 +413,20 @@ impl Triangulator {
     /// 3-D points (camera frame, mm) for a depth map, row-major; NaN where no depth. Entries past
     /// the camera's pixel count (a too-long input) are NaN.
     pub fn points(&self, depth_mm: &[f32]) -> Vec<[f32; 3]> {
-        let mut out = vec![[f32::NAN; 3]; depth_mm.len()];
-        let row_len = self.width as usize;
-        out.par_chunks_mut(row_len)
-            .zip(depth_mm.par_chunks(row_len))
-            .enumerate()
-            .for_each(|(y, (out_row, depth_row))| {
-                let start = y * row_len;
-                let Some(rays) = self.rays.get(start..start + depth_row.len()) else {
-                    return;
-                };
-                for ((p, &z_mm), &[a, b]) in out_row.iter_mut().zip(depth_row).zip(rays) {
-                    if z_mm.is_finite() && a.is_finite() && b.is_finite() {
-                        let z = f64::from(z_mm);
-                        *p = [(a * z) as f32, (b * z) as f32, z_mm];
-                    }
+        // Each point written once, in parallel (no NaN prefill of the 12-byte grid first).
+        let rays = &self.rays;
+        (0..depth_mm.len())
+            .into_par_iter()
+            .with_min_len(4096)
+            .map(|i| match rays.get(i) {
+                Some(&[a, b]) if depth_mm[i].is_finite() && a.is_finite() && b.is_finite() => {
+                    let z_mm = depth_mm[i];
+                    let z = f64::from(z_mm);
+                    [(a * z) as f32, (b * z) as f32, z_mm]
                 }
-            });
-        out
+                _ => [f32::NAN; 3],
+            })
+            .collect()
     }
 
     fn depth_map(

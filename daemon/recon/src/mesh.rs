@@ -217,7 +217,9 @@ fn build_mesh_with(
         triangles: Vec::new(),
         image_size: [width, height],
     };
-    let mut vertex_of = vec![u32::MAX; n];
+    // Every entry is written by the row pass below (u32::MAX = no vertex), in parallel: the
+    // zeroed allocation is not filled serially first.
+    let mut vertex_of = vec![0u32; n];
     {
         let rows = VertexRows {
             positions: split_rows(&mut mesh.positions_mm, &row_first),
@@ -239,6 +241,7 @@ fn build_mesh_with(
                     let i = start + x;
                     let p = &points_mm[i];
                     if !is_point(p) {
+                        *vertex = u32::MAX;
                         continue;
                     }
                     // Fewer than u32::MAX pixels (checked above): the index fits.
