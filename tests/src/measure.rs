@@ -54,20 +54,16 @@ fn cpu_seconds_from(path: &str) -> f64 {
 /// a `VmHWM` (no /proc, or it exited before the first read): a memory test must not pass on
 /// a figure it did not measure.
 pub fn wait_with_peak_rss(mut child: std::process::Child) -> (std::process::ExitStatus, u64) {
-    let path = format!("/proc/{}/status", child.id());
     let mut peak: Option<u64> = None;
     loop {
         // A zombie's status has no VmHWM (its memory is gone): the last read stands.
-        if let Some(kb) = std::fs::read_to_string(&path)
-            .ok()
-            .as_deref()
-            .and_then(vm_hwm_kib)
-        {
+        if let Some(kb) = status_kib(child.id(), "VmHWM") {
             peak = Some(peak.map_or(kb, |p| p.max(kb)));
         }
         match child.try_wait() {
             Ok(Some(status)) => {
-                let kb = peak.unwrap_or_else(|| panic!("{path}: never showed a VmHWM"));
+                let kb = peak
+                    .unwrap_or_else(|| panic!("/proc/{}/status: never showed a VmHWM", child.id()));
                 return (status, kb * 1024);
             }
             Ok(None) => std::thread::sleep(std::time::Duration::from_millis(2)),
@@ -76,11 +72,18 @@ pub fn wait_with_peak_rss(mut child: std::process::Child) -> (std::process::Exit
     }
 }
 
-/// The `VmHWM:  N kB` line of a `/proc/PID/status` text, in KiB.
-fn vm_hwm_kib(status: &str) -> Option<u64> {
+/// A memory field (`"VmRSS"`, `"VmHWM"`, …) of process `pid` from `/proc/PID/status`, KiB;
+/// `None` when the process is gone or has no such field (a zombie has none).
+pub fn status_kib(pid: u32, field: &str) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    field_kib(&status, field)
+}
+
+/// The `FIELD:  N kB` line of a `/proc/PID/status` text, in KiB.
+fn field_kib(status: &str, field: &str) -> Option<u64> {
     status
         .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
         .and_then(|v| v.trim().strip_suffix("kB"))
         .and_then(|v| v.trim().parse().ok())
 }
@@ -102,8 +105,13 @@ mod tests {
     #[test]
     fn vm_hwm_is_read_from_a_status_text_and_missing_in_a_zombies() {
         let status = "Name:\trigd\nVmPeak:\t  400000 kB\nVmHWM:\t  283648 kB\nVmRSS:\t 1 kB\n";
-        assert_eq!(vm_hwm_kib(status), Some(283_648));
-        assert_eq!(vm_hwm_kib("Name:\trigd\nState:\tZ (zombie)\n"), None);
+        assert_eq!(field_kib(status, "VmHWM"), Some(283_648));
+        assert_eq!(field_kib(status, "VmRSS"), Some(1));
+        assert_eq!(field_kib(status, "VmHW"), None);
+        assert_eq!(
+            field_kib("Name:\trigd\nState:\tZ (zombie)\n", "VmHWM"),
+            None
+        );
     }
 
     #[test]

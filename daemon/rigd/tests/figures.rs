@@ -12,7 +12,7 @@
 //! Run on a release build (they spawn the binary cargo built for the test profile):
 //! `cargo test --release -p rigd --test figures -- --ignored --nocapture --test-threads 1`.
 //! `RIGD_FIGURES_CAPTURES` (default 7) sets the capture count, `RIGD_LOAD_SECONDS` (default 30)
-//! the load duration, `RIGD_FIGURES_PATTERN=seed` the seed pattern
+//! the load duration, `RIGD_FIGURES_PATTERN=seed` (or `phase-shift`, the default) the seed pattern
 //! (`examples/seed-1280x1024.pattern.json`) instead of the default phase-shift one for
 //! `trigger_to_stored_stages`. Every figure comes with the daemon's CPU time and the load
 //! average.
@@ -22,7 +22,7 @@ mod harness;
 
 use harness::{FAST_BOOTH, SseEvent, follow_events, follow_events_at_pace, free_port};
 
-use rig_tests::measure::{load_average, median, percentile, process_cpu_seconds};
+use rig_tests::measure::{load_average, median, percentile, process_cpu_seconds, status_kib};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
@@ -194,18 +194,18 @@ impl Daemon {
     }
 
     /// The daemon's resident set now and at its peak (`VmRSS`, `VmHWM`), as printed text.
+    /// Panics when `/proc` does not have them: a measuring run must not print a made-up figure.
     fn memory(&self) -> String {
-        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id()))
-            .unwrap_or_default();
-        let field = |name: &str| {
-            status
-                .lines()
-                .find_map(|l| l.strip_prefix(name))
-                .and_then(|v| v.trim().strip_suffix("kB"))
-                .and_then(|v| v.trim().parse::<f64>().ok())
-                .map_or_else(|| "?".to_owned(), |kb| format!("{:.0} MiB", kb / 1024.0))
+        let mib = |field: &str| {
+            let kb = status_kib(self.child.id(), field)
+                .unwrap_or_else(|| panic!("/proc/{}/status: no {field}", self.child.id()));
+            kb as f64 / 1024.0
         };
-        format!("resident {} (peak {})", field("VmRSS:"), field("VmHWM:"))
+        format!(
+            "resident {:.0} MiB (peak {:.0} MiB)",
+            mib("VmRSS"),
+            mib("VmHWM")
+        )
     }
 }
 
@@ -443,7 +443,11 @@ fn print_series(label: &str, figures: &[CaptureFigures], cpu_s: f64, wall_s: f64
 fn trigger_to_stored_stages() {
     let n = env_number("RIGD_FIGURES_CAPTURES", 7) as usize;
     let dir = tempfile::tempdir().unwrap();
-    let seed = std::env::var("RIGD_FIGURES_PATTERN").is_ok_and(|p| p == "seed");
+    let seed = match std::env::var("RIGD_FIGURES_PATTERN").as_deref() {
+        Err(_) | Ok("phase-shift") => false,
+        Ok("seed") => true,
+        Ok(other) => panic!("RIGD_FIGURES_PATTERN={other}: expected seed or phase-shift"),
+    };
     let config = if seed {
         let pattern = Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../examples/seed-1280x1024.pattern.json");
