@@ -241,6 +241,75 @@ fn raw_gamma_face_decodes_without_a_wrong_band_cycle() {
     check_face_median_and_gross("face, σ 2 DN, camera γ 2.2", &raw_gamma, 0.006);
 }
 
+/// The Gabor pass runs only near the lit blocks of ΔI (`difference::lit_spans`). On every
+/// booth scene and noise level of the table, and with the white texture slide, it must keep
+/// every pixel the whole-image pass finds fringe signal in (modulation ≥ 0.02): the same
+/// signal mask, and the same modulation there to 1e-5 of full scale. Measured: the Gabor
+/// estimates 48 % of the image on the face and 30 % on the sphere at σ 0, 2 and 5 DN (the
+/// plane fills the view: 100 %); no signal pixel is lost on any scene.
+#[test]
+fn gabor_near_lit_blocks_keeps_every_signal_pixel_of_the_booth_scenes() {
+    use rig_fringe::seed::{difference, filter, frequency, gabor};
+    let s = Booth::default_booth();
+    let t = SeedTuning::default();
+    let min_mod = DecodeOptions::default().min_modulation;
+    let face = Scene::default_face().expect("embedded face mesh");
+    let scenes = [
+        ("face", face),
+        ("plane", Scene::default_plane()),
+        ("sphere", Scene::default_sphere()),
+    ];
+    for (name, scene) in &scenes {
+        let traced = s.trace(scene);
+        let textures: &[TextureSlide] = if *name == "face" {
+            &[TextureSlide::Black, TextureSlide::White]
+        } else {
+            &[TextureSlide::Black]
+        };
+        for &texture in textures {
+            for noise_dn in [0.0, 2.0, 5.0] {
+                let camera = CameraSettings {
+                    noise_dn,
+                    ..s.rig.camera
+                };
+                let p = pattern(texture, MarkerMode::Added);
+                let frames = capture(&s.rig, &traced, &p, &camera).expect("capture");
+                let texture_plane = filter::Plane::from_gray(&frames[0]);
+                let diff = difference::difference_of_samples(&texture_plane, frames[1].as_raw());
+                let period = frequency::fringe_period_from_row_spectrum(&diff).expect("period");
+                let env = filter::LowPass::gaussian(t.sigma_x_periods * period, t.sigma_y_px);
+                let whole = gabor::gabor_wrapped_phase(&diff, period, env);
+                let lit = difference::lit_spans(&diff, min_mod);
+                let near = gabor::gabor_wrapped_phase_near(&diff, period, env, &lit);
+                let label = format!("{name}, {texture:?} texture, σ {noise_dn} DN");
+                let (mut signal, mut estimated) = (0, 0);
+                for (i, (&mw, &mn)) in whole
+                    .modulation
+                    .data
+                    .iter()
+                    .zip(&near.modulation.data)
+                    .enumerate()
+                {
+                    estimated += usize::from(mn.is_finite());
+                    if mw.is_nan() || mw < min_mod {
+                        continue;
+                    }
+                    signal += 1;
+                    assert!(
+                        (mn - mw).abs() <= 1e-5,
+                        "{label}: pixel {i} has modulation {mw} in the whole image, {mn} near the lit blocks"
+                    );
+                }
+                println!(
+                    "{label}: {signal} signal pixels kept, {:.1} % of the image estimated",
+                    100.0 * estimated as f64 / diff.data.len() as f64
+                );
+                assert!(signal > 50_000, "{label}: only {signal} signal pixels");
+            }
+        }
+    }
+}
+
 /// Decodes `scene` on the default booth under `condition`, prints its row and returns its
 /// figures.
 fn measure_scene(name: &str, scene: &Scene, condition: &Condition) -> Figures {

@@ -252,11 +252,28 @@ fn bench(c: &mut Criterion) {
     let period = frequency::fringe_period_from_row_spectrum(&diff).unwrap_or(20.0);
     let envelope = LowPass::gaussian(tuning.sigma_x_periods * period, tuning.sigma_y_px);
     let fit_window = LowPass::gaussian(tuning.fit_sigma_x_periods * period, tuning.sigma_y_px);
-    g.bench_function("3a Gabor pass", |b| {
-        b.iter(|| gabor::gabor_wrapped_phase(black_box(&diff), period, envelope))
-    });
-    let gab = gabor::gabor_wrapped_phase(&diff, period, envelope);
-    let signal: Vec<bool> = gab.modulation.data.iter().map(|&m| m >= 0.02).collect();
+    let min_modulation = DecodeOptions::default().min_modulation;
+    g.bench_function(
+        "3a Gabor pass (near the lit blocks, as the decoder runs it)",
+        |b| {
+            b.iter(|| {
+                let lit = difference::lit_spans(black_box(&diff), min_modulation);
+                gabor::gabor_wrapped_phase_near(&diff, period, envelope, &lit)
+            })
+        },
+    );
+    let gab = gabor::gabor_wrapped_phase_near(
+        &diff,
+        period,
+        envelope,
+        &difference::lit_spans(&diff, min_modulation),
+    );
+    let signal: Vec<bool> = gab
+        .modulation
+        .data
+        .iter()
+        .map(|&m| m >= min_modulation)
+        .collect();
     let reference = difference::albedo_reference(
         &texture,
         &diff,

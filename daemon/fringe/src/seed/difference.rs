@@ -15,6 +15,62 @@ use super::filter::{LowPass, Plane};
 use crate::TextureSlide;
 use rayon::prelude::*;
 
+/// Blocks of [`lit_spans`]: columns × rows.
+pub const LIT_BLOCK: (usize, usize) = (32, 16);
+
+/// The fraction of the modulation threshold that a block's mean |ΔI| must reach to count as
+/// lit in [`lit_spans`].
+pub const LIT_MEAN_FRACTION: f32 = 0.125;
+
+/// Per row of the difference image, the columns the projector may light: from the first to
+/// the last [`LIT_BLOCK`] of the row's block row whose mean ΔI, in magnitude, is at least
+/// [`LIT_MEAN_FRACTION`] of `min_modulation` (empty for a block row with none).
+///
+/// Why the mean: the projected light is never negative, so wherever a fringe of amplitude `b`
+/// is seen, ΔI's local mean is at least `b` in magnitude (the black texture slide: ΔI ≥ 0;
+/// the white one: ΔI ≤ 0), whatever the fringe's phase, and a fringe below the modulation
+/// threshold is not decoded. A block straddling a silhouette keeps at least its lit part's
+/// share of that mean, hence the margin of [`LIT_MEAN_FRACTION`]; a block of background sees
+/// only the difference of two noise samples, whose mean over the block's 512 pixels is far
+/// below the fraction (measured on the booth's scenes at σ 0–5 DN, 8-bit: no background block
+/// lit; one that were would cost time, never pixels). Ambient light that changes between the
+/// two frames lights every block, and the Gabor then runs over the whole image.
+pub fn lit_spans(diff: &Plane, min_modulation: f32) -> Vec<std::ops::Range<usize>> {
+    let (w, h) = (diff.width, diff.height);
+    let (bw, bh) = LIT_BLOCK;
+    let threshold = LIT_MEAN_FRACTION * min_modulation.max(0.0);
+    if w == 0 {
+        return vec![0..0; h];
+    }
+    let block_cols = w.div_ceil(bw);
+    diff.data
+        .par_chunks(bh * w)
+        .flat_map_iter(|band| {
+            let rows = band.len() / w;
+            let mut sums = vec![(0.0f32, 0u32); block_cols];
+            for row in band.chunks_exact(w) {
+                for (sum, part) in sums.iter_mut().zip(row.chunks(bw)) {
+                    for &v in part {
+                        if v.is_finite() {
+                            sum.0 += v;
+                            sum.1 += 1;
+                        }
+                    }
+                }
+            }
+            let lit =
+                |(sum, count): &(f32, u32)| *count > 0 && sum.abs() >= threshold * *count as f32;
+            let first = sums.iter().position(lit);
+            let last = sums.iter().rposition(lit);
+            let span = match (first, last) {
+                (Some(a), Some(b)) => a * bw..((b + 1) * bw).min(w),
+                _ => 0..0,
+            };
+            std::iter::repeat_n(span, rows)
+        })
+        .collect()
+}
+
 /// `structure − texture`, NaN where either is NaN.
 pub fn difference_image(texture: &Plane, structure: &Plane) -> Plane {
     difference_of_samples(texture, &structure.data)
@@ -170,6 +226,50 @@ mod tests {
         let d = difference_image(&t, &s);
         assert!((d.data[0] - 0.4).abs() < 1e-6);
         assert!(d.data[1].is_nan());
+    }
+
+    /// A lit rectangle (black texture slide: ΔI ≥ 0; white: ΔI ≤ 0) on a background of noise
+    /// at σ 2 DN (8-bit) gives each row the lit blocks' columns, the background rows none.
+    #[test]
+    fn lit_spans_cover_the_lit_blocks_and_leave_noise_out() {
+        let (w, h) = (320, 96);
+        let (bw, bh) = LIT_BLOCK;
+        // Columns 70..150, rows 20..60 lit with a fringe of mean 0.01 (a quarter of the
+        // smallest decodable amplitude's block mean, 0.02, spread over a partial block).
+        let noise = |x: usize, y: usize| {
+            // Up to ±4 DN, of opposite signs in each pair of columns 2k, 2k + 1, so every
+            // block's sum is zero (the blocks start on even columns).
+            let k = ((x / 2) * 7 + y * 13) % 5;
+            (k as f32 - 2.0) * (2.0 / 255.0) * if x.is_multiple_of(2) { 1.0 } else { -1.0 }
+        };
+        for sign in [1.0f32, -1.0] {
+            let data = (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w, i / w);
+                    let fringe = if (70..150).contains(&x) && (20..60).contains(&y) {
+                        sign * 0.01 * (1.0 + (x as f32 * 0.3).cos())
+                    } else {
+                        0.0
+                    };
+                    fringe + noise(x, y)
+                })
+                .collect();
+            let diff = Plane::from_vec(w, h, data).unwrap();
+            let spans = lit_spans(&diff, 0.02);
+            assert_eq!(spans.len(), h);
+            for (y, span) in spans.iter().enumerate() {
+                let block_row = y / bh;
+                if (20 / bh..=59 / bh).contains(&block_row) {
+                    assert_eq!(*span, (70 / bw) * bw..(149 / bw + 1) * bw, "row {y}");
+                } else {
+                    assert!(span.is_empty(), "row {y}: {span:?}");
+                }
+            }
+        }
+        // A width that is not a multiple of the block: the last block is clipped.
+        let diff = Plane::filled(50, 3, 0.5);
+        assert_eq!(lit_spans(&diff, 0.02), vec![0..50; 3]);
+        assert_eq!(lit_spans(&Plane::filled(0, 4, 0.0), 0.02), vec![0..0; 4]);
     }
 
     #[test]

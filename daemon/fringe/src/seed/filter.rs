@@ -166,6 +166,29 @@ pub fn row_extents(
         .collect()
 }
 
+/// Per row `y` of an image `width` columns wide, the columns of `spans[t]` for every row `t`
+/// within `reach_y` of `y`, each widened by `reach_x` on both sides, as one range from the
+/// first to the last (clipped to the row; empty when no such row has columns): where a
+/// separable filter of that reach, applied to samples confined to `spans`, can be non-zero.
+pub fn grown_spans(
+    spans: &[std::ops::Range<usize>],
+    reach_x: usize,
+    reach_y: usize,
+    width: usize,
+) -> Vec<std::ops::Range<usize>> {
+    let h = spans.len();
+    (0..h)
+        .map(|y| {
+            spans[y.saturating_sub(reach_y)..(y + reach_y + 1).min(h)]
+                .iter()
+                .filter(|s| !s.is_empty())
+                .map(|s| s.start.saturating_sub(reach_x)..(s.end + reach_x).min(width))
+                .reduce(|a, b| a.start.min(b.start)..a.end.max(b.end))
+                .unwrap_or(0..0)
+        })
+        .collect()
+}
+
 /// The bounding box of the pixels of a `width × height` image for which `inside(index)` holds,
 /// or `None` when there are none. Parallel over rows.
 pub fn bounding_box(
@@ -808,9 +831,20 @@ pub struct RowFirBuffers {
 impl RowFir {
     /// The filter of `kernel` (odd length, symmetric) for rows of `width` samples.
     pub fn new(kernel: &[f32], width: usize) -> Self {
+        Self::with_length(kernel, Self::length_for(kernel, width))
+    }
+
+    /// The transform length for rows of `width` samples: the power of two ≥ width + kernel
+    /// radius + 1.
+    fn length_for(kernel: &[f32], width: usize) -> usize {
+        (width + kernel.len() / 2 + 1).next_power_of_two()
+    }
+
+    /// The filter of `kernel` with transform length `n` (a power of two, for rows of up to
+    /// `n − radius − 1` samples).
+    fn with_length(kernel: &[f32], n: usize) -> Self {
         use rustfft::{FftPlanner, num_complex::Complex32};
         let r = kernel.len() / 2;
-        let n = (width + r + 1).next_power_of_two();
         let mut planner = FftPlanner::<f32>::new();
         let forward = planner.plan_fft_forward(n);
         let inverse = planner.plan_fft_inverse(n);
@@ -874,6 +908,43 @@ impl RowFir {
     }
 }
 
+/// [`RowFir`]s of one kernel for rows of every length up to a width, one per transform
+/// length, so a row confined to a span is transformed at the length the span needs instead
+/// of the whole row's.
+pub struct RowFirSet {
+    /// Ascending transform lengths, the last for rows of the whole width.
+    firs: Vec<RowFir>,
+    radius: usize,
+}
+
+impl RowFirSet {
+    /// The filters of `kernel` (odd length, symmetric) for rows of 1 to `width` samples.
+    pub fn new(kernel: &[f32], width: usize) -> Self {
+        let longest = RowFir::length_for(kernel, width);
+        let mut n = RowFir::length_for(kernel, 1);
+        let mut firs = Vec::new();
+        while n < longest {
+            firs.push(RowFir::with_length(kernel, n));
+            n *= 2;
+        }
+        firs.push(RowFir::with_length(kernel, longest));
+        Self {
+            firs,
+            radius: kernel.len() / 2,
+        }
+    }
+
+    /// The filter for rows of `len` samples: the shortest transform that holds them (the
+    /// longest one beyond the set's width).
+    pub fn for_len(&self, len: usize) -> &RowFir {
+        let needed = len + self.radius + 1;
+        let last = self.firs.len() - 1;
+        // `new` pushes at least one filter, so `last` is an index.
+        let k = self.firs.iter().position(|f| f.n >= needed).unwrap_or(last);
+        &self.firs[k]
+    }
+}
+
 /// Convolves every row of `K`-channel samples with a symmetric FIR `kernel` (zero outside the
 /// image), in place, through [`RowFir`]. Parallel over rows.
 pub fn fir_rows<const K: usize>(data: &mut [[f32; K]], width: usize, kernel: &[f32]) {
@@ -926,6 +997,45 @@ mod tests {
         );
         assert_eq!(b.map(|b| b.image_index(0, w)), Some(3 * w + 4));
         assert!(bounding_box(w, h, |_| false).is_none());
+    }
+
+    /// Each filter of a set transforms rows of its lengths as the direct sum does (to 1e-6
+    /// of the samples' scale), and a row gets the shortest transform that holds it.
+    #[test]
+    fn row_filter_set_fits_each_row_length() {
+        let kernel = gaussian_kernel(5.0);
+        let r = kernel.len() / 2;
+        let set = RowFirSet::new(&kernel, 700);
+        for len in [1, 2, 37, 100, 200, 511 - r, 512 - r, 700] {
+            let fir = set.for_len(len);
+            assert_eq!(fir.n, (len + r + 1).next_power_of_two().max(set.firs[0].n));
+            let row: Vec<[f32; 2]> = (0..len)
+                .map(|x| [(x as f32 * 0.7).sin(), 1.0 + (x % 5) as f32])
+                .collect();
+            let mut filtered = row.clone();
+            fir.apply(&mut filtered, 0..2, &mut RowFirBuffers::default());
+            for (a, b) in filtered.iter().zip(direct(&row, &kernel)) {
+                for c in 0..2 {
+                    assert!((a[c] - b[c]).abs() < 1e-5, "len {len}: {a:?} against {b:?}");
+                }
+            }
+        }
+        // Beyond the width: the longest transform.
+        assert_eq!(set.for_len(5000).n, set.firs.last().unwrap().n);
+    }
+
+    #[test]
+    fn grown_spans_take_the_union_of_the_rows_within_reach() {
+        let spans = vec![0..0, 10..20, 0..0, 0..0, 30..35, 0..0];
+        assert_eq!(
+            grown_spans(&spans, 3, 1, 34),
+            vec![7..23, 7..23, 7..23, 27..34, 27..34, 27..34]
+        );
+        assert_eq!(
+            grown_spans(&spans, 0, 3, 40),
+            vec![10..20, 10..35, 10..35, 10..35, 10..35, 30..35]
+        );
+        assert_eq!(grown_spans(&spans, 5, 0, 40)[0], 0..0);
     }
 
     #[test]

@@ -22,8 +22,8 @@
 //! evaluated in the loop: the carrier is a unit complex number updated by complex products.
 
 use super::filter::{
-    LowPass, Plane, RowFir, RowFirBuffers, box_cascade_kernel, box_cascade_row, fast_atan2,
-    gaussian_kernel, separable_filter, separable_filter_in_spans,
+    LowPass, Plane, RowFirBuffers, RowFirSet, box_cascade_kernel, box_cascade_row, fast_atan2,
+    gaussian_kernel, grown_spans, separable_filter_in_spans,
 };
 use rayon::prelude::*;
 use std::f64::consts::TAU;
@@ -71,46 +71,71 @@ fn column_carrier(width: usize, omega: f64) -> Vec<(f32, f32)> {
 }
 
 /// The Gabor pass: sine/cosine Gabor filters along x at the given camera period, with the
-/// envelope `envelope` (its σ_y > 0 averages a few rows as well).
-///
-/// Two fused passes ([`super::filter::separable_filter`]), each producing rows, filtering them
-/// along x, combining them along y with the envelope's box-cascade kernel and consuming the
-/// result in cache: the local mean (box cascade along x), then the demodulated signal with the
-/// Gabor envelope along x, a sampled Gaussian ([`RowFir`]: no side lobes, so no ripple at twice
-/// the fringe frequency). The support channel of a row without missing samples is the same for
-/// every row (the filtered ones), so only rows with NaN samples transform it.
+/// envelope `envelope` (its σ_y > 0 averages a few rows as well), over the whole image.
 pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) -> GaborPhase {
+    let whole = vec![0..signal.width; signal.height];
+    gabor_wrapped_phase_near(signal, period_px, envelope, &whole)
+}
+
+/// The Gabor pass near the fringes: `lit[y]` is the columns of row `y` outside which ΔI is
+/// taken to carry no fringe ([`super::difference::lit_spans`]). The estimates are made where
+/// a lit sample can reach them (the lit columns widened by the filters' whole reach) and are
+/// NaN elsewhere; inside, they are [`gabor_wrapped_phase`]'s up to rounding, the filters
+/// reading the same samples.
+///
+/// Two fused passes ([`super::filter::separable_filter_in_spans`]), each producing rows,
+/// filtering them along x, combining them along y with the envelope's box-cascade kernel and
+/// consuming the result in cache: the local mean (box cascade along x), then the demodulated
+/// signal with the Gabor envelope along x, a sampled Gaussian ([`super::filter::RowFir`]: no
+/// side lobes, so no ripple at twice the fringe frequency) at the transform length each row's
+/// span needs. The support channel of a span without missing samples is the whole row's
+/// (the filtered ones) at the columns estimated, so only spans with NaN samples transform it.
+pub fn gabor_wrapped_phase_near(
+    signal: &Plane,
+    period_px: f64,
+    envelope: LowPass,
+    lit: &[std::ops::Range<usize>],
+) -> GaborPhase {
     let (w, h) = (signal.width, signal.height);
     let omega = TAU / period_px;
     let carrier = column_carrier(w, omega);
     let kernel_y = box_cascade_kernel(envelope.y);
+    let kernel_x = gaussian_kernel(super::filter::cascade_sigma(envelope.x));
+    let firs = RowFirSet::new(&kernel_x, w);
+    // Reaches: the y kernel's, the Gabor's along x, the mean's box cascade along x.
+    let ry = kernel_y.len() / 2;
+    let (r_fir, r_mean) = (kernel_x.len() / 2, envelope.x.iter().map(|b| b / 2).sum());
+    // Estimated where lit samples reach through both passes; the Gabor's rows where its
+    // estimates need them; the mean's rows where the Gabor's rows need it.
+    let estimated = grown_spans(lit, r_fir + r_mean, 2 * ry, w);
+    let gabor_rows = grown_spans(&estimated, r_fir, ry, w);
+    let mean_rows = grown_spans(&gabor_rows, r_mean, ry, w);
     // Local mean first (normalised convolution over finite samples).
     let mut mean = super::filter::filled_vec(w * h, f32::NAN);
-    separable_filter(
+    separable_filter_in_spans(
         w,
         h,
         &kernel_y,
         &mut mean,
         w,
-        |y, row: &mut [[f32; 2]], scratch: &mut Vec<[f32; 2]>| {
-            for (r, &v) in row.iter_mut().zip(&signal.data[y * w..(y + 1) * w]) {
+        |y| mean_rows[y].clone(),
+        |y, x0, row: &mut [[f32; 2]], scratch: &mut Vec<[f32; 2]>| {
+            for (r, &v) in row.iter_mut().zip(&signal.data[y * w + x0..]) {
                 *r = if v.is_finite() { [1.0, v] } else { [0.0, 0.0] };
             }
             box_cascade_row(row, scratch, envelope.x);
         },
-        |_, filtered, out| {
-            for (o, f) in out.iter_mut().zip(filtered) {
+        |y, filtered, out| {
+            let cols = gabor_rows[y].clone();
+            for (o, f) in out[cols.clone()].iter_mut().zip(&filtered[cols]) {
                 *o = if f[0] > 0.0 { f[1] / f[0] } else { f32::NAN };
             }
         },
     );
-    // The Gabor envelope itself along x, the envelope's box cascade along y.
-    let fir = RowFir::new(
-        &gaussian_kernel(super::filter::cascade_sigma(envelope.x)),
-        w,
-    );
+    // The Gabor envelope's support over a whole row without missing samples.
     let mut full_support = vec![[1.0f32]; w];
-    fir.apply(&mut full_support, 0..1, &mut RowFirBuffers::default());
+    firs.for_len(w)
+        .apply(&mut full_support, 0..1, &mut RowFirBuffers::default());
     // The outputs go straight into the two planes, one row of each per image row.
     let mut phase = super::filter::filled_vec(w * h, f32::NAN);
     let mut modulation = super::filter::filled_vec(w * h, f32::NAN);
@@ -118,30 +143,35 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
         .chunks_mut(w.max(1))
         .zip(modulation.chunks_mut(w.max(1)))
         .collect();
-    separable_filter(
+    separable_filter_in_spans(
         w,
         h,
         &kernel_y,
         &mut out,
         1,
-        |y, row: &mut [[f32; 3]], buffers: &mut RowFirBuffers| {
-            let signal_row = &signal.data[y * w..(y + 1) * w];
-            let mean_row = &mean[y * w..(y + 1) * w];
+        |y| gabor_rows[y].clone(),
+        |y, x0, row: &mut [[f32; 3]], buffers: &mut RowFirBuffers| {
+            if row.is_empty() {
+                return;
+            }
+            let signal_row = &signal.data[y * w + x0..];
+            let mean_row = &mean[y * w + x0..];
             let mut complete = true;
             for (x, r) in row.iter_mut().enumerate() {
                 let (v, m) = (signal_row[x], mean_row[x]);
                 *r = if v.is_finite() && m.is_finite() {
                     let d = v - m;
-                    let (c, s) = carrier[x];
+                    let (c, s) = carrier[x0 + x];
                     [d * c, -d * s, 1.0]
                 } else {
                     complete = false;
                     [0.0; 3]
                 };
             }
+            let fir = firs.for_len(row.len());
             if complete {
                 fir.apply(row, 0..2, buffers);
-                for (r, f) in row.iter_mut().zip(&full_support) {
+                for (r, f) in row.iter_mut().zip(&full_support[x0..]) {
                     r[2] = f[0];
                 }
             } else {
@@ -149,24 +179,21 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
             }
         },
         |y, filtered, out| {
+            let cols = estimated[y].clone();
             let signal_row = &signal.data[y * w..(y + 1) * w];
             let (phase_row, modulation_row) = &mut out[0];
-            for (x, ((p, m), f)) in phase_row
-                .iter_mut()
-                .zip(modulation_row.iter_mut())
-                .zip(filtered)
-                .enumerate()
-            {
-                let support = f[2];
+            for x in cols {
+                let support = filtered[x][2];
                 if support < MIN_SUPPORT || !signal_row[x].is_finite() {
                     continue;
                 }
+                let f = filtered[x];
                 let (br, bi) = (f[0] / support, f[1] / support);
                 let (c, s) = carrier[x];
                 // arg(B · e^{iωx})
                 let (pr, pi) = (br * c - bi * s, br * s + bi * c);
-                *p = fast_atan2(pi, pr);
-                *m = 2.0 * (br * br + bi * bi).sqrt();
+                phase_row[x] = fast_atan2(pi, pr);
+                modulation_row[x] = 2.0 * (br * br + bi * bi).sqrt();
             }
         },
     );
@@ -595,6 +622,62 @@ mod tests {
             (m - 0.3).abs() < 0.01,
             "modulation {m}, expected 0.3 grey levels"
         );
+    }
+
+    /// Confined to lit spans, the Gabor reads the same samples: inside the estimated region
+    /// its phase and modulation are the whole image's up to rounding (10 µrad, 1e-5 of the
+    /// amplitude), outside it they are NaN, and no pixel the whole-image pass gives modulation
+    /// is left out where a lit sample reaches it.
+    #[test]
+    fn gabor_near_lit_spans_equals_the_whole_image_pass_there() {
+        let (w, h, period) = (640, 96, 23.0);
+        // A lit disc on a dark background: ΔI = 0 outside it.
+        let inside =
+            |x: f64, y: f64| ((x - 300.0) / 150.0).powi(2) + ((y - 48.0) / 40.0).powi(2) < 1.0;
+        let (mut s, _) = ramp(w, h, |x, y| TAU * x / period + 0.01 * y, |_, _| 0.5);
+        for y in 0..h {
+            for x in 0..w {
+                if !inside(x as f64, y as f64) {
+                    s.data[y * w + x] = 0.0;
+                }
+            }
+        }
+        let env = LowPass::gaussian(0.5 * period, 1.5);
+        let whole = gabor_wrapped_phase(&s, period, env);
+        let lit = super::super::difference::lit_spans(&s, 0.02);
+        let near = gabor_wrapped_phase_near(&s, period, env, &lit);
+        let (mut compared, mut outside) = (0, 0);
+        for i in 0..w * h {
+            let (pn, mn) = (near.phase.data[i], near.modulation.data[i]);
+            if mn.is_nan() {
+                assert!(pn.is_nan());
+                outside += 1;
+                // Far from the disc the whole-image pass sees only zeros.
+                assert!(
+                    whole.modulation.data[i].is_nan() || whole.modulation.data[i] < 1e-4,
+                    "pixel {i} left out with modulation {}",
+                    whole.modulation.data[i]
+                );
+                continue;
+            }
+            compared += 1;
+            let dm = (mn - whole.modulation.data[i]).abs();
+            assert!(
+                dm <= 1e-5 * 0.5,
+                "pixel {i}: modulation {mn} against {}",
+                whole.modulation.data[i]
+            );
+            if mn > 0.05 {
+                let dp = wrap(pn - whole.phase.data[i]).abs();
+                assert!(dp <= 1e-5, "pixel {i}: phase differs by {dp} rad");
+            }
+        }
+        // The estimates cover the disc and its reach, not the whole image.
+        assert!(
+            compared > (TAU / 2.0 * 150.0 * 40.0) as usize,
+            "{compared} pixels estimated"
+        );
+        assert!(outside > w * h / 4, "{outside} pixels left out");
     }
 
     #[test]

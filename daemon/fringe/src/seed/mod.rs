@@ -268,9 +268,10 @@ pub fn decode_tuned(
 
     // 3. Gabor phase, modulation, local fit, mask.
     let envelope = LowPass::gaussian(tuning.sigma_x_periods * period, tuning.sigma_y_px);
-    let gabor = gabor::gabor_wrapped_phase(&diff, period, envelope);
-    let fit_window = LowPass::gaussian(tuning.fit_sigma_x_periods * period, tuning.sigma_y_px);
     let min_mod = options.min_modulation.max(0.0);
+    let lit = difference::lit_spans(&diff, min_mod);
+    let gabor = gabor::gabor_wrapped_phase_near(&diff, period, envelope, &lit);
+    let fit_window = LowPass::gaussian(tuning.fit_sigma_x_periods * period, tuning.sigma_y_px);
     let signal: Vec<bool> = gabor
         .modulation
         .data
