@@ -364,36 +364,38 @@ pub fn decode_tuned(
         .map(|(&s, &p)| s && (p.is_nan() || p <= tuning.max_phase_sigma))
         .collect();
     let omega = (TAU / period) as f32;
-    let valid = phase_masks(
-        &trusted,
-        &phase,
-        &amplitude,
-        MaskedFitError::plain(&fit_error),
-        omega,
-        tuning,
-    );
-    observer.stage_done("masks");
-
-    // 4. Marker band seeds: the band gives the absolute phase of its own pixels directly
-    // (marker::band_seeds), so every surface that sees the band is anchored by its own band
-    // pixels. With the band refit, the band is searched for with a fit-error limit of at least
+    let tight = FitLimit {
+        error: MaskedFitError::plain(&fit_error),
+        max: tuning.max_fit_error,
+    };
+    // With the band refit, the band is searched for with a fit-error limit of at least
     // BAND_SEARCH_MAX_FIT_ERROR (the marker grating itself raises the first fit's error in the
     // band; the refit then models it and the final masks use the tuning's limit). The search
     // limit applies to the fit error not divided by the support, as it was validated: a band
     // near a silhouette has windows cut by the mask (the bench's synthetic band lies 10–35 px
-    // inside the ellipse's edge and was masked whole by the support-weighted error).
+    // inside the ellipse's edge and was masked whole by the support-weighted error). Both
+    // masks are made in one pass.
     let band_refit = tuning.band_refit_iterations > 0 && seed.marker.mode == MarkerMode::Added;
-    let loose_valid = (band_refit && tuning.max_fit_error < BAND_SEARCH_MAX_FIT_ERROR).then(|| {
-        let loose = SeedTuning {
-            max_fit_error: BAND_SEARCH_MAX_FIT_ERROR,
-            ..tuning.clone()
+    let (valid, loose_valid) = if band_refit && tuning.max_fit_error < BAND_SEARCH_MAX_FIT_ERROR {
+        let loose = FitLimit {
+            error: MaskedFitError {
+                error: &fit_error,
+                times: support.as_ref(),
+            },
+            max: BAND_SEARCH_MAX_FIT_ERROR,
         };
-        let fit_error = MaskedFitError {
-            error: &fit_error,
-            times: support.as_ref(),
-        };
-        phase_masks(&trusted, &phase, &amplitude, fit_error, omega, &loose)
-    });
+        let [valid, loose_valid] =
+            phase_masks(&trusted, &phase, &amplitude, [tight, loose], omega, tuning);
+        (valid, Some(loose_valid))
+    } else {
+        let [valid] = phase_masks(&trusted, &phase, &amplitude, [tight], omega, tuning);
+        (valid, None)
+    };
+    observer.stage_done("masks");
+
+    // 4. Marker band seeds: the band gives the absolute phase of its own pixels directly
+    // (marker::band_seeds), so every surface that sees the band is anchored by its own band
+    // pixels, searched for in the loose masks when there are.
     let band_valid: &[bool] = loose_valid.as_deref().unwrap_or(&valid);
     let period_ratio = seed.period_px / period; // projector px per camera px along x
     let marker_period_cam = seed.marker.period_px / period_ratio;
@@ -870,15 +872,11 @@ fn refit_band(
         }
     }
     let (changed, outer) = (r.grown(2, w, h), r.grown(4, w, h));
-    let masks = phase_masks_in(
-        trusted,
-        &phase,
-        amplitude,
-        MaskedFitError::plain(&fit_error),
-        omega,
-        tuning,
-        outer,
-    );
+    let limit = FitLimit {
+        error: MaskedFitError::plain(&fit_error),
+        max: tuning.max_fit_error,
+    };
+    let [masks] = phase_masks_in(trusted, &phase, amplitude, [limit], omega, tuning, outer);
     for (k, &m) in masks.iter().enumerate() {
         let (x, y) = (outer.x0 + k % outer.width, outer.y0 + k / outer.width);
         if (changed.x0..changed.x0 + changed.width).contains(&x)
@@ -921,24 +919,31 @@ impl<'a> MaskedFitError<'a> {
     }
 }
 
-/// The pixels whose phase is trusted: fringe signal, a finite phase and amplitude, a local
-/// fit error within [`SeedTuning::max_fit_error`], a plausible local frequency (`omega` is the
-/// global `2π/λ_cam`) and no large vertical phase step to a neighbour.
-fn phase_masks(
+/// One fit-error test of the masks: the error tested at each pixel and its limit.
+#[derive(Clone, Copy)]
+struct FitLimit<'a> {
+    error: MaskedFitError<'a>,
+    max: f32,
+}
+
+/// The pixels whose phase is trusted, for each of `K` fit-error tests: fringe signal, a finite
+/// phase and amplitude, a local fit error within the test's limit, a plausible local frequency
+/// (`omega` is the global `2π/λ_cam`) and no large vertical phase step to a neighbour.
+fn phase_masks<const K: usize>(
     signal: &[bool],
     phase: &Plane,
     amplitude: &Plane,
-    fit_error: MaskedFitError<'_>,
+    limits: [FitLimit<'_>; K],
     omega: f32,
     tuning: &SeedTuning,
-) -> Vec<bool> {
+) -> [Vec<bool>; K] {
     let whole = filter::Rect {
         x0: 0,
         y0: 0,
         width: phase.width,
         height: phase.height,
     };
-    phase_masks_in(signal, phase, amplitude, fit_error, omega, tuning, whole)
+    phase_masks_in(signal, phase, amplitude, limits, omega, tuning, whole)
 }
 
 /// [`phase_masks`] over the rectangle `r` (row-major, `r.width × r.height`). A pixel's mask
@@ -946,80 +951,124 @@ fn phase_masks(
 /// step test on its column neighbours' frequency test), so it is exact for pixels at least 2
 /// inside `r` or on the image's border; the outermost two rings of an interior rectangle
 /// treat `r`'s edge as the image's.
-fn phase_masks_in(
+///
+/// One pass over the inputs for all `K` tests (bit `k` of a byte per pixel is test `k`), in
+/// parallel bands of rows: each band makes the fit and frequency tests of its rows and of the
+/// row above and below it, then the step test, so no image-sized intermediate is written.
+fn phase_masks_in<const K: usize>(
     signal: &[bool],
     phase: &Plane,
     amplitude: &Plane,
-    fit_error: MaskedFitError<'_>,
+    limits: [FitLimit<'_>; K],
     omega: f32,
     tuning: &SeedTuning,
     r: filter::Rect,
-) -> Vec<bool> {
-    let (w, rw, rn) = (phase.width, r.width, r.width * r.height);
-    if rn == 0 {
-        return Vec::new();
+) -> [Vec<bool>; K] {
+    let (w, rw, rows) = (phase.width, r.width, r.height);
+    let mut outs: [Vec<bool>; K] = std::array::from_fn(|_| vec![false; rw * rows]);
+    if rw * rows == 0 {
+        return outs;
     }
     // Image index of the rectangle's row `k`'s first sample.
     let row_start = |k: usize| (r.y0 + k) * w + r.x0;
     let (flo, fhi) = tuning.local_frequency_range;
     let fmax = (fhi * omega).min(0.8 * std::f32::consts::PI);
-    // Each test row by row (no division per pixel), in parallel over rows.
-    let mut fit_ok = vec![false; rn];
-    fit_ok.par_chunks_mut(rw).enumerate().for_each(|(k, out)| {
+    let frequency_test = flo.is_finite() || fhi.is_finite();
+    let step_test = tuning.max_phase_step_y.is_finite();
+    // The fit tests of row k, then its frequency tests, as bits.
+    let tests_of_row = |k: usize, fit: &mut [u8], frequency: &mut [u8]| {
         let start = row_start(k);
-        for (o, i) in out.iter_mut().zip(start..) {
-            *o = signal[i]
-                && phase.data[i].is_finite()
-                && amplitude.data[i].is_finite()
-                && fit_error.at(i) <= tuning.max_fit_error;
-        }
-    });
-    let frequency_ok: Vec<bool> = if flo.is_finite() || fhi.is_finite() {
-        let mut out = vec![false; rn];
-        out.par_chunks_mut(rw)
-            .zip(fit_ok.par_chunks(rw))
-            .enumerate()
-            .for_each(|(k, (out, fit))| {
-                let start = row_start(k);
-                for (x, o) in out.iter_mut().enumerate() {
-                    *o = if !fit[x] || x == 0 || x + 1 >= rw || !fit[x - 1] || !fit[x + 1] {
-                        fit[x]
-                    } else {
-                        let i = start + x;
-                        let f = 0.5 * wrap(phase.data[i + 1] - phase.data[i - 1]);
-                        f >= flo * omega && f <= fmax
-                    };
+        for (x, f) in fit.iter_mut().enumerate() {
+            let i = start + x;
+            *f = 0;
+            if signal[i] && phase.data[i].is_finite() && amplitude.data[i].is_finite() {
+                for (bit, limit) in limits.iter().enumerate() {
+                    if limit.error.at(i) <= limit.max {
+                        *f |= 1 << bit;
+                    }
                 }
-            });
-        out
-    } else {
-        fit_ok
-    };
-    if tuning.max_phase_step_y.is_finite() {
-        // Occlusion steps (chin over neck, nose over cheek) shift the fringes between two rows
-        // without leaving a residue: mask both sides of a large vertical phase step.
-        let rows = rn / rw;
-        let mut out = vec![false; rn];
-        out.par_chunks_mut(rw).enumerate().for_each(|(k, out)| {
-            let here = &frequency_ok[k * rw..(k + 1) * rw];
-            // The step test between rows `upper` and `lower` (adjacent) at column x.
-            let step = |upper: usize, lower: usize, x: usize| {
-                frequency_ok[upper * rw + x]
-                    && frequency_ok[lower * rw + x]
-                    && wrap(phase.data[row_start(lower) + x] - phase.data[row_start(upper) + x])
-                        .abs()
-                        > tuning.max_phase_step_y
+            }
+        }
+        if !frequency_test {
+            frequency.copy_from_slice(fit);
+            return;
+        }
+        for (x, o) in frequency.iter_mut().enumerate() {
+            // The tests whose fit holds at x and both its row neighbours take the frequency
+            // test; the others keep their fit test.
+            let all_three = if x == 0 || x + 1 >= rw {
+                0
+            } else {
+                fit[x] & fit[x - 1] & fit[x + 1]
             };
-            for (x, o) in out.iter_mut().enumerate() {
-                *o = here[x]
-                    && !(k > 0 && step(k - 1, k, x))
-                    && !(k + 1 < rows && step(k, k + 1, x));
+            let in_range = all_three != 0 && {
+                let i = start + x;
+                let f = 0.5 * wrap(phase.data[i + 1] - phase.data[i - 1]);
+                f >= flo * omega && f <= fmax
+            };
+            *o = (fit[x] & !all_three) | if in_range { all_three } else { 0 };
+        }
+    };
+    let band = filter::band_rows(rows);
+    let mut per_band: Vec<Vec<&mut [bool]>> =
+        (0..rows.div_ceil(band)).map(|_| Vec::new()).collect();
+    for out in outs.iter_mut() {
+        for (b, chunk) in out.chunks_mut(band * rw).enumerate() {
+            per_band[b].push(chunk);
+        }
+    }
+    per_band
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(b, mut chunks)| {
+            let (a, e) = (b * band, ((b + 1) * band).min(rows));
+            // The band's rows and one either side (clipped to the rectangle).
+            let (lo, hi) = (a.saturating_sub(1), (e + 1).min(rows));
+            let mut fit = vec![0u8; rw];
+            let mut frequency = vec![0u8; (hi - lo) * rw];
+            for (k, row) in (lo..hi).zip(frequency.chunks_exact_mut(rw)) {
+                tests_of_row(k, &mut fit, row);
+            }
+            let frequency_row = |k: usize| &frequency[(k - lo) * rw..(k - lo + 1) * rw];
+            let phase_row = |k: usize| &phase.data[row_start(k)..row_start(k) + rw];
+            // Occlusion steps (chin over neck, nose over cheek) shift the fringes between two rows
+            // without leaving a residue: both sides of a large vertical phase step are masked.
+            // The tests of row `k` that hold on both sides of a step to the row `other`.
+            let max_step = tuning.max_phase_step_y;
+            let clear_steps = |bits: &mut [u8], k: usize, other: usize| {
+                let (mine, theirs) = (phase_row(k), phase_row(other));
+                for ((b, &f), (&p, &q)) in bits
+                    .iter_mut()
+                    .zip(frequency_row(other))
+                    .zip(mine.iter().zip(theirs))
+                {
+                    let both = *b & f;
+                    // The difference lower − upper, as the step test was validated.
+                    let d = if other > k { q - p } else { p - q };
+                    if both != 0 && wrap(d).abs() > max_step {
+                        *b &= !both;
+                    }
+                }
+            };
+            let mut bits = vec![0u8; rw];
+            for k in a..e {
+                bits.copy_from_slice(frequency_row(k));
+                if step_test {
+                    if k > 0 {
+                        clear_steps(&mut bits, k, k - 1);
+                    }
+                    if k + 1 < rows {
+                        clear_steps(&mut bits, k, k + 1);
+                    }
+                }
+                for (bit, out) in chunks.iter_mut().enumerate() {
+                    for (o, &b) in out[(k - a) * rw..(k - a + 1) * rw].iter_mut().zip(&bits) {
+                        *o = b & (1 << bit) != 0;
+                    }
+                }
             }
         });
-        out
-    } else {
-        frequency_ok
-    }
+    outs
 }
 
 #[cfg(test)]
@@ -1116,8 +1165,11 @@ mod tests {
         let fit_error = plane(&|i| (hash(i + 1) % 100.0) / 150.0);
         let signal: Vec<bool> = (0..w * h).map(|i| hash(i + 2) % 13.0 >= 1.0).collect();
         let tuning = SeedTuning::default();
-        let fit_error = MaskedFitError::plain(&fit_error);
-        let whole = phase_masks(&signal, &phase, &amplitude, fit_error, 0.3, &tuning);
+        let limit = FitLimit {
+            error: MaskedFitError::plain(&fit_error),
+            max: tuning.max_fit_error,
+        };
+        let [whole] = phase_masks(&signal, &phase, &amplitude, [limit], 0.3, &tuning);
         for r in [
             filter::Rect {
                 x0: 10,
@@ -1138,7 +1190,7 @@ mod tests {
                 height: 28,
             },
         ] {
-            let local = phase_masks_in(&signal, &phase, &amplitude, fit_error, 0.3, &tuning, r);
+            let [local] = phase_masks_in(&signal, &phase, &amplitude, [limit], 0.3, &tuning, r);
             for (k, &m) in local.iter().enumerate() {
                 let (x, y) = (r.x0 + k % r.width, r.y0 + k / r.width);
                 let inside_x =
@@ -1151,6 +1203,22 @@ mod tests {
             }
         }
         assert!(whole.iter().any(|&v| v) && whole.iter().any(|&v| !v));
+        // Two tests in one pass (a looser limit on the error times a support plane) give each
+        // test's own mask.
+        let support = plane(&|i| 0.5 + (hash(i + 3) % 50.0) / 100.0);
+        let loose = FitLimit {
+            error: MaskedFitError {
+                error: limit.error.error,
+                times: Some(&support),
+            },
+            max: 0.6,
+        };
+        let [tight_of_pair, loose_of_pair] =
+            phase_masks(&signal, &phase, &amplitude, [limit, loose], 0.3, &tuning);
+        let [loose_alone] = phase_masks(&signal, &phase, &amplitude, [loose], 0.3, &tuning);
+        assert_eq!(tight_of_pair, whole);
+        assert_eq!(loose_of_pair, loose_alone);
+        assert_ne!(loose_alone, whole);
     }
 
     #[test]
