@@ -18,7 +18,7 @@
 //! (`ψ` the marker grating's phase), so the band's regressor is `f·cos ψ` when the marker's
 //! demodulated phase is given ([`super::marker::MarkerEnergy::phase`]; where the marker
 //! energy weighed no pixel, filled along the column from the nearest row with a phase:
-//! [`marker_phase_in_crop`]), `f` alone otherwise.
+//! [`fill_marker_phase_gaps`]), `f` alone otherwise.
 //! With `cos ψ` per pixel the offset's change *along x* is in the model without another
 //! unknown: on a tilted surface the marker's projector row changes across the band, an offset
 //! slope odd about the band's centre and so nearly collinear with `sin Φ` there, a phase bias
@@ -119,7 +119,8 @@ const MIN_BAND_SHARE: f32 = 1e-3;
 /// Refits the phase of every pixel whose window reaches the band (`fraction > 0` somewhere in
 /// it) with the band model (module docs). `weight` marks the pixels that take part,
 /// `initial_phase` is their current wrapped phase, `fraction` their band fraction (0..1),
-/// `marker_phase` the marker grating's phase `ψ` ([`super::marker::MarkerEnergy::phase`]):
+/// `marker_phase` gives the marker grating's phase `ψ` over a crop, row-major
+/// ([`super::marker::marker_phase_in_columns`]; NaN where unknown):
 /// with it the band's offset is `c_f·f·cos ψ`, without it `c_f·f` (module docs).
 /// Work is confined to the bounding box of the band's weighted pixels plus the window's reach,
 /// and in it each row to the columns a window reaching the band reads ([`band_spans`]).
@@ -128,7 +129,7 @@ pub fn refit_with_band_model(
     weight: &[bool],
     initial_phase: &Plane,
     fraction: &[f32],
-    marker_phase: Option<&Plane>,
+    marker_phase: Option<&(dyn Fn(Rect) -> Vec<f32> + Sync)>,
     envelope: LowPass,
     iterations: usize,
 ) -> BandRefit {
@@ -180,10 +181,10 @@ pub fn refit_with_band_model(
             *u = [c, s];
         }
     });
-    if let Some(psi) = marker_phase {
+    if let Some(psi_in) = marker_phase {
         // The band regressor f·cos ψ; where the marker's phase is not known even after the
         // gaps are filled, no marker offset is modelled (the window's other pixels carry it).
-        let psi = marker_phase_in_crop(psi, crop);
+        let psi = fill_marker_phase_gaps(&psi_in(crop), cw, ch);
         inputs.par_iter_mut().zip(&psi).for_each(|(input, &p)| {
             if let Some(v) = input {
                 let c = p.cos();
@@ -284,19 +285,18 @@ fn band_spans(
 }
 
 /// Rows of a gap in the marker's phase (pixels the marker energy did not weigh: masked by
-/// the loose masks, e.g. for the marker's own fit error) that [`marker_phase_in_crop`] fills
+/// the loose masks, e.g. for the marker's own fit error) that [`fill_marker_phase_gaps`] fills
 /// from the nearest known row: a third of the default marker's camera period (~45 rows).
 const MAX_PSI_GAP_ROWS: usize = 16;
 
-/// The marker grating's phase `ψ` over `crop` (row-major), each column's gaps of up to
+/// The marker grating's phase `ψ` over a `cw × ch` crop (row-major), each column's gaps of up to
 /// [`MAX_PSI_GAP_ROWS`] filled from the nearest row with a phase, advanced by the marker's
 /// phase step per row (the median over the crop's vertical pairs: the marker grating runs
 /// along y); NaN beyond. Measured on the simulated face: a third of the band's pixels on the
 /// neck had no phase, and the unmodelled marker offset there put their depth up to 1.8 mm
 /// off.
-fn marker_phase_in_crop(psi: &Plane, crop: Rect) -> Vec<f32> {
-    let (w, cw, ch) = (psi.width, crop.width, crop.height);
-    let at = |x: usize, y: usize| psi.data[(crop.y0 + y) * w + crop.x0 + x];
+fn fill_marker_phase_gaps(psi: &[f32], cw: usize, ch: usize) -> Vec<f32> {
+    let at = |x: usize, y: usize| psi[y * cw + x];
     let mut steps: Vec<f32> = (0..ch.saturating_sub(1))
         .into_par_iter()
         .flat_map_iter(|y| {
@@ -535,12 +535,15 @@ mod tests {
             columns: std::ops::Range<usize>,
         ) -> f32 {
             let weight = vec![true; self.w * self.h];
+            let psi_in = psi.map(|p| move |r: Rect| p.crop(r));
             let band = refit_with_band_model(
                 &self.signal,
                 &weight,
                 initial,
                 &self.fraction,
-                psi,
+                psi_in
+                    .as_ref()
+                    .map(|f| f as &(dyn Fn(Rect) -> Vec<f32> + Sync)),
                 window,
                 2,
             );
@@ -649,13 +652,7 @@ mod tests {
                 }
             }
         }
-        let crop = Rect {
-            x0: 0,
-            y0: 0,
-            width: w,
-            height: h,
-        };
-        let filled = marker_phase_in_crop(&psi, crop);
+        let filled = fill_marker_phase_gaps(&psi.data, w, h);
         for y in 0..h {
             // Tolerance: f32 rounding of the step times ≤ 16 rows.
             assert!(wrap(filled[y * w + 1] - truth(y)).abs() < 1e-4, "row {y}");

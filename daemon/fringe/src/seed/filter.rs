@@ -81,6 +81,14 @@ impl Plane {
     pub fn at(&self, x: usize, y: usize) -> f32 {
         self.data[y * self.width + x]
     }
+
+    /// The samples of the rectangle `r` (inside the plane), row-major.
+    pub fn crop(&self, r: Rect) -> Vec<f32> {
+        (r.y0..r.y0 + r.height)
+            .flat_map(|y| &self.data[y * self.width + r.x0..y * self.width + r.x0 + r.width])
+            .copied()
+            .collect()
+    }
 }
 
 /// A rectangle of image pixels.

@@ -16,7 +16,7 @@
 //! edges, the main bias source there.
 
 use super::filter::{
-    ColumnCascadeBuffers, LowPass, Plane, bounding_box, box_cascade_columns, fast_atan2,
+    ColumnCascadeBuffers, LowPass, Plane, Rect, bounding_box, box_cascade_columns, fast_atan2,
 };
 use rayon::prelude::*;
 use std::f64::consts::TAU;
@@ -31,11 +31,16 @@ pub struct MarkerEnergy {
     pub amplitude: Plane,
     /// Marker grating phase `ψ` (rad, wrapped) so that the grating is `amplitude·cos ψ`.
     pub phase: Plane,
+    /// The rows the column filters ran over (the weighted pixels' rows widened by the
+    /// filters' reach; empty without weighted pixels), for [`marker_phase_in_columns`].
+    pub rows: std::ops::Range<usize>,
 }
 
 /// Demodulates `residual` (the signal minus its main carrier) along y at `period_px`, over the
-/// pixels `weight` marks; `main_amplitude` normalises the energy. The grating's phase (only
-/// [`marker_model`] needs it) is computed when `with_phase`, else left NaN.
+/// pixels `weight` marks; `main_amplitude` normalises the energy. The grating's phase over the
+/// whole box (the marker subtraction's [`marker_model`] needs it) is computed when
+/// `with_phase`, else left NaN; the band refit takes it for its crop alone from
+/// [`marker_phase_in_columns`].
 ///
 /// All filtering is along y. The work is confined to the weighted pixels' bounding box (rows
 /// widened by the filter's reach, so the result is exactly the whole image's) and split into
@@ -56,93 +61,16 @@ pub fn marker_energy(
         relative_amplitude: Plane::filled(w, h, f32::NAN),
         amplitude: Plane::filled(w, h, f32::NAN),
         phase: Plane::filled(w, h, f32::NAN),
+        rows: 0..0,
     };
     let usable = |i: usize| weight[i] && residual.data[i].is_finite();
     let Some(b) = bounding_box(w, h, usable) else {
         return out;
     };
-    let envelope = LowPass::gaussian(0.0, 0.75 * period_px);
-    let reach: usize = envelope.y.iter().map(|b| b / 2).sum();
-    let y0 = b.y0.saturating_sub(reach);
-    let y1 = (b.y0 + b.height + reach).min(h);
-    let omega = TAU / period_px;
-    let carrier: Vec<(f32, f32)> = (y0..y1)
-        .map(|y| {
-            let p = (omega * y as f64) % TAU;
-            (p.cos() as f32, p.sin() as f32)
-        })
-        .collect();
-    let stripes: Vec<Stripe> = (b.x0..b.x0 + b.width)
-        .step_by(STRIPE_COLUMNS)
-        .collect::<Vec<_>>()
-        .into_par_iter()
-        .map_init(
-            || (Vec::new(), Vec::new(), ColumnCascadeBuffers::default()),
-            |(column, mean, buffers): &mut (Vec<f32>, Vec<[f32; 2]>, _), x0| {
-                let sw = STRIPE_COLUMNS.min(b.x0 + b.width - x0);
-                // The stripe's samples, NaN where they do not take part.
-                column.clear();
-                for y in y0..y1 {
-                    column.extend((y * w + x0..y * w + x0 + sw).map(|i| {
-                        if usable(i) {
-                            residual.data[i]
-                        } else {
-                            f32::NAN
-                        }
-                    }));
-                }
-                mean.clear();
-                mean.extend(column.iter().map(
-                    |&v| {
-                        if v.is_finite() { [1.0, v] } else { [0.0, 0.0] }
-                    },
-                ));
-                box_cascade_columns(mean, sw, buffers, envelope.y);
-                let mut demod: Vec<[f32; 2]> = Vec::with_capacity(column.len());
-                for ((samples, means), &(c, s)) in column
-                    .chunks_exact(sw)
-                    .zip(mean.chunks_exact(sw))
-                    .zip(&carrier)
-                {
-                    demod.extend(samples.iter().zip(means).map(|(&v, m)| {
-                        if v.is_finite() && m[0] > 0.0 {
-                            let v = v - m[1] / m[0];
-                            [v * c, -v * s]
-                        } else {
-                            [0.0, 0.0]
-                        }
-                    }));
-                }
-                box_cascade_columns(&mut demod, sw, buffers, envelope.y);
-                let mut values = Vec::with_capacity(column.len());
-                for (((samples, means), demods), &(c, s)) in column
-                    .chunks_exact(sw)
-                    .zip(mean.chunks_exact(sw))
-                    .zip(demod.chunks_exact(sw))
-                    .zip(&carrier)
-                {
-                    values.extend(samples.iter().zip(means).zip(demods).map(|((v, m), d)| {
-                        let support = m[0];
-                        if !v.is_finite() || support < super::gabor::MIN_SUPPORT {
-                            return (f32::NAN, f32::NAN);
-                        }
-                        let (br, bi) = (d[0] / support, d[1] / support);
-                        let psi = if with_phase {
-                            fast_atan2(br * s + bi * c, br * c - bi * s)
-                        } else {
-                            f32::NAN
-                        };
-                        (2.0 * (br * br + bi * bi).sqrt(), psi)
-                    }));
-                }
-                Stripe {
-                    x0,
-                    width: sw,
-                    values,
-                }
-            },
-        )
-        .collect();
+    let demodulation = ColumnDemodulation::new(residual, weight, period_px, b.y0..b.y0 + b.height);
+    let (y0, y1) = (demodulation.rows.start, demodulation.rows.end);
+    out.rows = demodulation.rows.clone();
+    let stripes = demodulation.stripes(b.x0..b.x0 + b.width, with_phase);
     out.amplitude.data[y0 * w..y1 * w]
         .par_chunks_mut(w)
         .zip(out.relative_amplitude.data[y0 * w..y1 * w].par_chunks_mut(w))
@@ -164,6 +92,181 @@ pub fn marker_energy(
             }
         });
     out
+}
+
+/// The marker grating's phase `ψ` over `crop` (row-major, NaN where there is none): exactly
+/// [`marker_energy`]'s `phase` there (with `with_phase`) when `rows` is that energy's
+/// [`MarkerEnergy::rows`], the filters running along y only, column by column. For a caller
+/// that needs `ψ` in a small part of the image (the band refit's crop) instead of over the
+/// whole bounding box.
+pub fn marker_phase_in_columns(
+    residual: &Plane,
+    weight: &[bool],
+    period_px: f64,
+    rows: std::ops::Range<usize>,
+    crop: Rect,
+) -> Vec<f32> {
+    let (cw, ch) = (crop.width, crop.height);
+    let mut out = vec![f32::NAN; cw * ch];
+    let demodulation = ColumnDemodulation::with_rows(residual, weight, period_px, rows);
+    let (y0, y1) = (demodulation.rows.start, demodulation.rows.end);
+    // The crop's rows that the filters ran over.
+    let (r0, r1) = (crop.y0.max(y0), (crop.y0 + ch).min(y1));
+    if r0 >= r1 || cw == 0 {
+        return out;
+    }
+    let stripes = demodulation.stripes(crop.x0..crop.x0 + cw, true);
+    out[(r0 - crop.y0) * cw..(r1 - crop.y0) * cw]
+        .par_chunks_mut(cw)
+        .enumerate()
+        .for_each(|(k, row)| {
+            let y = r0 + k - y0;
+            for stripe in &stripes {
+                let sw = stripe.width;
+                let values = &stripe.values[y * sw..(y + 1) * sw];
+                for (o, &(_, psi)) in row[stripe.x0 - crop.x0..].iter_mut().zip(values) {
+                    *o = psi;
+                }
+            }
+        });
+    out
+}
+
+/// The column filters of the marker's demodulation: the residual, the pixels that take
+/// part, the envelope along y (σ = 0.75 marker periods), the rows they run over and the
+/// marker's carrier on each.
+struct ColumnDemodulation<'a> {
+    residual: &'a Plane,
+    weight: &'a [bool],
+    envelope: LowPass,
+    rows: std::ops::Range<usize>,
+    /// cos and sin of the marker's phase `ω y` on each of `rows`.
+    carrier: Vec<(f32, f32)>,
+}
+
+impl<'a> ColumnDemodulation<'a> {
+    /// The filters over the rows `weighted` (those with weighted pixels) widened by the
+    /// envelope's reach.
+    fn new(
+        residual: &'a Plane,
+        weight: &'a [bool],
+        period_px: f64,
+        weighted: std::ops::Range<usize>,
+    ) -> Self {
+        let envelope = LowPass::gaussian(0.0, 0.75 * period_px);
+        let reach: usize = envelope.y.iter().map(|b| b / 2).sum();
+        let rows =
+            weighted.start.saturating_sub(reach)..(weighted.end + reach).min(residual.height);
+        Self::with_rows(residual, weight, period_px, rows)
+    }
+
+    /// The filters over `rows` (clipped to the image).
+    fn with_rows(
+        residual: &'a Plane,
+        weight: &'a [bool],
+        period_px: f64,
+        rows: std::ops::Range<usize>,
+    ) -> Self {
+        let rows = rows.start.min(residual.height)..rows.end.min(residual.height);
+        let omega = TAU / period_px;
+        let carrier = rows
+            .clone()
+            .map(|y| {
+                let p = (omega * y as f64) % TAU;
+                (p.cos() as f32, p.sin() as f32)
+            })
+            .collect();
+        Self {
+            residual,
+            weight,
+            envelope: LowPass::gaussian(0.0, 0.75 * period_px),
+            rows,
+            carrier,
+        }
+    }
+
+    /// The demodulated stripes of [`STRIPE_COLUMNS`] columns covering `columns`, in parallel:
+    /// per stripe the local mean, the demodulation and the Gaussian-like box cascade run down
+    /// the columns with the inner loops across the stripe ([`box_cascade_columns`]: per
+    /// column the same sums in the same order as a cascade along the column), giving each
+    /// sample's `(amplitude, ψ)` (ψ NaN unless `with_phase`).
+    fn stripes(&self, columns: std::ops::Range<usize>, with_phase: bool) -> Vec<Stripe> {
+        let (w, envelope) = (self.residual.width, self.envelope);
+        let (y0, y1) = (self.rows.start, self.rows.end);
+        let usable = |i: usize| self.weight[i] && self.residual.data[i].is_finite();
+        columns
+            .clone()
+            .step_by(STRIPE_COLUMNS)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map_init(
+                || (Vec::new(), Vec::new(), ColumnCascadeBuffers::default()),
+                |(column, mean, buffers): &mut (Vec<f32>, Vec<[f32; 2]>, _), x0| {
+                    let sw = STRIPE_COLUMNS.min(columns.end - x0);
+                    // The stripe's samples, NaN where they do not take part.
+                    column.clear();
+                    for y in y0..y1 {
+                        column.extend((y * w + x0..y * w + x0 + sw).map(|i| {
+                            if usable(i) {
+                                self.residual.data[i]
+                            } else {
+                                f32::NAN
+                            }
+                        }));
+                    }
+                    mean.clear();
+                    mean.extend(
+                        column
+                            .iter()
+                            .map(|&v| if v.is_finite() { [1.0, v] } else { [0.0, 0.0] }),
+                    );
+                    box_cascade_columns(mean, sw, buffers, envelope.y);
+                    let mut demod: Vec<[f32; 2]> = Vec::with_capacity(column.len());
+                    for ((samples, means), &(c, s)) in column
+                        .chunks_exact(sw)
+                        .zip(mean.chunks_exact(sw))
+                        .zip(&self.carrier)
+                    {
+                        demod.extend(samples.iter().zip(means).map(|(&v, m)| {
+                            if v.is_finite() && m[0] > 0.0 {
+                                let v = v - m[1] / m[0];
+                                [v * c, -v * s]
+                            } else {
+                                [0.0, 0.0]
+                            }
+                        }));
+                    }
+                    box_cascade_columns(&mut demod, sw, buffers, envelope.y);
+                    let mut values = Vec::with_capacity(column.len());
+                    for (((samples, means), demods), &(c, s)) in column
+                        .chunks_exact(sw)
+                        .zip(mean.chunks_exact(sw))
+                        .zip(demod.chunks_exact(sw))
+                        .zip(&self.carrier)
+                    {
+                        values.extend(samples.iter().zip(means).zip(demods).map(|((v, m), d)| {
+                            let support = m[0];
+                            if !v.is_finite() || support < super::gabor::MIN_SUPPORT {
+                                return (f32::NAN, f32::NAN);
+                            }
+                            let (br, bi) = (d[0] / support, d[1] / support);
+                            let psi = if with_phase {
+                                fast_atan2(br * s + bi * c, br * c - bi * s)
+                            } else {
+                                f32::NAN
+                            };
+                            (2.0 * (br * br + bi * bi).sqrt(), psi)
+                        }));
+                    }
+                    Stripe {
+                        x0,
+                        width: sw,
+                        values,
+                    }
+                },
+            )
+            .collect()
+    }
 }
 
 /// Columns per parallel task of [`marker_energy`] (the inner loops' length).
@@ -513,6 +616,63 @@ mod tests {
             true,
         );
         (wrapped, e.relative_amplitude, truth)
+    }
+
+    /// The marker's phase over a crop is the whole box's, bit for bit: the same column
+    /// filters over the same rows, the crop's rows outside them NaN. The weights have holes
+    /// and the box does not start at the image's corner.
+    #[test]
+    fn marker_phase_in_columns_equals_the_energys_phase_in_the_crop() {
+        let (w, h) = (150, 200);
+        let residual = Plane {
+            width: w,
+            height: h,
+            data: (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as f64, (i / w) as f64);
+                    (0.3 + 0.2 * (TAU * y / 17.0 + 0.01 * x * x / 50.0).cos()) as f32
+                })
+                .collect(),
+        };
+        let weight: Vec<bool> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                (12..140).contains(&x) && (60..140).contains(&y) && (x * 7 + y * 3) % 11 != 0
+            })
+            .collect();
+        let energy = marker_energy(&residual, &weight, &Plane::filled(w, h, 0.2), 17.0, true);
+        assert!(!energy.rows.is_empty() && energy.rows.start > 0 && energy.rows.end < h);
+        for crop in [
+            Rect {
+                x0: 40,
+                y0: 20,
+                width: 45,
+                height: 70,
+            },
+            Rect {
+                x0: 0,
+                y0: 0,
+                width: w,
+                height: h,
+            },
+            Rect {
+                x0: 100,
+                y0: 120,
+                width: 50,
+                height: 80,
+            },
+        ] {
+            let psi = marker_phase_in_columns(&residual, &weight, 17.0, energy.rows.clone(), crop);
+            let expected = energy.phase.crop(crop);
+            assert_eq!(psi.len(), expected.len());
+            for (k, (a, b)) in psi.iter().zip(&expected).enumerate() {
+                assert!(
+                    a.to_bits() == b.to_bits(),
+                    "{crop:?} sample {k}: {a} against {b}"
+                );
+            }
+            assert!(psi.iter().any(|v| v.is_finite()));
+        }
     }
 
     #[test]

@@ -48,6 +48,7 @@ use crate::{
 use filter::{LowPass, Plane};
 use gabor::wrap;
 use rayon::prelude::*;
+use std::borrow::Cow;
 use std::f64::consts::TAU;
 
 /// Tuning of the seed decoder: the accuracy measures, switchable so their effect can be
@@ -403,7 +404,36 @@ pub fn decode_tuned(
         tuning.marker_subtraction_iterations > 0 && seed.marker.mode == MarkerMode::Added;
     let centre_phase = TAU * seed.marker.center_column / seed.period_px;
     let half_width_phase = std::f64::consts::PI * seed.marker.width_px / seed.period_px;
-    let (energy, mut band) = if seed.marker.mode == MarkerMode::Replaced {
+    // The added band's marker grating is in the signal minus its main carrier (measured:
+    // slightly clearer than in the fitted offset, whose x window blurs the one-period band).
+    let carrier_residual = (seed.marker.mode == MarkerMode::Added).then(|| Plane {
+        width: w,
+        height: h,
+        data: normalised
+            .data
+            .par_iter()
+            .zip(&carrier.data)
+            .map(|(s, c)| s - c)
+            .collect(),
+    });
+    let (energy, mut band) = if let Some(carrier_residual) = &carrier_residual {
+        let energy = marker::marker_energy(
+            carrier_residual,
+            band_valid,
+            &amplitude,
+            marker_period_cam,
+            subtract_marker,
+        );
+        observer.stage_done("marker_energy");
+        let band = marker::band_seeds(
+            &phase,
+            band_valid,
+            &energy.relative_amplitude,
+            centre_phase,
+            marker_period_cam,
+        );
+        (energy, band)
+    } else {
         // No main grating inside a replacing band: its edges give the seeds (band_edges).
         let replaced = band_edges::replaced_band_seeds(
             &normalised,
@@ -419,36 +449,6 @@ pub fn decode_tuned(
         );
         observer.stage_done("marker_energy");
         (replaced.energy, replaced.seeds)
-    } else {
-        // The added band's marker grating is in the signal minus its main carrier (measured:
-        // slightly clearer than in the fitted offset, whose x window blurs the one-period
-        // band).
-        let carrier_residual = Plane {
-            width: w,
-            height: h,
-            data: normalised
-                .data
-                .par_iter()
-                .zip(&carrier.data)
-                .map(|(s, c)| s - c)
-                .collect(),
-        };
-        let energy = marker::marker_energy(
-            &carrier_residual,
-            band_valid,
-            &amplitude,
-            marker_period_cam,
-            subtract_marker || band_refit,
-        );
-        observer.stage_done("marker_energy");
-        let band = marker::band_seeds(
-            &phase,
-            band_valid,
-            &energy.relative_amplitude,
-            centre_phase,
-            marker_period_cam,
-        );
-        (energy, band)
     };
     // Seed clusters whole periods off their neighbours are spurious (band_check).
     let keep = band_check::consistent_clusters(
@@ -469,7 +469,25 @@ pub fn decode_tuned(
     }
     let phase_per_px = f64::from(omega);
     // 5. The band refit, from the seeds' absolute phase.
-    let (phase, fit_error, valid) = if band_refit {
+    let (phase, fit_error, valid) = if let (true, Some(residual)) = (band_refit, &carrier_residual)
+    {
+        // The marker grating's phase for the refit's crop alone: the same values as over the
+        // marker energy's whole box, from the same pixels (the search's masks, kept apart
+        // from `valid`, which the refit takes over).
+        let marker_weight: Cow<'_, [bool]> = match &loose_valid {
+            Some(loose) => Cow::Borrowed(loose),
+            None => Cow::Owned(valid.clone()),
+        };
+        let marker_rows = energy.rows.clone();
+        let marker_phase = |crop: filter::Rect| {
+            marker::marker_phase_in_columns(
+                residual,
+                &marker_weight,
+                marker_period_cam,
+                marker_rows.clone(),
+                crop,
+            )
+        };
         let band_phase = BandPhase {
             centre: centre_phase,
             half_width: half_width_phase,
@@ -484,7 +502,7 @@ pub fn decode_tuned(
                 amplitude: &amplitude,
                 fit_error,
                 valid,
-                marker_phase: &energy.phase,
+                marker_phase: &marker_phase,
             },
             band_phase,
             LowPass::gaussian(
@@ -743,8 +761,8 @@ struct BandInputs<'a> {
     amplitude: &'a Plane,
     fit_error: Plane,
     valid: Vec<bool>,
-    /// The marker grating's phase `ψ` ([`marker::MarkerEnergy::phase`]).
-    marker_phase: &'a Plane,
+    /// The marker grating's phase `ψ` over a crop ([`marker::marker_phase_in_columns`]).
+    marker_phase: &'a (dyn Fn(filter::Rect) -> Vec<f32> + Sync),
 }
 
 /// The band-model refit ([`band`]) before unwrapping: every pixel with fringe signal near the
