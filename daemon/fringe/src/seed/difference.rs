@@ -140,39 +140,42 @@ pub fn albedo_reference(
     // The smoothing is a normalised convolution over the signal pixels at or above the floor
     // (weight 1, 0 elsewhere); it runs over their bounding box widened by the filter's reach,
     // which equals filtering the whole image (the weights are 0 outside). Pixels the smoothing
-    // does not reach keep their own value.
+    // does not reach keep their own value. One fused pass (the rows' box cascades combined
+    // along y with the cascade's kernel in cache), written straight into the reference.
     let (w, h) = (texture.width, texture.height);
     let takes_part = |i: usize| signal[i] && texture.data[i] >= floor;
-    let smoothed = smoothing.and_then(|lp| {
-        let b = super::filter::bounding_box(w, h, takes_part)?;
+    let mut data: Vec<f32> = texture.data.clone();
+    if let Some(lp) = smoothing
+        && let Some(b) = super::filter::bounding_box(w, h, takes_part)
+    {
         let reach = |ws: [usize; 3]| ws.iter().map(|b| b / 2).sum::<usize>();
         let crop = b.grown(reach(lp.x).max(reach(lp.y)), w, h);
-        let mut pairs: Vec<[f32; 2]> = (0..crop.width * crop.height)
-            .into_par_iter()
-            .map(|k| {
-                let i = crop.image_index(k, w);
-                if takes_part(i) {
-                    [texture.data[i], 1.0]
-                } else {
-                    [0.0, 0.0]
+        let kernel_y = super::filter::box_cascade_kernel(lp.y);
+        super::filter::separable_filter(
+            crop.width,
+            crop.height,
+            &kernel_y,
+            &mut data[crop.y0 * w..(crop.y0 + crop.height) * w],
+            w,
+            |y, row: &mut [[f32; 2]], scratch: &mut Vec<[f32; 2]>| {
+                let start = (crop.y0 + y) * w + crop.x0;
+                for (r, i) in row.iter_mut().zip(start..) {
+                    *r = if takes_part(i) {
+                        [texture.data[i], 1.0]
+                    } else {
+                        [0.0, 0.0]
+                    };
                 }
-            })
-            .collect();
-        lp.apply(&mut pairs, crop.width);
-        Some((crop, pairs))
-    });
-    let mut data: Vec<f32> = texture.data.clone();
-    if let Some((crop, pairs)) = &smoothed {
-        data[crop.y0 * w..(crop.y0 + crop.height) * w]
-            .par_chunks_mut(w)
-            .zip(pairs.par_chunks(crop.width))
-            .for_each(|(row, smooth)| {
-                for (t, &[v, wt]) in row[crop.x0..crop.x0 + crop.width].iter_mut().zip(smooth) {
+                super::filter::box_cascade_row(row, scratch, lp.x);
+            },
+            |_, filtered, out| {
+                for (t, &[v, wt]) in out[crop.x0..crop.x0 + crop.width].iter_mut().zip(filtered) {
                     if wt > 0.0 {
                         *t = v / wt;
                     }
                 }
-            });
+            },
+        );
     }
     data.par_iter_mut().for_each(|v| {
         *v = if v.is_finite() {
