@@ -394,16 +394,16 @@ struct BandFit {
 /// the window).
 fn solve_band_window(mo: &[f32; CHANNELS]) -> Option<BandFit> {
     const R: usize = REGRESSORS;
-    let mut a = [[0.0f64; R]; R];
+    let mut a = [[0.0f32; R]; R];
     for (i, row) in a.iter_mut().enumerate() {
         for (j, v) in row.iter_mut().enumerate() {
-            *v = f64::from(mo[product_index(i, j)]);
+            *v = mo[product_index(i, j)];
         }
     }
     let first_rhs = R * (R + 1) / 2;
-    let mut rhs = [0.0f64; R];
+    let mut rhs = [0.0f32; R];
     for (i, r) in rhs.iter_mut().enumerate() {
-        *r = f64::from(mo[first_rhs + i]);
+        *r = mo[first_rhs + i];
     }
     let m0 = a[0][0];
     let theta = cholesky_solve(&a, &rhs, R).or_else(|| cholesky_solve(&a, &rhs, 3))?;
@@ -412,26 +412,28 @@ fn solve_band_window(mo: &[f32; CHANNELS]) -> Option<BandFit> {
     if amplitude.is_nan() || amplitude <= 0.0 {
         return None;
     }
-    let explained: f64 = theta.iter().zip(&rhs).map(|(t, r)| t * r).sum();
-    let residual_ms = ((f64::from(mo[MOMENTS - 1]) - explained) / m0).max(0.0);
+    let explained: f32 = theta.iter().zip(&rhs).map(|(t, r)| t * r).sum();
+    let residual_ms = ((mo[MOMENTS - 1] - explained) / m0).max(0.0);
     // Σ m g² = Σ m (g² cos² + g² sin²).
     let carrier_ms = 0.5 * amplitude * amplitude * (a[1][1] + a[2][2]) / m0;
     Some(BandFit {
-        p: p as f32,
-        q: q as f32,
-        amplitude: amplitude as f32,
-        fit_error: support_weighted_fit_error(residual_ms as f32, carrier_ms as f32, m0 as f32),
+        p,
+        q,
+        amplitude,
+        fit_error: support_weighted_fit_error(residual_ms, carrier_ms, m0),
     })
 }
 
-/// Solves the leading `n × n` block of `a θ = rhs` by Cholesky (f64); the other entries of
-/// `θ` are 0. `None` when a pivot is small against its diagonal entry (near collinear).
+/// Solves the leading `n × n` block of `a θ = rhs` by Cholesky, in f32 (the moments'
+/// precision: the seed accuracy table is the same to its printed precision as with f64, and
+/// the band refit 1 ms faster on one thread); the other entries of `θ` are 0. `None` when a
+/// pivot is small against its diagonal entry (near collinear).
 #[allow(clippy::needless_range_loop)] // triangular index arithmetic reads clearer with indices
 #[inline(always)] // each call site has a constant n: the loops unroll (same operations in the same order)
-fn cholesky_solve<const R: usize>(a: &[[f64; R]; R], rhs: &[f64; R], n: usize) -> Option<[f64; R]> {
-    let mut l = [[0.0f64; R]; R];
+fn cholesky_solve<const R: usize>(a: &[[f32; R]; R], rhs: &[f32; R], n: usize) -> Option<[f32; R]> {
+    let mut l = [[0.0f32; R]; R];
     // The reciprocals of the pivots, so each is divided by once.
-    let mut inv_pivot = [0.0f64; R];
+    let mut inv_pivot = [0.0f32; R];
     for j in 0..n {
         let mut d = a[j][j];
         for k in 0..j {
@@ -450,7 +452,7 @@ fn cholesky_solve<const R: usize>(a: &[[f64; R]; R], rhs: &[f64; R], n: usize) -
             l[i][j] = v * inv_pivot[j];
         }
     }
-    let mut z = [0.0f64; R];
+    let mut z = [0.0f32; R];
     for i in 0..n {
         let mut v = rhs[i];
         for k in 0..i {
@@ -458,7 +460,7 @@ fn cholesky_solve<const R: usize>(a: &[[f64; R]; R], rhs: &[f64; R], n: usize) -
         }
         z[i] = v * inv_pivot[i];
     }
-    let mut theta = [0.0f64; R];
+    let mut theta = [0.0f32; R];
     for i in (0..n).rev() {
         let mut v = z[i];
         for k in i + 1..n {

@@ -502,8 +502,12 @@ struct WindowFit {
 /// `S0 = Σws`, `S1 = Σws e^{−iΦ̂}`, `S2 = Σws²`. `None` when the system is ill-conditioned
 /// (the window does not see enough of a fringe).
 /// With 8 moments (no `S2`) the residual is not known and comes out NaN.
+///
+/// Solved in f32, the moments' own precision: the seed accuracy table is the same to its
+/// printed precision as with an f64 solve, and the local fit 2.7 ms faster on one thread
+/// (docs/NOTES.md, session 13).
 fn solve_window(mo: &[f32]) -> Option<WindowFit> {
-    let at = |k: usize| mo.get(k).map_or(f64::NAN, |&v| f64::from(v));
+    let at = |k: usize| mo.get(k).map_or(f32::NAN, |&v| v);
     let (m0, m1r, m1i, m2r, m2i) = (at(0), at(1), at(2), at(3), at(4));
     let (s0, s1r, s1i, s2) = (at(5), at(6), at(7), at(8));
     // Symmetric matrix [[a, b, c], [b, d, e], [c, e, f]].
@@ -529,11 +533,11 @@ fn solve_window(mo: &[f32]) -> Option<WindowFit> {
     // Σw r² = Σw s² − θ·(Xᵀ W s).
     let residual = (s2 - (c0 * r0 + br * r1 + bi * r2)) / m0;
     Some(WindowFit {
-        c0: c0 as f32,
-        br: br as f32,
-        bi: bi as f32,
-        residual_ms: residual as f32,
-        support: m0 as f32,
+        c0,
+        br,
+        bi,
+        residual_ms: residual,
+        support: m0,
     })
 }
 
