@@ -201,7 +201,7 @@ fn face_median_and_rms_meet_the_issue_targets() {
 }
 
 /// The issue's face gross-error target: ≤ 0.5 % of the reconstructed both-see pixels off by
-/// more than 2 mm. Measured: 0.289 % (σ 0 DN 0.315 %, σ 5 DN 0.183 %).
+/// more than 2 mm. Measured: 0.289 % (σ 0 DN 0.315 %, σ 5 DN 0.182 %).
 #[test]
 fn face_gross_errors_meet_the_issue_target() {
     let f = face_figures();
