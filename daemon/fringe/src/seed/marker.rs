@@ -153,8 +153,7 @@ impl<'a> ColumnDemodulation<'a> {
         period_px: f64,
         weighted: std::ops::Range<usize>,
     ) -> Self {
-        let envelope = LowPass::gaussian(0.0, 0.75 * period_px);
-        let reach: usize = envelope.y.iter().map(|b| b / 2).sum();
+        let reach: usize = Self::envelope(period_px).y.iter().map(|b| b / 2).sum();
         let rows =
             weighted.start.saturating_sub(reach)..(weighted.end + reach).min(residual.height);
         Self::with_rows(residual, weight, period_px, rows)
@@ -179,10 +178,15 @@ impl<'a> ColumnDemodulation<'a> {
         Self {
             residual,
             weight,
-            envelope: LowPass::gaussian(0.0, 0.75 * period_px),
+            envelope: Self::envelope(period_px),
             rows,
             carrier,
         }
+    }
+
+    /// The envelope along y: σ = 0.75 marker periods.
+    fn envelope(period_px: f64) -> LowPass {
+        LowPass::gaussian(0.0, 0.75 * period_px)
     }
 
     /// The demodulated stripes of [`STRIPE_COLUMNS`] columns covering `columns`, in parallel:
