@@ -16,7 +16,7 @@
 //!
 //! Inside the band the offset is `½ + ¼ cos ψ` of the projector's light against `½` outside
 //! (`ψ` the marker grating's phase), so the band's regressor is `f·cos ψ` when the marker's
-//! demodulated phase is given ([`super::marker::MarkerEnergy::phase`]; where the marker
+//! demodulated phase is given ([`super::marker::marker_phase_in_columns`]; where the marker
 //! energy weighed no pixel, filled along the column from the nearest row with a phase:
 //! [`fill_marker_phase_gaps`]), `f` alone otherwise.
 //! With `cos ψ` per pixel the offset's change *along x* is in the model without another
@@ -119,8 +119,8 @@ const MIN_BAND_SHARE: f32 = 1e-3;
 /// Refits the phase of every pixel whose window reaches the band (`fraction > 0` somewhere in
 /// it) with the band model (module docs). `weight` marks the pixels that take part,
 /// `initial_phase` is their current wrapped phase, `fraction` their band fraction (0..1),
-/// `marker_phase` gives the marker grating's phase `ψ` over a crop, row-major
-/// ([`super::marker::marker_phase_in_columns`]; NaN where unknown):
+/// `marker_phase` gives the marker grating's phase `ψ` over a crop, row-major, the crop's
+/// size ([`super::marker::marker_phase_in_columns`]; NaN where unknown):
 /// with it the band's offset is `c_f·f·cos ψ`, without it `c_f·f` (module docs).
 /// Work is confined to the bounding box of the band's weighted pixels plus the window's reach,
 /// and in it each row to the columns a window reaching the band reads ([`band_spans`]).
@@ -181,10 +181,14 @@ pub fn refit_with_band_model(
             *u = [c, s];
         }
     });
-    if let Some(psi_in) = marker_phase {
+    // The crop's marker phase; one of another size than the crop is not used.
+    let crop_psi = marker_phase
+        .map(|psi_in| psi_in(crop))
+        .filter(|psi| psi.len() == cw * ch);
+    if let Some(crop_psi) = crop_psi {
         // The band regressor f·cos ψ; where the marker's phase is not known even after the
         // gaps are filled, no marker offset is modelled (the window's other pixels carry it).
-        let psi = fill_marker_phase_gaps(&psi_in(crop), cw, ch);
+        let psi = fill_marker_phase_gaps(&crop_psi, cw, ch);
         inputs.par_iter_mut().zip(&psi).for_each(|(input, &p)| {
             if let Some(v) = input {
                 let c = p.cos();
