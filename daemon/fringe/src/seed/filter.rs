@@ -190,7 +190,10 @@ pub fn grown_spans(
             spans[y.saturating_sub(reach_y)..(y + reach_y + 1).min(h)]
                 .iter()
                 .filter(|s| !s.is_empty())
-                .map(|s| s.start.saturating_sub(reach_x)..(s.end + reach_x).min(width))
+                .map(|s| {
+                    let start = s.start.saturating_sub(reach_x).min(width);
+                    start..(s.end + reach_x).min(width).max(start)
+                })
                 .reduce(|a, b| a.start.min(b.start)..a.end.max(b.end))
                 .unwrap_or(0..0)
         })
@@ -1044,6 +1047,9 @@ mod tests {
             vec![10..20, 10..35, 10..35, 10..35, 10..35, 30..35]
         );
         assert_eq!(grown_spans(&spans, 5, 0, 40)[0], 0..0);
+        // Columns beyond the width are clipped to an empty range at its end.
+        let beyond = vec![50..60, 0..0];
+        assert_eq!(grown_spans(&beyond, 2, 0, 40), vec![40..40, 0..0]);
     }
 
     #[test]

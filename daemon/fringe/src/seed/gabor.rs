@@ -81,7 +81,8 @@ pub fn gabor_wrapped_phase(signal: &Plane, period_px: f64, envelope: LowPass) ->
 /// taken to carry no fringe ([`super::difference::lit_spans`]). The estimates are made where
 /// a lit sample can reach them (the lit columns widened by the filters' whole reach) and are
 /// NaN elsewhere; inside, they are [`gabor_wrapped_phase`]'s up to rounding, the filters
-/// reading the same samples.
+/// reading the same samples. `lit` with another number of rows than the image is not used:
+/// the whole image is estimated.
 ///
 /// Two fused passes ([`super::filter::separable_filter_in_spans`]), each producing rows,
 /// filtering them along x, combining them along y with the envelope's box-cascade kernel and
@@ -97,6 +98,9 @@ pub fn gabor_wrapped_phase_near(
     lit: &[std::ops::Range<usize>],
 ) -> GaborPhase {
     let (w, h) = (signal.width, signal.height);
+    if lit.len() != h {
+        return gabor_wrapped_phase(signal, period_px, envelope);
+    }
     let omega = TAU / period_px;
     let carrier = column_carrier(w, omega);
     let kernel_y = box_cascade_kernel(envelope.y);
