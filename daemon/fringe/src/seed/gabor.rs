@@ -686,6 +686,16 @@ mod tests {
             "{compared} pixels estimated"
         );
         assert!(outside > w * h / 4, "{outside} pixels left out");
+        // Spans for another number of rows than the image's are not used: the whole image.
+        let mismatched = gabor_wrapped_phase_near(&s, period, env, &lit[..h - 1]);
+        assert!(
+            mismatched
+                .modulation
+                .data
+                .iter()
+                .zip(&whole.modulation.data)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
     }
 
     #[test]
