@@ -67,7 +67,8 @@ pub fn marker_energy(
     let Some(b) = bounding_box(w, h, usable) else {
         return out;
     };
-    let demodulation = ColumnDemodulation::new(residual, weight, period_px, b.y0..b.y0 + b.height);
+    let rows = ColumnDemodulation::rows_reaching(b.y0..b.y0 + b.height, period_px, h);
+    let demodulation = ColumnDemodulation::with_rows(residual, weight, period_px, rows);
     let (y0, y1) = (demodulation.rows.start, demodulation.rows.end);
     out.rows = demodulation.rows.clone();
     let stripes = demodulation.stripes(b.x0..b.x0 + b.width, with_phase);
@@ -145,18 +146,15 @@ struct ColumnDemodulation<'a> {
 }
 
 impl<'a> ColumnDemodulation<'a> {
-    /// The filters over the rows `weighted` (those with weighted pixels) widened by the
-    /// envelope's reach.
-    fn new(
-        residual: &'a Plane,
-        weight: &'a [bool],
-        period_px: f64,
+    /// The rows the filters run over for weighted pixels on the rows `weighted`: those rows
+    /// widened by the envelope's reach, clipped to an image `height` rows tall.
+    fn rows_reaching(
         weighted: std::ops::Range<usize>,
-    ) -> Self {
+        period_px: f64,
+        height: usize,
+    ) -> std::ops::Range<usize> {
         let reach: usize = Self::envelope(period_px).y.iter().map(|b| b / 2).sum();
-        let rows =
-            weighted.start.saturating_sub(reach)..(weighted.end + reach).min(residual.height);
-        Self::with_rows(residual, weight, period_px, rows)
+        weighted.start.saturating_sub(reach)..(weighted.end + reach).min(height)
     }
 
     /// The filters over `rows` (clipped to the image).
