@@ -29,8 +29,9 @@ pub struct MarkerEnergy {
     pub relative_amplitude: Plane,
     /// Marker amplitude in signal units.
     pub amplitude: Plane,
-    /// Marker grating phase `ψ` (rad, wrapped) so that the grating is `amplitude·cos ψ`.
-    pub phase: Plane,
+    /// Marker grating phase `ψ` (rad, wrapped) so that the grating is `amplitude·cos ψ`;
+    /// `None` when it was not asked for (`with_phase` false).
+    pub phase: Option<Plane>,
     /// The rows the column filters ran over (the weighted pixels' rows widened by the
     /// filters' reach; empty without weighted pixels), for [`marker_phase_in_columns`].
     pub rows: std::ops::Range<usize>,
@@ -60,7 +61,7 @@ pub fn marker_energy(
     let mut out = MarkerEnergy {
         relative_amplitude: Plane::filled(w, h, f32::NAN),
         amplitude: Plane::filled(w, h, f32::NAN),
-        phase: Plane::filled(w, h, f32::NAN),
+        phase: with_phase.then(|| Plane::filled(w, h, f32::NAN)),
         rows: 0..0,
     };
     let usable = |i: usize| weight[i] && residual.data[i].is_finite();
@@ -75,16 +76,12 @@ pub fn marker_energy(
     out.amplitude.data[y0 * w..y1 * w]
         .par_chunks_mut(w)
         .zip(out.relative_amplitude.data[y0 * w..y1 * w].par_chunks_mut(w))
-        .zip(out.phase.data[y0 * w..y1 * w].par_chunks_mut(w))
         .enumerate()
-        .for_each(|(k, ((amplitude, relative), phase))| {
+        .for_each(|(k, (amplitude, relative))| {
             let main = &main_amplitude.data[(y0 + k) * w..(y0 + k + 1) * w];
             for stripe in &stripes {
-                let sw = stripe.width;
-                let row = &stripe.values[k * sw..(k + 1) * sw];
-                for (x, &(amp, psi)) in (stripe.x0..).zip(row) {
+                for (x, &(amp, _)) in (stripe.x0..).zip(stripe.row(k)) {
                     amplitude[x] = amp;
-                    phase[x] = psi;
                     let a = main[x];
                     if amp.is_finite() && a.is_finite() && a > 0.0 {
                         relative[x] = amp / a;
@@ -92,6 +89,18 @@ pub fn marker_energy(
                 }
             }
         });
+    if let Some(phase) = &mut out.phase {
+        phase.data[y0 * w..y1 * w]
+            .par_chunks_mut(w)
+            .enumerate()
+            .for_each(|(k, phase)| {
+                for stripe in &stripes {
+                    for (x, &(_, psi)) in (stripe.x0..).zip(stripe.row(k)) {
+                        phase[x] = psi;
+                    }
+                }
+            });
+    }
     out
 }
 
@@ -123,9 +132,7 @@ pub fn marker_phase_in_columns(
         .for_each(|(k, row)| {
             let y = r0 + k - y0;
             for stripe in &stripes {
-                let sw = stripe.width;
-                let values = &stripe.values[y * sw..(y + 1) * sw];
-                for (o, &(_, psi)) in row[stripe.x0 - crop.x0..].iter_mut().zip(values) {
+                for (o, &(_, psi)) in row[stripe.x0 - crop.x0..].iter_mut().zip(stripe.row(y)) {
                     *o = psi;
                 }
             }
@@ -280,6 +287,13 @@ struct Stripe {
     x0: usize,
     width: usize,
     values: Vec<(f32, f32)>,
+}
+
+impl Stripe {
+    /// The stripe's samples on its row `k`.
+    fn row(&self, k: usize) -> &[(f32, f32)] {
+        &self.values[k * self.width..(k + 1) * self.width]
+    }
 }
 
 /// Pixels whose absolute phase the marker band gives directly, without unwrapping.
@@ -554,12 +568,14 @@ pub fn band_fraction(
 }
 
 /// The marker grating as the camera sees it, `fraction·A_m·(1 + cos ψ)` (its mean equals its
-/// amplitude), to subtract from the signal before the final phase fit.
-pub fn marker_model(marker: &MarkerEnergy, fraction: &[f32]) -> Plane {
+/// amplitude), to subtract from the signal before the final phase fit; `None` for an energy
+/// made without the phase.
+pub fn marker_model(marker: &MarkerEnergy, fraction: &[f32]) -> Option<Plane> {
     let (w, h) = (marker.amplitude.width, marker.amplitude.height);
+    let phase = marker.phase.as_ref()?;
     let data = (0..w * h)
         .map(|i| {
-            let (a, p, f) = (marker.amplitude.data[i], marker.phase.data[i], fraction[i]);
+            let (a, p, f) = (marker.amplitude.data[i], phase.data[i], fraction[i]);
             if f > 0.0 && a.is_finite() && p.is_finite() {
                 f * a * (1.0 + p.cos())
             } else {
@@ -567,11 +583,11 @@ pub fn marker_model(marker: &MarkerEnergy, fraction: &[f32]) -> Plane {
             }
         })
         .collect();
-    Plane {
+    Some(Plane {
         width: w,
         height: h,
         data,
-    }
+    })
 }
 
 #[cfg(test)]
@@ -665,7 +681,7 @@ mod tests {
             },
         ] {
             let psi = marker_phase_in_columns(&residual, &weight, 17.0, energy.rows.clone(), crop);
-            let expected = energy.phase.crop(crop);
+            let expected = energy.phase.as_ref().expect("asked for").crop(crop);
             assert_eq!(psi.len(), expected.len());
             for (k, (a, b)) in psi.iter().zip(&expected).enumerate() {
                 assert!(

@@ -604,8 +604,11 @@ pub fn decode_tuned(
             }
         })
         .collect();
-    let final_phase = if subtract_marker {
-        let model = marker::marker_model(&energy, &fraction);
+    // The energy has the marker's phase exactly when the subtraction is on.
+    let model = subtract_marker
+        .then(|| marker::marker_model(&energy, &fraction))
+        .flatten();
+    let final_phase = if let Some(model) = model {
         // Inside an added band the main grating has half its amplitude: without the marker
         // grating, ΔI/(1 − f/2) is the same stationary fringe `a(1 + cos Φ)` on both sides of
         // the band's edges, which a fit with one offset and one amplitude per window needs.
@@ -1163,6 +1166,61 @@ mod tests {
         );
         assert!((d.report.fringe_period_camera_px.unwrap() - 20.0 / 0.9).abs() < 0.05);
         assert_eq!(d.report.residues, Some(0));
+    }
+
+    /// The marker subtraction (off by default) needs the marker's phase over the whole box:
+    /// with it on, the synthetic plane still decodes to its columns away from the band (99th
+    /// percentile within 0.1 px, as without it) and its final fit moves the phase.
+    #[test]
+    fn marker_subtraction_decodes_the_synthetic_plane() {
+        let (p, seed) = pattern();
+        let frames = plane_frames(&seed);
+        let decode_with = |iterations: usize| {
+            let tuning = SeedTuning {
+                marker_subtraction_iterations: iterations,
+                ..SeedTuning::default()
+            };
+            let d = decode_tuned(
+                &p,
+                &seed,
+                &frames,
+                &DecodeOptions::default(),
+                &tuning,
+                &mut (),
+            )
+            .unwrap();
+            d.projector_x.unwrap().into_raw()
+        };
+        let (plain, subtracted) = (decode_with(0), decode_with(1));
+        let mut errors: Vec<f64> = subtracted
+            .iter()
+            .enumerate()
+            .filter(|&(i, v)| {
+                let (x, y) = (i % 400, i / 400);
+                v.is_finite()
+                    && (30..370).contains(&x)
+                    && !(160..=240).contains(&x)
+                    && (30..270).contains(&y)
+            })
+            .map(|(i, &v)| (f64::from(v) - (300.0 + 0.9 * (i % 400) as f64)).abs())
+            .collect();
+        assert!(
+            errors.len() > 200 * 240 * 8 / 10,
+            "only {} pixels decoded",
+            errors.len()
+        );
+        errors.sort_by(f64::total_cmp);
+        let p99 = errors[errors.len() * 99 / 100];
+        assert!(
+            p99 < 0.1,
+            "99th percentile column error {p99} px (tolerance 0.1 px)"
+        );
+        let moved = plain
+            .iter()
+            .zip(&subtracted)
+            .filter(|(a, b)| a.is_finite() && b.is_finite() && a.to_bits() != b.to_bits())
+            .count();
+        assert!(moved > 0, "the subtraction's refit changed no pixel");
     }
 
     /// The masks of a rectangle equal the whole image's 2 px inside it (and on the image's
