@@ -82,8 +82,10 @@ impl Plane {
         self.data[y * self.width + x]
     }
 
-    /// The samples of the rectangle `r` (inside the plane), row-major.
-    pub fn crop(&self, r: Rect) -> Vec<f32> {
+    /// The samples of the rectangle `r` (inside the plane), row-major (the tests' reference
+    /// for crop-sized results).
+    #[cfg(test)]
+    pub(crate) fn crop(&self, r: Rect) -> Vec<f32> {
         (r.y0..r.y0 + r.height)
             .flat_map(|y| &self.data[y * self.width + r.x0..y * self.width + r.x0 + r.width])
             .copied()
