@@ -311,45 +311,30 @@ fn fill_marker_phase_gaps(psi: &[f32], cw: usize, ch: usize) -> Vec<f32> {
         })
         .collect();
     let per_row = super::difference::median(&mut steps).unwrap_or(0.0);
+    // Row by row, in parallel: a known pixel keeps its phase; a gap pixel takes the nearest
+    // known row of its column within MAX_PSI_GAP_ROWS, the one above on a tie.
     let mut out = vec![f32::NAN; cw * ch];
-    // Per column: the nearest known row above (downward pass) and below (upward pass).
-    let columns: Vec<Vec<f32>> = (0..cw)
-        .into_par_iter()
-        .map(|x| {
-            let mut nearest: Vec<(usize, f32)> = vec![(usize::MAX, f32::NAN); ch];
-            let mut last: Option<(usize, f32)> = None;
-            for (y, n) in nearest.iter_mut().enumerate() {
-                let v = at(x, y);
-                if v.is_finite() {
-                    last = Some((y, v));
-                }
-                if let Some((yl, vl)) = last {
-                    *n = (y - yl, wrap(vl + per_row * (y - yl) as f32));
-                }
-            }
-            let mut next: Option<(usize, f32)> = None;
-            for (y, n) in nearest.iter_mut().enumerate().rev() {
-                let v = at(x, y);
-                if v.is_finite() {
-                    next = Some((y, v));
-                }
-                if let Some((yn, vn)) = next
-                    && yn - y < n.0
-                {
-                    *n = (yn - y, wrap(vn - per_row * (yn - y) as f32));
-                }
-            }
-            nearest
-                .into_iter()
-                .map(|(d, v)| if d <= MAX_PSI_GAP_ROWS { v } else { f32::NAN })
-                .collect()
-        })
-        .collect();
-    for (x, column) in columns.iter().enumerate() {
-        for (y, &v) in column.iter().enumerate() {
-            out[y * cw + x] = v;
-        }
+    if cw == 0 {
+        return out;
     }
+    out.par_chunks_mut(cw).enumerate().for_each(|(y, row)| {
+        for (x, o) in row.iter_mut().enumerate() {
+            let v = at(x, y);
+            if v.is_finite() {
+                *o = wrap(v + per_row * 0.0);
+                continue;
+            }
+            let above = (1..=MAX_PSI_GAP_ROWS.min(y)).find(|&d| at(x, y - d).is_finite());
+            let below = (1..=MAX_PSI_GAP_ROWS.min(ch - 1 - y))
+                .take_while(|&d| above.is_none_or(|a| d < a))
+                .find(|&d| at(x, y + d).is_finite());
+            *o = match (above, below) {
+                (_, Some(d)) => wrap(at(x, y + d) - per_row * d as f32),
+                (Some(d), None) => wrap(at(x, y - d) + per_row * d as f32),
+                (None, None) => f32::NAN,
+            };
+        }
+    });
     out
 }
 
