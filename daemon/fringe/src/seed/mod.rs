@@ -593,17 +593,28 @@ pub fn decode_tuned(
         readmit::readmit_consistent_pixels(&mut absolute, &phase.data, &candidate, w, params);
     }
     observer.stage_done("readmit");
-    let reached: Vec<bool> = absolute.iter().map(|p| p.is_finite()).collect();
-    let fraction: Vec<f32> = absolute
-        .par_iter()
-        .map(|&p| {
-            if p.is_finite() {
-                marker::band_fraction(f64::from(p), centre_phase, half_width_phase, phase_per_px)
-            } else {
-                0.0
-            }
-        })
-        .collect();
+    // The band fraction of every unwrapped pixel: only the marker subtraction and a replacing
+    // band read it (the default added band without subtraction does not).
+    let needs_fraction = subtract_marker || seed.marker.mode == MarkerMode::Replaced;
+    let fraction: Vec<f32> = if needs_fraction {
+        absolute
+            .par_iter()
+            .map(|&p| {
+                if p.is_finite() {
+                    marker::band_fraction(
+                        f64::from(p),
+                        centre_phase,
+                        half_width_phase,
+                        phase_per_px,
+                    )
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     // The energy has the marker's phase exactly when the subtraction is on.
     let model = subtract_marker
         .then(|| marker::marker_model(&energy, &fraction))
@@ -623,6 +634,7 @@ pub fn decode_tuned(
                 .map(|((s, m), f)| (s - m) / (1.0 - 0.5 * f))
                 .collect(),
         };
+        let reached: Vec<bool> = absolute.iter().map(|p| p.is_finite()).collect();
         let fit = gabor::refine_phase_by_local_fit(
             &cleaned,
             &reached,
