@@ -132,11 +132,14 @@ pub fn readmit_consistent_pixels(
 
 /// Fewest window sums (81 pixels each at radius 4, ~0.1 µs) and fewest decisions from kept
 /// moments (a 3×3 solve, ~30 ns) per parallel task: most passes have a few hundred to a few
-/// thousand pending pixels, for which a fork-join costs more than it saves (two cores, seed
-/// bench: the readmission took 13.8 ms wall against 11.6 ms on one thread).
-const MIN_WINDOW_SUMS_PER_TASK: usize = 512;
+/// thousand pending pixels, for which a fork-join costs more than it saves. At 512 sums and
+/// 4,096 decisions (session 10) the two-core pool was still slower than one thread (seed
+/// bench: 7.1 ms wall, 10.1 ms CPU against 6.4 ms wall, 7.5 ms CPU with every pass serial;
+/// the face's decode in `seed_accuracy_table` 108.6 / 99.1 ms against 94.5 / 98.6 ms,
+/// interleaved), so only passes of several tens of thousands of pixels are split.
+const MIN_WINDOW_SUMS_PER_TASK: usize = 16_384;
 /// See [`MIN_WINDOW_SUMS_PER_TASK`].
-const MIN_DECISIONS_PER_TASK: usize = 4096;
+const MIN_DECISIONS_PER_TASK: usize = 65_536;
 
 /// [`readmit_consistent_pixels`]' `slot` of a pixel without kept moments (as an index it is
 /// past the end of `moments`, so a lookup through it finds nothing).
