@@ -622,8 +622,9 @@ mod tests {
         );
     }
 
-    /// The marker's phase gaps are filled along columns from the nearest known row, advanced
-    /// by the grating's phase step per row, up to MAX_PSI_GAP_ROWS rows; beyond, NaN.
+    /// The marker's phase gaps are filled along columns from the nearest known row (the upper
+    /// one on a tie), advanced by the grating's phase step per row, up to MAX_PSI_GAP_ROWS
+    /// rows; beyond, NaN.
     #[test]
     fn marker_phase_gaps_are_filled_along_columns() {
         let (w, h) = (6, 60);
@@ -643,7 +644,27 @@ mod tests {
                 }
             }
         }
+        // Column 3: a 9-row gap (rows 40..49) whose two sides disagree by 1 rad: each gap row
+        // takes the nearer side, the upper one on the tie (row 44, 5 rows from both).
+        for y in 40..49 {
+            psi.data[y * w + 3] = f32::NAN;
+        }
+        for y in 49..h {
+            psi.data[y * w + 3] = wrap(truth(y) + 1.0);
+        }
         let filled = fill_marker_phase_gaps(&psi.data, w, h);
+        for y in 40..49 {
+            let expected = if y <= 44 {
+                truth(y)
+            } else {
+                wrap(truth(y) + 1.0)
+            };
+            let v = filled[y * w + 3];
+            assert!(
+                wrap(v - expected).abs() < 1e-4,
+                "row {y}: {v} against {expected}"
+            );
+        }
         for y in 0..h {
             // Tolerance: f32 rounding of the step times ≤ 16 rows.
             assert!(wrap(filled[y * w + 1] - truth(y)).abs() < 1e-4, "row {y}");
