@@ -321,7 +321,7 @@ fn fill_marker_phase_gaps(psi: &[f32], cw: usize, ch: usize) -> Vec<f32> {
         for (x, o) in row.iter_mut().enumerate() {
             let v = at(x, y);
             if v.is_finite() {
-                *o = wrap(v + per_row * 0.0);
+                *o = wrap(v);
                 continue;
             }
             let above = (1..=MAX_PSI_GAP_ROWS.min(y)).find(|&d| at(x, y - d).is_finite());
