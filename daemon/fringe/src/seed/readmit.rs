@@ -58,19 +58,43 @@ pub fn readmit_consistent_pixels(
     let r = params.radius;
     let open =
         |absolute: &[f32], i: usize| candidate[i] && absolute[i].is_nan() && phase[i].is_finite();
-    // Unwrapped pixels per window: a separable box count.
-    let unwrapped: Vec<u16> = absolute
-        .par_iter()
-        .map(|p| u16::from(p.is_finite()))
-        .collect();
-    let count = box_count(&unwrapped, width, height, r);
-    let mut pending: Vec<usize> = (0..n)
+    // Every pixel the passes can evaluate is open now (a pass only closes pixels), so all
+    // their windows lie in the open pixels' bounding box widened by the radius: the per-pixel
+    // state is kept for that crop alone (crop index `k`, image index `i`).
+    let Some(open_box) = super::filter::bounding_box(width, height, |i| open(absolute, i)) else {
+        return 0;
+    };
+    let crop = open_box.grown(r, width, height);
+    let (cw, ch) = (crop.width, crop.height);
+    let crop_index = |x: usize, y: usize| (y - crop.y0) * cw + (x - crop.x0);
+    // Unwrapped pixels per window: a separable box count over the crop (the windows of open
+    // pixels are inside it, clipped where it meets the image's border as before).
+    let mut unwrapped = vec![0u16; cw * ch];
+    unwrapped
+        .par_chunks_mut(cw)
+        .enumerate()
+        .for_each(|(cy, row)| {
+            let start = (crop.y0 + cy) * width + crop.x0;
+            for (u, p) in row.iter_mut().zip(&absolute[start..start + cw]) {
+                *u = u16::from(p.is_finite());
+            }
+        });
+    let count = box_count(&unwrapped, cw, ch, r);
+    let initial: &[f32] = absolute;
+    let mut pending: Vec<(usize, usize)> = (0..ch)
         .into_par_iter()
-        .filter(|&i| open(absolute, i) && usize::from(count[i]) >= params.min_neighbours)
+        .flat_map_iter(|cy| {
+            let (start, count) = ((crop.y0 + cy) * width + crop.x0, &count);
+            (0..cw).filter_map(move |cx| {
+                let (i, k) = (start + cx, cy * cw + cx);
+                (open(initial, i) && usize::from(count[k]) >= params.min_neighbours)
+                    .then_some((i, k))
+            })
+        })
         .collect();
-    let mut stamp = vec![0u32; n];
-    // The kept window moments: `slot[i]` indexes `moments` (NO_SLOT: none yet).
-    let mut slot = vec![NO_SLOT; n];
+    let mut stamp = vec![0u32; cw * ch];
+    // The kept window moments: `slot[k]` indexes `moments` (NO_SLOT: none yet).
+    let mut slot = vec![NO_SLOT; cw * ch];
     let mut moments: Vec<WindowMoments> = Vec::new();
     let mut admitted = 0;
     for pass in 0..params.passes {
@@ -80,35 +104,37 @@ pub fn readmit_consistent_pixels(
         let fresh: Vec<(usize, WindowMoments)> = pending
             .par_iter()
             .with_min_len(MIN_WINDOW_SUMS_PER_TASK)
-            .filter(|&&i| slot[i] == NO_SLOT)
-            .filter_map(|&i| WindowMoments::sum(current, width, height, i, r).map(|wm| (i, wm)))
+            .filter(|&&(_, k)| slot[k] == NO_SLOT)
+            .filter_map(|&(i, k)| {
+                WindowMoments::sum(current, width, height, i, r).map(|wm| (k, wm))
+            })
             .collect();
-        for (i, wm) in fresh {
-            slot[i] = moments.len() as u32;
+        for (k, wm) in fresh {
+            slot[k] = moments.len() as u32;
             moments.push(wm);
         }
         let (kept, slot_of) = (&moments, &slot);
-        let updates: Vec<(usize, f32)> = pending
+        let updates: Vec<(usize, usize, f32)> = pending
             .par_iter()
             .with_min_len(MIN_DECISIONS_PER_TASK)
-            .filter_map(|&i| {
-                let wm = kept.get(slot_of[i] as usize)?;
-                wm.admission(phase[i], params).map(|p| (i, p))
+            .filter_map(|&(i, k)| {
+                let wm = kept.get(slot_of[k] as usize)?;
+                wm.admission(phase[i], params).map(|p| (i, k, p))
             })
             .collect();
         if updates.is_empty() {
             break;
         }
         admitted += updates.len();
-        for &(i, p) in &updates {
+        for &(i, k, p) in &updates {
             absolute[i] = p;
-            slot[i] = NO_SLOT;
+            slot[k] = NO_SLOT;
         }
         // The admitted pixels enter the kept moments of the windows around them, and those
         // windows' open pixels are the next pass's.
         let mark = pass as u32 + 1;
         pending.clear();
-        for &(i, p) in &updates {
+        for &(i, _, p) in &updates {
             let (x, y) = (i % width, i / width);
             for yy in y.saturating_sub(r)..=(y + r).min(height - 1) {
                 for xx in x.saturating_sub(r)..=(x + r).min(width - 1) {
@@ -116,12 +142,13 @@ pub fn readmit_consistent_pixels(
                     if !open(absolute, j) {
                         continue;
                     }
-                    if let Some(wm) = moments.get_mut(slot[j] as usize) {
+                    let k = crop_index(xx, yy);
+                    if let Some(wm) = moments.get_mut(slot[k] as usize) {
                         wm.add(x as f64 - xx as f64, y as f64 - yy as f64, f64::from(p));
                     }
-                    if stamp[j] != mark {
-                        stamp[j] = mark;
-                        pending.push(j);
+                    if stamp[k] != mark {
+                        stamp[k] = mark;
+                        pending.push((j, k));
                     }
                 }
             }
