@@ -40,7 +40,7 @@ pub struct MarkerEnergy {
 /// Demodulates `residual` (the signal minus its main carrier) along y at `period_px`, over the
 /// pixels `weight` marks; `main_amplitude` normalises the energy. The grating's phase over the
 /// whole box (the marker subtraction's [`marker_model`] needs it) is computed when
-/// `with_phase`, else left NaN; the band refit takes it for its crop alone from
+/// `with_phase`, else `None`; the band refit takes it for its crop alone from
 /// [`marker_phase_in_columns`].
 ///
 /// All filtering is along y. The work is confined to the weighted pixels' bounding box (rows

@@ -595,31 +595,30 @@ pub fn decode_tuned(
     observer.stage_done("readmit");
     // The band fraction of every unwrapped pixel: only the marker subtraction and a replacing
     // band read it (the default added band without subtraction does not).
-    let needs_fraction = subtract_marker || seed.marker.mode == MarkerMode::Replaced;
-    let fraction: Vec<f32> = if needs_fraction {
-        absolute
-            .par_iter()
-            .map(|&p| {
-                if p.is_finite() {
-                    marker::band_fraction(
-                        f64::from(p),
-                        centre_phase,
-                        half_width_phase,
-                        phase_per_px,
-                    )
-                } else {
-                    0.0
-                }
-            })
-            .collect()
-    } else {
-        Vec::new()
-    };
+    let fraction: Option<Vec<f32>> = (subtract_marker || seed.marker.mode == MarkerMode::Replaced)
+        .then(|| {
+            absolute
+                .par_iter()
+                .map(|&p| {
+                    if p.is_finite() {
+                        marker::band_fraction(
+                            f64::from(p),
+                            centre_phase,
+                            half_width_phase,
+                            phase_per_px,
+                        )
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        });
     // The energy has the marker's phase exactly when the subtraction is on.
-    let model = subtract_marker
-        .then(|| marker::marker_model(&energy, &fraction))
-        .flatten();
-    let final_phase = if let Some(model) = model {
+    let model = fraction
+        .as_deref()
+        .filter(|_| subtract_marker)
+        .and_then(|f| marker::marker_model(&energy, f).map(|model| (model, f)));
+    let final_phase = if let Some((model, fraction)) = model {
         // Inside an added band the main grating has half its amplitude: without the marker
         // grating, ΔI/(1 − f/2) is the same stationary fringe `a(1 + cos Φ)` on both sides of
         // the band's edges, which a fit with one offset and one amplitude per window needs.
@@ -630,7 +629,7 @@ pub fn decode_tuned(
                 .data
                 .iter()
                 .zip(&model.data)
-                .zip(&fraction)
+                .zip(fraction)
                 .map(|((s, m), f)| (s - m) / (1.0 - 0.5 * f))
                 .collect(),
         };
@@ -658,9 +657,9 @@ pub fn decode_tuned(
             }
         }
     }
-    if seed.marker.mode == MarkerMode::Replaced {
+    if let (MarkerMode::Replaced, Some(fraction)) = (seed.marker.mode, &fraction) {
         // No main grating inside a replacing band: its pixels carry no projector column.
-        for (a, &f) in absolute.iter_mut().zip(&fraction) {
+        for (a, &f) in absolute.iter_mut().zip(fraction) {
             if f > 0.0 {
                 *a = f32::NAN;
             }

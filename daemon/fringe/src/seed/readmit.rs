@@ -326,6 +326,34 @@ mod tests {
         }
     }
 
+    /// An interior hole (its open pixels' box away from every border, so the per-pixel state
+    /// is a crop of the image): each ring needs the unwrapped pixels around the hole, outside
+    /// the open pixels' box, and the hole fills from its edge inwards with the right period.
+    #[test]
+    fn an_interior_hole_fills_from_its_edge() {
+        let (w, h) = (40, 30);
+        let (truth, wrapped) = ramp(w, h);
+        let hole = |i: usize| (14..26).contains(&(i % w)) && (10..20).contains(&(i / w));
+        let mut absolute: Vec<f32> = (0..w * h)
+            .map(|i| if hole(i) { f32::NAN } else { truth[i] })
+            .collect();
+        let candidate = vec![true; w * h];
+        let params = Readmission {
+            passes: 10,
+            ..PARAMS
+        };
+        let n = readmit_consistent_pixels(&mut absolute, &wrapped, &candidate, w, params);
+        assert_eq!(n, 12 * 10, "{n} of the hole's 120 pixels admitted");
+        for i in 0..w * h {
+            // Tolerance 1e-3 rad (f32 rounding of the plane and the wrap).
+            assert!(
+                (absolute[i] - truth[i]).abs() < 1e-3,
+                "pixel {i}: {}",
+                absolute[i]
+            );
+        }
+    }
+
     #[test]
     fn inconsistent_or_non_candidate_pixels_stay_masked() {
         let (w, h) = (30, 20);
