@@ -9,10 +9,9 @@
 //! slides, marker modes, unwrapping orders and the textbook decoder (run with
 //! `--nocapture`).
 
-/// The daemon's allocator (daemon/rigd/src/main.rs), so the decode times `seed_accuracy_table`
-/// prints are the decode as rigd runs it (docs/NOTES.md, session 12).
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+// The daemon's allocator (`rig-alloc`), so the decode times `seed_accuracy_table` prints are
+// the decode as rigd runs it (docs/NOTES.md, session 12).
+use rig_alloc as _;
 
 use rig_calibration::triangulate::Triangulator;
 use rig_fringe::seed::{SeedTuning, decode_tuned};

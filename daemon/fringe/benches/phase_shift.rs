@@ -2,12 +2,11 @@
 //! 1688×1352, the camera seeing the 1824-column projector through a mild affine map.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test/bench code: a failed setup is a failed run
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group};
 
-/// The daemon's allocator (daemon/rigd/src/main.rs), so the figures are the decode as rigd runs
-/// it (docs/NOTES.md, session 12).
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+// The daemon's allocator (`rig-alloc`), so the figures are the decode as rigd runs it; the
+// purge delay `rigd serve` sets is set in `main` below.
+use rig_alloc as _;
 use rig_fringe::{
     Axis, Codec, DecodeOptions, GrayF32, PatternDescription, PhaseShiftAxis, PhaseShiftPattern,
     ProjectorSize, decode,
@@ -55,4 +54,9 @@ fn bench(c: &mut Criterion) {
 }
 
 criterion_group!(benches, bench);
-criterion_main!(benches);
+
+fn main() {
+    rig_alloc::keep_freed_memory_for(rig_alloc::CAPTURE_PURGE_DELAY);
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

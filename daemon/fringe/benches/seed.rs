@@ -8,7 +8,9 @@
 //! (all threads, `CLOCK_PROCESS_CPUTIME_ID`), medians over [`CPU_REPORT_RUNS`] decodes, on the
 //! default rayon pool (both cores) and on a one-thread pool; the machine is shared, so read
 //! the wall times beside the load average it prints. `SEED_STAGES_ONLY=1` prints only that
-//! table (`SEED_STAGE_RUNS=N` decodes N times instead, 1 for a run under callgrind); `RAYON_NUM_THREADS=1` makes the criterion runs one-threaded too.
+//! table (`SEED_STAGE_RUNS=N` decodes N times instead, 1 for a run under callgrind;
+//! `SEED_STAGE_PAUSE_MS=T` pauses T ms between them, as the booth does between captures);
+//! `RAYON_NUM_THREADS=1` makes the criterion runs one-threaded too.
 //!
 //! The figure is decode + triangulation; triangulation lives in `rig-recon`, which
 //! depends on this crate, so it is not timed here: `seed_accuracy_table` (rig-tests) prints
@@ -17,11 +19,12 @@
 
 use criterion::{Criterion, criterion_group};
 
-/// The daemon's allocator (daemon/rigd/src/main.rs), so the figures are the decode as rigd runs
-/// it: under glibc's malloc the same decode spends ~10 % more on one thread and ~20 % more on
-/// two cores faulting freed planes in again.
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+// The daemon's allocator (`rig-alloc`) and the purge delay `rigd serve` sets (in `main`
+// below), so the figures are the decode as the booth runs it: under glibc's malloc the same
+// decode spends ~10 % more on one thread and ~20 % more on two cores faulting freed planes in
+// again, and with mimalloc's default 1 s purge delay ~7 % more wall time on two cores
+// (docs/NOTES.md, sessions 12 and 15).
+use rig_alloc as _;
 use rig_fringe::seed::filter::{LowPass, Plane};
 use rig_fringe::seed::{
     SeedTuning, decode_tuned, difference, frequency, gabor, marker, residues, unwrap,
@@ -159,7 +162,17 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(CPU_REPORT_RUNS);
-    for _ in 0..runs_wanted {
+    // SEED_STAGE_PAUSE_MS pauses between the decodes, untimed: the booth decodes one capture
+    // every few seconds, not back to back, and the allocator may give freed memory back to
+    // the kernel in between (rig-alloc).
+    let pause = std::env::var("SEED_STAGE_PAUSE_MS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .map(Duration::from_millis);
+    for run in 0..runs_wanted {
+        if let (Some(pause), true) = (pause, run > 0) {
+            std::thread::sleep(pause);
+        }
         let mut clock = StageClock::start();
         match decode_tuned(pattern, seed, frames, &options, &tuning, &mut clock) {
             Ok(decoded) => digests.push(output_digest(&decoded)),
@@ -378,6 +391,7 @@ fn bench(c: &mut Criterion) {
 criterion_group!(benches, bench);
 
 fn main() {
+    rig_alloc::keep_freed_memory_for(rig_alloc::CAPTURE_PURGE_DELAY);
     let (pattern, seed, frames) = frames();
     stage_report("default pool", &pattern, &seed, &frames);
     match rayon::ThreadPoolBuilder::new().num_threads(1).build() {

@@ -5,12 +5,11 @@
 //! `cargo bench -p rig-recon --bench pipeline`.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // bench code: a failed setup is a failed run
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group};
 
-/// The daemon's allocator (daemon/rigd/src/main.rs), so the figures are the decode as rigd runs
-/// it (docs/NOTES.md, session 12).
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+// The daemon's allocator (`rig-alloc`), so the figures are the pipeline as rigd runs it; the
+// purge delay `rigd serve` sets is set in `main` below.
+use rig_alloc as _;
 use rig_calibration::{ResponseCurve, Triangulator, normals_from_points};
 use rig_fringe::{DecodeOptions, GrayF32, PatternDescription, decode, slides};
 use rig_recon::{
@@ -125,4 +124,9 @@ fn bench(c: &mut Criterion) {
 }
 
 criterion_group!(benches, bench);
-criterion_main!(benches);
+
+fn main() {
+    rig_alloc::keep_freed_memory_for(rig_alloc::CAPTURE_PURGE_DELAY);
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -84,6 +84,20 @@ pub fn run(args: &Args) -> Result<()> {
             Some(path) => format!("config {}", path.display()),
             None => "settings (no --config)".to_owned(),
         })?;
+    // A capture's decode frees ~150 MB of planes that the next capture allocates again:
+    // mimalloc keeps them mapped between captures instead of purging them after 1 s idle
+    // (rig-alloc; docs/NOTES.md, session 15).
+    match rig_alloc::keep_freed_memory_for(rig_alloc::CAPTURE_PURGE_DELAY) {
+        rig_alloc::PurgeDelay::Set(ms) => {
+            tracing::debug!("freed memory is kept {ms} ms for reuse");
+        }
+        rig_alloc::PurgeDelay::FromEnvironment(value) => {
+            tracing::info!(
+                "freed memory purge delay from {}={value}",
+                rig_alloc::PURGE_DELAY_ENV
+            );
+        }
+    }
     // The capture pipeline's rayon pool is started here, on the main thread, so that its
     // threads keep the process's scheduling priority; the runtime's threads (HTTP, store
     // queries, file downloads) lower theirs as they start. A thread inherits its creator's

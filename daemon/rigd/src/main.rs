@@ -22,16 +22,9 @@ mod notify;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
-/// mimalloc instead of glibc's malloc. A capture's decode allocates and frees ~150 MB of
-/// image planes on a worker thread; glibc's per-thread arenas give a heap back to the kernel as
-/// soon as it is empty, so every capture faulted its planes in again (≈ 1 µs per 4 KiB page,
-/// and on two cores the faults contend for the process's memory map). Measured (docs/NOTES.md,
-/// session 12; output bit-identical): seed bench two cores 113.4 → 89.4 ms wall, one thread
-/// 153.8 → 140.4 ms; the booth's seed capture, trigger → stored without the exposure, 176 →
-/// 150 ms. Built without transparent huge pages (`no_thp`): with them `rigd reconstruct` of the
-/// skull scan peaked at 328 MB instead of ~280 MB.
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+// mimalloc as the global allocator (`rig-alloc`'s docs say why); `rigd serve` also sets its
+// purge delay.
+use rig_alloc as _;
 
 /// Structured-light 3D face capture: patterns, offline reconstruction, simulation.
 #[derive(Debug, Parser)]

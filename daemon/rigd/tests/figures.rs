@@ -14,7 +14,8 @@
 //! `RIGD_FIGURES_CAPTURES` (default 7) sets the capture count, `RIGD_LOAD_SECONDS` (default 30)
 //! the load duration, `RIGD_FIGURES_PATTERN=seed` (or `phase-shift`, the default) the seed pattern
 //! (`examples/seed-1280x1024.pattern.json`) instead of the default phase-shift one for
-//! `trigger_to_stored_stages`. Every figure comes with the daemon's CPU time and the load
+//! `trigger_to_stored_stages`, `RIGD_FIGURES_PAUSE_MS` (default 0) a pause before each of its
+//! captures. Every figure comes with the daemon's CPU time and the load
 //! average.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test code: a failed setup is a failed run
 
@@ -344,8 +345,14 @@ fn capture_series(daemon: &Daemon, n: usize) -> (Vec<CaptureFigures>, f64, f64) 
     capture_once(&mut client, &events, daemon).expect("warm-up capture");
     let cpu_start = daemon.cpu_seconds();
     let wall_start = Instant::now();
+    // RIGD_FIGURES_PAUSE_MS: the time between one capture's stored event and the next
+    // trigger (default 0, back to back; a booth's subjects are seconds apart).
+    let pause = Duration::from_millis(env_number("RIGD_FIGURES_PAUSE_MS", 0));
     let figures: Vec<CaptureFigures> = (0..n)
-        .filter_map(|_| capture_once(&mut client, &events, daemon))
+        .filter_map(|_| {
+            std::thread::sleep(pause);
+            capture_once(&mut client, &events, daemon)
+        })
         .collect();
     let cpu = daemon.cpu_seconds() - cpu_start;
     (figures, cpu, wall_start.elapsed().as_secs_f64())
