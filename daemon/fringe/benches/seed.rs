@@ -22,8 +22,8 @@ use criterion::{Criterion, criterion_group};
 // The daemon's allocator (`rig-alloc`) and the purge delay `rigd serve` sets (in `main`
 // below), so the figures are the decode as the booth runs it: under glibc's malloc the same
 // decode spends ~10 % more on one thread and ~20 % more on two cores faulting freed planes in
-// again, and with mimalloc's default 1 s purge delay ~7 % more wall time on two cores
-// (docs/NOTES.md, sessions 12 and 15).
+// again; with mimalloc's default 1 s purge delay, 2.5–4 % more wall time on two cores back
+// to back and 25–30 % more with 1.5 s between decodes (docs/NOTES.md, sessions 12 and 15).
 use rig_alloc as _;
 use rig_fringe::seed::filter::{LowPass, Plane};
 use rig_fringe::seed::{
