@@ -27,7 +27,9 @@ pub const PURGE_DELAY_ENV: &str = "MIMALLOC_PURGE_DELAY";
 
 /// How long `rigd serve` keeps freed memory for reuse: longer than the time between two
 /// subjects' captures in an enrolment session, so the decode's planes stay mapped from one
-/// capture to the next, and short enough that an idle booth gives them back within a minute.
+/// capture to the next. mimalloc purges only when a thread that freed memory allocates again,
+/// so a booth left idle may keep them until its next capture (not measured); what a finite
+/// delay was measured to change against never purging is the peak (docs/NOTES.md, session 15).
 pub const CAPTURE_PURGE_DELAY: Duration = Duration::from_secs(60);
 
 /// `mi_option_purge_delay` in mimalloc's `mi_option_e` (`mimalloc.h`; the `libmimalloc-sys`

@@ -170,7 +170,7 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
         .and_then(|v| v.parse().ok())
         .map(Duration::from_millis);
     for run in 0..runs_wanted {
-        if let (Some(pause), true) = (pause, run > 0) {
+        if let Some(pause) = pause.filter(|_| run > 0) {
             std::thread::sleep(pause);
         }
         let mut clock = StageClock::start();
