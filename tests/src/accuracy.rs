@@ -75,6 +75,10 @@ pub struct DepthFigures {
     /// Median |Δx'| after removing whole fringe periods (projector px): the phase accuracy
     /// without cycle errors.
     pub median_px_within_period: f64,
+    /// Reconstructed pixels whose projector column is half a fringe period or more off: the
+    /// unwrapping gave them a wrong period (or their phase is off by more than π). 0 when the
+    /// period is `f64::INFINITY`.
+    pub period_errors: usize,
 }
 
 impl DepthFigures {
@@ -95,7 +99,7 @@ pub fn depth_figures(
     period_px: f64,
 ) -> DepthFigures {
     let (mut dz, mut dpx, mut dpx_mod) = (Vec::new(), Vec::new(), Vec::new());
-    let mut pixels = 0usize;
+    let (mut pixels, mut period_errors) = (0usize, 0usize);
     for i in (0..depth.len()).filter(|&i| mask[i]) {
         pixels += 1;
         let z = depth[i];
@@ -103,10 +107,17 @@ pub fn depth_figures(
             dz.push((f64::from(z) - gt.depth_mm[i]).abs());
             let e = f64::from(px[i]) - gt.projector_x[i];
             dpx.push(e.abs());
-            let within = if period_px.is_finite() {
-                e - period_px * (e / period_px).round()
+            let periods = if period_px.is_finite() {
+                (e / period_px).round()
             } else {
+                0.0
+            };
+            // (Whole periods removed only when there are some: ∞ · 0 would be NaN.)
+            let within = if periods == 0.0 {
                 e
+            } else {
+                period_errors += 1;
+                e - period_px * periods
             };
             dpx_mod.push(within.abs());
         }
@@ -128,6 +139,7 @@ pub fn depth_figures(
         median_px: percentile(&dpx, 0.5),
         rms_px,
         median_px_within_period: percentile(&dpx_mod, 0.5),
+        period_errors,
     }
 }
 
@@ -138,4 +150,47 @@ pub fn decoded_outside(depth: &[f32], gt: &GroundTruth) -> usize {
         .zip(&gt.both_see)
         .filter(|&(z, &seen)| !seen && z.is_finite())
         .count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Four pixels at 600 mm, projector column 100; the decode puts them 0.5, 9.9, 10.1 and
+    /// −40.3 px off (the last two: one and two periods of 20 px), the depth 0.1 mm off.
+    fn truth() -> GroundTruth {
+        let n = 4;
+        GroundTruth {
+            width: 4,
+            height: 1,
+            depth_mm: vec![600.0; n],
+            depth_mean_mm: vec![600.0; n],
+            projector_x: vec![100.0; n],
+            projector_y: vec![50.0; n],
+            point_mm: vec![[0.0, 0.0, 600.0]; n],
+            camera_sees_surface: vec![true; n],
+            projector_lights: vec![true; n],
+            both_see: vec![true; n],
+            edge: vec![false; n],
+            board_corners_px: None,
+            board_corners_projector_px: None,
+        }
+    }
+
+    #[test]
+    fn pixels_half_a_period_or_more_off_are_counted_and_whole_periods_removed() {
+        let gt = truth();
+        let px = [100.5f32, 109.9, 110.1, 59.7];
+        let depth = [600.1f32; 4];
+        let f = depth_figures(&depth, &px, &gt, &gt.both_see, 20.0);
+        assert_eq!(f.period_errors, 2);
+        // Within a period: 0.5, 9.9, 9.9 and 0.3 px, whose nearest-rank median is 9.9; all of
+        // |Δx'|: 0.5, 9.9, 10.1 and 40.3, median 10.1 (to 1e-4 px: f32 columns).
+        assert!((f.median_px_within_period - 9.9).abs() < 1e-4, "{f:?}");
+        assert!((f.median_px - 10.1).abs() < 1e-4, "{f:?}");
+        // Without a period nothing is removed or counted.
+        let g = depth_figures(&depth, &px, &gt, &gt.both_see, f64::INFINITY);
+        assert_eq!(g.period_errors, 0);
+        assert!((g.median_px_within_period - 10.1).abs() < 1e-4, "{g:?}");
+    }
 }

@@ -34,6 +34,8 @@ struct Figures {
     marker_confidence: f64,
     /// Median |Δx'| after removing whole periods (px): the phase accuracy without cycle errors.
     median_px_within_period: f64,
+    /// Reconstructed both-see pixels half a fringe period (10 projector px) or more off.
+    period_errors: usize,
 }
 
 /// One capture condition.
@@ -129,6 +131,7 @@ fn measure(
         decoded_outside: decoded_outside(&depth, gt),
         marker_confidence: decoded.report.marker_confidence.unwrap_or(f64::NAN),
         median_px_within_period: d.median_px_within_period,
+        period_errors: d.period_errors,
     })
 }
 
@@ -160,7 +163,7 @@ fn decode_default(
 fn row(label: &str, f: &Result<Figures, String>) -> String {
     match f {
         Ok(f) => format!(
-            "| {label:<34} | {:>6.3} | {:>6.3} | {:>6.2} % | {:>6.3} % | {:>6.3} | {:>6.3} | {:>6} | {:>4.2} | {:>6.3} |",
+            "| {label:<34} | {:>6.3} | {:>6.3} | {:>6.2} % | {:>6.3} % | {:>6.3} | {:>6.3} | {:>6} | {:>4.2} | {:>6.3} | {:>6} |",
             f.median_mm,
             f.rms_mm,
             100.0 * f.coverage,
@@ -169,13 +172,14 @@ fn row(label: &str, f: &Result<Figures, String>) -> String {
             f.rms_px,
             f.decoded_outside,
             f.marker_confidence,
-            f.median_px_within_period
+            f.median_px_within_period,
+            f.period_errors
         ),
         Err(e) => format!("| {label:<34} | decode failed: {e} |"),
     }
 }
 
-const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf | med px mod λ |";
+const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf | med px mod λ | ≥ λ/2 |";
 
 /// The face at σ 2 DN under the default condition, measured.
 fn face_figures() -> Figures {
@@ -209,6 +213,33 @@ fn face_gross_errors_meet_the_issue_target() {
         "face: {:.3} % of reconstructed pixels off by > 2 mm (limit 0.5 %)",
         100.0 * f.gross_fraction
     );
+}
+
+/// No reconstructed face pixel half a fringe period or more off (its projector column ≥ 10 px
+/// from the truth) at σ 2 and 5 DN. Such a pixel has a wrong period from the unwrapping (or a
+/// phase more than π off): tens of mm of error, where a gross error of the fit is a few. Today's
+/// 0.289 % > 2 mm are all fit errors. Looser fit-error limits bring clusters of 10–143 px two
+/// or three periods off at the chin over the neck (docs/NOTES.md, session 16), the sliver that
+/// σ 0 DN already has: measured 45 px there, none at σ 2 and 5 DN.
+#[test]
+fn face_has_no_pixel_a_period_off_at_2_and_5_dn() {
+    let at_2_dn = face_figures();
+    let face = Scene::default_face().expect("embedded face mesh");
+    let at_5_dn = measure_scene(
+        "face, σ 5 DN",
+        &face,
+        &Condition {
+            noise_dn: 5.0,
+            ..Condition::default()
+        },
+    );
+    for (noise, f) in [("2", at_2_dn), ("5", at_5_dn)] {
+        assert_eq!(
+            f.period_errors, 0,
+            "face σ {noise} DN: {} reconstructed pixels are half a period or more off",
+            f.period_errors
+        );
+    }
 }
 
 /// The issue's face coverage target, not met yet: ≥ 97 % of both-see pixels reconstructed.
