@@ -181,13 +181,17 @@ fn row(label: &str, f: &Result<Figures, String>) -> String {
 
 const HEADER: &str = "| scene / condition                  | med mm | RMS mm | coverage | gross>2mm | med px | RMS px | outside | conf | med px mod λ | ≥ λ/2 |";
 
-/// The face at σ 2 DN under the default condition, measured.
+/// The face at σ 2 DN under the default condition, measured once per test run (four tests
+/// assert on it; each would otherwise trace and decode the face again).
 fn face_figures() -> Figures {
-    let s = Booth::default_booth();
-    let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
-    let f = measure(&s.rig, &face, &s.tri, &Condition::default()).expect("face decodes");
-    println!("{HEADER}\n{}", row("face, σ 2 DN (default)", &Ok(f)));
-    f
+    static FACE: std::sync::OnceLock<Figures> = std::sync::OnceLock::new();
+    *FACE.get_or_init(|| {
+        let s = Booth::default_booth();
+        let face = s.trace(&Scene::default_face().expect("embedded face mesh"));
+        let f = measure(&s.rig, &face, &s.tri, &Condition::default()).expect("face decodes");
+        println!("{HEADER}\n{}", row("face, σ 2 DN (default)", &Ok(f)));
+        f
+    })
 }
 
 /// The face targets that are met: median |Δz| ≤ 0.15 mm and RMS ≤ 0.6 mm over the

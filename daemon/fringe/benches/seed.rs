@@ -190,12 +190,16 @@ fn stage_report(label: &str, pattern: &PatternDescription, seed: &SeedPattern, f
     }
     let load = std::fs::read_to_string("/proc/loadavg")
         .unwrap_or_else(|e| format!("unknown (/proc/loadavg: {e})"));
+    // The purge delay in effect: `main` sets rigd serve's, unless MIMALLOC_PURGE_DELAY
+    // overrides it (how the sessions compared the two).
     println!(
-        "seed decode stages, {label}, median of {runs_wanted} (load average {})",
+        "seed decode stages, {label}, median of {runs_wanted} (load average {}; freed memory \
+         kept {} ms)",
         load.split_whitespace()
             .take(3)
             .collect::<Vec<_>>()
-            .join(" ")
+            .join(" "),
+        rig_alloc::purge_delay_ms()
     );
     digests.dedup();
     let digests: Vec<String> = digests.iter().map(|d| format!("{d:016x}")).collect();
